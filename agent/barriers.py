@@ -1,0 +1,133 @@
+"""Safety functions s_k and the two barrier conditions built on them.
+
+Safety functions (Section V)::
+
+    obstacle k:    s = |q - p_k(t)|^2 - r_k^2                       (36)
+    constraint k:  s = b_k - a_k . q
+
+Both have relative degree two: ``s'' = alpha + beta . ddq`` with
+
+    obstacle:   alpha = 2 |dq - v_k|^2 - 2 (q - p_k) . a_k,  beta = 2 (q - p_k)
+    constraint: alpha = 0,                                   beta = -a_k
+
+where ``v_k, a_k`` are the obstacle's exact velocity and acceleration (the
+dB/dt terms of moving obstacles).  With the nominal model
+``ddq = Mbar^{-1} (tau - hbar)`` every condition is written in one form::
+
+    psi' = f + c . Mbar^{-1} tau + Delta   and required   psi' <= u,
+
+``Delta`` being the model error in psi' (52).  Two families:
+
+``paper``   psi = B = -ln(s/(1+s)) + xi atan(delta s'^2)          (39), u = iota / B  (40)
+``ecbf``    psi = -s',  u = alpha1 s' + alpha0 s, i.e. s'' + alpha1 s' + alpha0 s >= 0,
+            the exponential CBF of refs. [67], [68] on the same safe set s > 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Geometry", "safety_terms", "BarrierTerms", "barrier_terms", "S_FLOOR"]
+
+#: s is floored here before the log barrier is evaluated (it is undefined for s <= 0)
+S_FLOOR = 1e-12
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Static part of the safe set: obstacle radii and half-planes a . q <= b."""
+
+    radii: np.ndarray  # (no,)
+    con_a: np.ndarray  # (nc, d)
+    con_b: np.ndarray  # (nc,)
+
+    @property
+    def n_obstacles(self) -> int:
+        return int(self.radii.shape[0])
+
+    @property
+    def n_barriers(self) -> int:
+        return int(self.radii.shape[0] + self.con_b.shape[0])
+
+
+def safety_terms(
+    q: np.ndarray,
+    dq: np.ndarray,
+    obs_p: np.ndarray,
+    obs_v: np.ndarray,
+    obs_a: np.ndarray,
+    geom: Geometry,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(s, s', alpha, beta) of every barrier, obstacles first, then constraints.
+
+    ``s'' = alpha + beta @ ddq``; shapes (nb,), (nb,), (nb,), (nb, d).
+    """
+    p = q - obs_p
+    w = dq - obs_v
+    s_ob = np.einsum("ij,ij->i", p, p) - geom.radii**2
+    sd_ob = 2.0 * np.einsum("ij,ij->i", p, w)
+    al_ob = 2.0 * np.einsum("ij,ij->i", w, w) - 2.0 * np.einsum("ij,ij->i", p, obs_a)
+    s_c = geom.con_b - geom.con_a @ q
+    sd_c = -(geom.con_a @ dq)
+    s = np.concatenate([s_ob, s_c])
+    sd = np.concatenate([sd_ob, sd_c])
+    alpha = np.concatenate([al_ob, np.zeros_like(s_c)])
+    beta = np.concatenate([2.0 * p, -geom.con_a])
+    return s, sd, alpha, beta
+
+
+@dataclass
+class BarrierTerms:
+    """One step's barrier data: psi' = f + g . tau + Delta, required psi' <= u."""
+
+    s: np.ndarray
+    sd: np.ndarray
+    psi: np.ndarray
+    f: np.ndarray
+    c: np.ndarray  # (nb, d): g = c @ Mbar^{-1}
+    g: np.ndarray  # (nb, d)
+    u: np.ndarray
+
+
+def barrier_terms(
+    kind: str,
+    s: np.ndarray,
+    sd: np.ndarray,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    minv: np.ndarray,
+    h: np.ndarray,
+    xi: float,
+    delta: float,
+    iota: float,
+    alpha1: float,
+    alpha0: float,
+) -> BarrierTerms:
+    """Barrier quantities for the nominal model (Mbar^{-1} = ``minv``, hbar = ``h``)."""
+    drift = alpha - beta @ (minv @ h)  # s'' at tau = 0 under the nominal model
+    if kind == "ecbf":
+        psi = -sd
+        f = -drift
+        c = -beta
+        u = alpha1 * sd + alpha0 * s
+    elif kind == "paper":
+        sp = np.maximum(s, S_FLOOR)
+        B = -np.log(sp / (1.0 + sp)) + xi * np.arctan(delta * sd * sd)
+        B_s = -1.0 / (sp * (1.0 + sp))
+        B_sd = 2.0 * xi * delta * sd / (1.0 + delta * delta * sd**4)
+        psi = B
+        f = B_s * sd + B_sd * drift
+        c = B_sd[:, None] * beta
+        u = iota / B
+    else:
+        raise ValueError(f"unknown barrier {kind!r}")
+    g = c @ minv
+    return BarrierTerms(s=s, sd=sd, psi=psi, f=f, c=c, g=g, u=u)
+
+
+def robust_term(t: float, eps0: float, l_delta: float, k1: float) -> float:
+    """N(t) = eps0 e^{-k1 t} + l / k1, the quantified bound of Lemma 3 (54)-(55)."""
+    return eps0 * math.exp(-k1 * t) + l_delta / k1

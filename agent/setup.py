@@ -1,0 +1,94 @@
+"""Build each follower's :class:`FollowerSpec` from a validated scenario.
+
+Only what a follower may know goes in: its nominal parameters (with the
+per-follower noise of Section V), the known parameter box, its in-neighbours,
+gains and the safe-set geometry.  The true parameters stay with the world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wire.scenario import Scenario
+
+from .barriers import Geometry
+from .controller import FollowerSpec, Gains, SafetyParams
+from .models import make_model
+
+__all__ = ["nominal_parameters", "follower_specs", "geometry_of"]
+
+
+def nominal_parameters(sc: Scenario) -> np.ndarray:
+    """Nominal theta per follower: nominal_params + U(-noise, noise), seeded by run.seed."""
+    rng = np.random.default_rng([int(sc.run.seed) & 0xFFFFFFFF, 0xA11CE])
+    base = np.asarray(sc.model.nominal_params, dtype=float)
+    noise = rng.uniform(-sc.model.nominal_noise, sc.model.nominal_noise, size=(len(sc.follower), base.size))
+    # Section V adds the same delta_m to every parameter of one model: one draw per follower
+    return base[None, :] + noise[:, :1]
+
+
+def geometry_of(sc: Scenario) -> Geometry:
+    d = sc.dof
+    return Geometry(
+        radii=np.array([ob.radius for ob in sc.obstacle], dtype=float),
+        con_a=np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, d),
+        con_b=np.array([c.b for c in sc.constraint], dtype=float),
+    )
+
+
+def _bounds(sc: Scenario, theta0: np.ndarray) -> np.ndarray:
+    if sc.model.param_bounds is not None:
+        return np.asarray(sc.model.param_bounds, dtype=float)
+    # without known bounds the projection is a loose box around the nominal model
+    return np.stack([theta0 - 10.0 * np.abs(theta0) - 1.0, theta0 + 10.0 * np.abs(theta0) + 1.0], axis=1)
+
+
+def follower_specs(sc: Scenario) -> list[FollowerSpec]:
+    model = make_model(sc.model.kind)
+    thetas = nominal_parameters(sc)
+    c, s = sc.control, sc.safety
+    gains = Gains(sigma=c.sigma, lam=c.lam, K=c.K, Xi=c.Xi, tau_max=c.tau_max)
+    safety = SafetyParams(
+        filter=s.filter,
+        barrier=s.barrier,
+        xi=s.xi,
+        delta=s.delta,
+        iota=s.iota,
+        k1=s.k1,
+        alpha1=s.ecbf_alpha[0],
+        alpha0=s.ecbf_alpha[1],
+        l_delta=s.l_delta,
+        eps0=s.eps0,
+        slack_penalty=s.slack_penalty,
+        apf_gain=s.apf_gain,
+        apf_range=s.apf_range,
+        gp_window=s.gp_window,
+        gp_lengthscale=s.gp_lengthscale,
+        gp_beta=s.gp_beta,
+        gp_noise=s.gp_noise,
+    )
+    geom = geometry_of(sc)
+    leaders = frozenset(sc.leader_ids)
+    inn: dict[int, list[int]] = {f.id: [] for f in sc.follower}
+    for dc in sc.delay_class:
+        for src, dst in dc.edges:
+            inn[dst].append(src)
+    specs = []
+    for i, fo in enumerate(sc.follower):
+        theta0 = thetas[i]
+        specs.append(
+            FollowerSpec(
+                agent_id=fo.id,
+                model=model,
+                theta0=theta0,
+                theta_bounds=_bounds(sc, theta0),
+                neighbors=tuple(sorted(inn[fo.id])),
+                leader_ids=leaders,
+                gains=gains,
+                safety=safety,
+                geometry=geom,
+                dt=sc.run.control_period_s,
+                v0=np.zeros(sc.dof),
+            )
+        )
+    return specs

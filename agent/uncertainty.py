@@ -1,0 +1,137 @@
+"""Estimates of the model error Delta in psi' (52) for the CBF variants.
+
+Each estimator returns, per barrier row, ``(Delta_hat, N)``: the row of the QP
+becomes ``g . tau <= u - f - Delta_hat - N``.
+
+* :class:`DisturbanceObserver` -- OB-CBF, the observer (53) with the quantified
+  bound N(t) = eps0 e^{-k1 t} + l/k1 of Lemma 3 (54)-(55).
+* :func:`worst_case_bound` -- R-CBF (ref. [45]): Delta_hat = 0, N = sup |Delta|
+  over the known parameter box and the torque box.
+* :class:`GPResidual` -- GP-CBF (ref. [47]): a Gaussian process on the
+  acceleration residual ddq - ddq_nominal(q, dq, tau); Delta_hat = c . mu,
+  N = beta |c| sigma.  Exact GP on a sliding window: O(n^3) per step.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from .models import ELModel
+
+__all__ = ["DisturbanceObserver", "worst_case_bound", "parameter_grid", "GPResidual"]
+
+
+class DisturbanceObserver:
+    """Observer (53): Delta_hat = k1 psi - eta,  eta' = k1 (f + g.tau + Delta_hat).
+
+    Discretised with forward Euler at the control period; eta starts at
+    k1 psi(0) so that Delta_hat(0) = 0.
+    """
+
+    def __init__(self, n_rows: int, k1: float, eps0: float, l_delta: float) -> None:
+        self.k1 = float(k1)
+        self.eps0 = float(eps0)
+        self.l_delta = float(l_delta)
+        self.eta = np.zeros(n_rows)
+        self.started = False
+
+    def estimate(self, psi: np.ndarray, t: float) -> tuple[np.ndarray, float]:
+        if not self.started:
+            self.eta = self.k1 * psi
+            self.started = True
+        delta_hat = self.k1 * psi - self.eta
+        n_t = self.eps0 * math.exp(-self.k1 * t) + self.l_delta / self.k1
+        return delta_hat, n_t
+
+    def update(self, f: np.ndarray, g: np.ndarray, tau: np.ndarray, delta_hat: np.ndarray, dt: float) -> None:
+        self.eta = self.eta + dt * self.k1 * (f + g @ tau + delta_hat)
+
+
+def parameter_grid(bounds: np.ndarray, points: int = 3) -> np.ndarray:
+    """Grid over the parameter box (points per axis), shape (points**p, p)."""
+    axes = [np.linspace(lo, hi, points) for lo, hi in bounds]
+    return np.array(list(itertools.product(*axes)))
+
+
+def worst_case_bound(
+    model: ELModel,
+    q: np.ndarray,
+    dq: np.ndarray,
+    c: np.ndarray,
+    minv_nom: np.ndarray,
+    h_nom: np.ndarray,
+    grid: np.ndarray,
+    tau_max: float,
+) -> np.ndarray:
+    """sup |Delta| per row over the parameter grid and the torque box.
+
+    Delta = c . (ddq_true - ddq_nom) = c . [(M^{-1} - Mbar^{-1}) tau - (M^{-1} h - Mbar^{-1} hbar)],
+    linear in tau, so its sup over |tau_j| <= tau_max is |c.(M^{-1}-Mbar^{-1})|_1 tau_max + |c.(...)|.
+    """
+    worst = np.zeros(c.shape[0])
+    base = minv_nom @ h_nom
+    for theta in grid:
+        minv, h = model.minv_h(q, dq, theta)
+        dm = c @ (minv - minv_nom)
+        dh = c @ (minv @ h - base)
+        worst = np.maximum(worst, np.abs(dm).sum(axis=1) * tau_max + np.abs(dh))
+    return worst
+
+
+class GPResidual:
+    """Exact GP regression of the acceleration residual on a sliding window.
+
+    Inputs z = (q, dq, tau), squared-exponential kernel with one length scale
+    (on standardised inputs), independent outputs sharing the kernel.
+    """
+
+    def __init__(self, dof: int, window: int, lengthscale: float, noise: float, beta: float) -> None:
+        self.dof = dof
+        self.window = int(window)
+        self.ell2 = float(lengthscale) ** 2
+        self.noise = float(noise)
+        self.beta = float(beta)
+        self.Z: list[np.ndarray] = []
+        self.R: list[np.ndarray] = []
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def observe(self, q: np.ndarray, dq: np.ndarray, dt: float, model: ELModel, theta_nom: np.ndarray) -> None:
+        """Add the residual of the last interval, measured by finite differences of dq."""
+        if self._prev is not None:
+            q0, dq0, tau0, acc_nom = self._prev
+            resid = (dq - dq0) / dt - acc_nom
+            if np.all(np.isfinite(resid)):
+                self.Z.append(np.concatenate([q0, dq0, tau0]))
+                self.R.append(resid)
+                if len(self.Z) > self.window:
+                    self.Z.pop(0)
+                    self.R.pop(0)
+
+    def remember(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, acc_nom: np.ndarray) -> None:
+        self._prev = (q.copy(), dq.copy(), tau.copy(), acc_nom.copy())
+
+    def predict(self, z: np.ndarray) -> tuple[np.ndarray, float]:
+        """Posterior mean (d,) and standard deviation (shared by the outputs) at z."""
+        if len(self.Z) < 2:
+            return np.zeros(self.dof), 1.0e3
+        Z = np.array(self.Z)
+        R = np.array(self.R)
+        mu_z = Z.mean(axis=0)
+        sd_z = Z.std(axis=0) + 1e-6
+        Zs = (Z - mu_z) / sd_z
+        zs = (z - mu_z) / sd_z
+        d2 = ((Zs[:, None, :] - Zs[None, :, :]) ** 2).sum(-1)
+        K = np.exp(-0.5 * d2 / self.ell2)
+        K[np.diag_indices_from(K)] += self.noise
+        L = np.linalg.cholesky(K)  # the O(n^3) step
+        r_mean = R.mean(axis=0)
+        alpha = np.linalg.solve(L.T, np.linalg.solve(L, R - r_mean))
+        k = np.exp(-0.5 * ((Zs - zs) ** 2).sum(-1) / self.ell2)
+        mean = r_mean + k @ alpha
+        v = np.linalg.solve(L, k)
+        var = max(1.0 - float(v @ v), 0.0)
+        scale = float(np.abs(R - r_mean).max()) + 1e-9
+        return mean, math.sqrt(var) * scale
