@@ -58,7 +58,13 @@ class RunResult:
 class Swarm:
     """The whole swarm advanced tick by tick in one process."""
 
-    def __init__(self, sc: Scenario, record_every: int = 10, imp: Impairments | None = None) -> None:
+    def __init__(
+        self,
+        sc: Scenario,
+        record_every: int = 10,
+        imp: Impairments | None = None,
+        on_frame: Callable[[dict], None] | None = None,
+    ) -> None:
         self.sc = sc
         self.dt = sc.run.control_period_s
         self.world = World(sc)
@@ -75,6 +81,7 @@ class Swarm:
         self.metrics = Metrics(list(self.ids), self.names, self.dt)
         self.record_every = record_every
         self.rec: dict[str, list] = {k: [] for k in ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mode", "theta_hat", "delay")}
+        self.on_frame = on_frame
         self.k = 0
         self.delays_seen: list[tuple[int, float]] = []
 
@@ -122,6 +129,8 @@ class Swarm:
             r["mode"].append([m in ("qp", "slack", "brake") for m in modes])
             r["theta_hat"].append(np.array([c.theta_hat for c in self.controllers]))
             r["delay"].append([class_delay[ci] for ci in sorted(class_delay)])
+            if self.on_frame is not None:
+                self.on_frame({key: val[-1] for key, val in r.items()})
         w.advance(taus)
         self.k += 1
 
@@ -137,9 +146,14 @@ def run_inproc(
     progress: Callable[[int, int], None] | None = None,
     record_every: int = 10,
     imp: Impairments | None = None,
+    on_frame: Callable[[dict], None] | None = None,
 ) -> RunResult:
-    """Run ``sc`` for its whole duration; ``progress(k, n)`` is called now and then."""
-    swarm = Swarm(sc, record_every=record_every, imp=imp)
+    """Run ``sc`` for its whole duration; ``progress(k, n)`` is called now and then.
+
+    ``on_frame(frame)`` receives every recorded tick (the keys of :meth:`Swarm.series`,
+    one tick's values each) -- the hook for live viewers.
+    """
+    swarm = Swarm(sc, record_every=record_every, imp=imp, on_frame=on_frame)
     n = int(round(sc.run.duration_s / sc.run.control_period_s))
     t0 = time.perf_counter()
     for k in range(n):

@@ -47,9 +47,23 @@ def run_inproc_cli(sc: Scenario, args: argparse.Namespace) -> dict:
         def progress(k: int, n: int) -> None:
             bar.update(task, completed=k, total=n)
 
-        result = run_inproc(sc, progress=progress)
+        sink = open_viewer_sink(sc, args)
+        try:
+            result = run_inproc(sc, progress=progress, on_frame=sink.frame if sink is not None else None)
+        finally:
+            if sink is not None:
+                sink.close()
     write_run(Path(args.out), result.summary, result.series, Path(args.scenario))
     return result.summary
+
+
+def open_viewer_sink(sc: Scenario, args: argparse.Namespace):  # -> object with frame(dict), close()
+    """The Rerun sink for this run (always saves DIR/run.rrd; --viewer spawn|connect URL|none)."""
+    try:
+        from .viz import open_sink
+    except ImportError:
+        return None
+    return open_sink(sc, Path(args.out), args.viewer, args.viewer_url)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--barrier", choices=["paper", "ecbf"])
     p.add_argument("--duration", type=float, help="override run.duration_s")
     p.add_argument("--seed", type=int, help="override run.seed")
+    p.add_argument("--viewer", choices=["spawn", "connect", "none"], default="none",
+                   help="live Rerun viewer: spawn one, connect to URL, or none (DIR/run.rrd is always written)")
+    p.add_argument("--viewer-url", default=None, help="Rerun gRPC URL for --viewer connect")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     p.add_argument("--log-level", default="WARNING")
     return p
