@@ -1,0 +1,157 @@
+"""Zenoh session helpers: configuration, opening, a merged inbound queue.
+
+Every corral process opens one Zenoh session.  On one host the launcher runs
+them all in **peer mode** on 127.0.0.1 with explicit endpoints and multicast
+scouting off: the world listens on a port chosen by the launcher, every other
+process listens on an ephemeral loopback port and connects to the world; gossip
+scouting (over the established links) lets the peers find each other and form a
+full mesh, so nothing has to be installed or started by hand.  For several hosts,
+pass a Zenoh config file (``deploy/client.json5`` with a router, see
+``deploy/README.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import queue
+import socket
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import zenoh
+
+__all__ = ["BusConf", "make_config", "open_session", "free_port", "Inbound", "add_bus_arguments", "bus_conf_from_args"]
+
+log = logging.getLogger("corral.bus")
+
+
+@dataclass(frozen=True)
+class BusConf:
+    """How a process joins the bus.
+
+    Attributes
+    ----------
+    config_file : str | None
+        A Zenoh JSON5 config file; when given, ``listen``/``connect`` are added to it.
+    mode : str
+        ``peer`` (default), ``client`` or ``router``.
+    listen, connect : tuple of str
+        Zenoh endpoints such as ``tcp/127.0.0.1:7447``.
+    multicast : bool
+        Multicast scouting (off by default: loopback runs use explicit endpoints).
+    """
+
+    config_file: str | None = None
+    mode: str = "peer"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+    multicast: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (the launcher picks the world's port with it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def make_config(conf: BusConf) -> zenoh.Config:
+    """The :class:`zenoh.Config` for ``conf``."""
+    cfg = zenoh.Config.from_file(conf.config_file) if conf.config_file else zenoh.Config()
+    if not conf.config_file or conf.mode != "peer":
+        cfg.insert_json5("mode", json.dumps(conf.mode))
+    if conf.listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(list(conf.listen)))
+    if conf.connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(list(conf.connect)))
+    if not conf.config_file:
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(conf.multicast))
+        # keep retrying the world's endpoint while it starts
+        cfg.insert_json5("connect/timeout_ms", "-1")
+        cfg.insert_json5("connect/exit_on_failure", "false")
+    for key, value in conf.extra.items():
+        cfg.insert_json5(key, json.dumps(value))
+    return cfg
+
+
+def open_session(conf: BusConf) -> zenoh.Session:
+    """Open a Zenoh session for ``conf`` (logs the endpoints)."""
+    session = zenoh.open(make_config(conf))
+    log.info("zenoh session %s mode=%s listen=%s connect=%s", session.zid(), conf.mode, conf.listen, conf.connect)
+    return session
+
+
+class Inbound:
+    """All subscriptions of a node merged into one thread-safe queue.
+
+    Zenoh calls the subscriber callbacks on its own threads; each callback only
+    appends ``(tag, key, payload bytes)`` to the queue, the node's main loop does
+    the decoding and all the work.
+    """
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
+        self._subs: list[Any] = []
+        self._lock = threading.Lock()
+
+    def subscribe(self, key: str, tag: str) -> None:
+        """Queue every sample on ``key`` (may contain wildcards) under ``tag``."""
+        put = self.q.put
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            put((tag, str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def liveliness(self, key: str, tag: str) -> None:
+        """Queue liveliness put/delete events on ``key`` (``payload`` is b"+" or b"-")."""
+        put = self.q.put
+
+        def on_token(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            put((tag, str(sample.key_expr), b"+" if alive else b"-"))
+
+        self._subs.append(self.session.liveliness().declare_subscriber(key, on_token, history=True))
+
+    def get(self, timeout_s: float | None) -> tuple[str, str, bytes] | None:
+        """Next queued sample, or None after ``timeout_s``."""
+        try:
+            return self.q.get(timeout=timeout_s) if timeout_s is None or timeout_s > 0 else self.q.get_nowait()
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # session may already be closed
+                pass
+        self._subs.clear()
+
+
+def add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    """--zenoh-config, --mode, --listen, --connect."""
+    g = p.add_argument_group("bus (Zenoh)")
+    g.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file (see deploy/)")
+    g.add_argument("--mode", choices=["peer", "client", "router"], default="peer")
+    g.add_argument("--listen", action="append", default=None, help="endpoint to listen on (repeatable)")
+    g.add_argument("--connect", action="append", default=None, help="endpoint to connect to (repeatable)")
+    g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
+
+
+def bus_conf_from_args(args: argparse.Namespace) -> BusConf:
+    listen = tuple(args.listen) if args.listen else (() if args.zenoh_config or args.mode == "client" else ("tcp/127.0.0.1:0",))
+    return BusConf(args.zenoh_config, args.mode, listen, tuple(args.connect or ()), args.multicast)
+
+
+def timed(fn: Callable[[], Any]) -> float:  # pragma: no cover - debugging aid
+    import time
+
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
