@@ -65,16 +65,20 @@ def safety_terms(
 
     ``s'' = alpha + beta @ ddq``; shapes (nb,), (nb,), (nb,), (nb, d).
     """
+    no = geom.radii.shape[0]
     p = q - obs_p
     w = dq - obs_v
-    s_ob = np.einsum("ij,ij->i", p, p) - geom.radii**2
-    sd_ob = 2.0 * np.einsum("ij,ij->i", p, w)
-    al_ob = 2.0 * np.einsum("ij,ij->i", w, w) - 2.0 * np.einsum("ij,ij->i", p, obs_a)
-    s_c = geom.con_b - geom.con_a @ q
-    sd_c = -(geom.con_a @ dq)
-    s = np.concatenate([s_ob, s_c])
-    sd = np.concatenate([sd_ob, sd_c])
-    alpha = np.concatenate([al_ob, np.zeros_like(s_c)])
+    # one stacked product gives |p|^2, p.w, |w|^2, p.a per obstacle (fewer numpy calls)
+    pw = np.concatenate([p, p, w, p], axis=0) * np.concatenate([p, w, w, obs_a], axis=0)
+    sums = pw.sum(axis=1)
+    s = np.empty(geom.n_barriers)
+    sd = np.empty(geom.n_barriers)
+    alpha = np.zeros(geom.n_barriers)
+    s[:no] = sums[:no] - geom.radii**2
+    sd[:no] = 2.0 * sums[no : 2 * no]
+    alpha[:no] = 2.0 * sums[2 * no : 3 * no] - 2.0 * sums[3 * no :]
+    s[no:] = geom.con_b - geom.con_a @ q
+    sd[no:] = -(geom.con_a @ dq)
     beta = np.concatenate([2.0 * p, -geom.con_a])
     return s, sd, alpha, beta
 

@@ -109,14 +109,16 @@ class SafetyQP:
         """Filter ``tau_bar`` through the rows ``G tau <= h`` and the torque box."""
         if self.n_rows == 0:
             return QPResult(np.clip(tau_bar, self._lb, self._ub), "nominal", "solved", 0)
+        # the nominal torque is the QP's minimiser whenever it is feasible (exact, no solver call)
+        if float(np.abs(tau_bar).max()) <= self.tau_max and float((G @ tau_bar - h).max()) <= 0.0:
+            return QPResult(tau_bar.copy(), "nominal", "solved", 0)
         norms = np.sqrt(np.einsum("ij,ij->i", G, G))
         ok = np.isfinite(norms) & np.isfinite(h)
-        # a row with g = 0 cannot be influenced: feasible or not, it drops out of the QP
-        scale = np.where(ok & (norms > 1e-300), 1.0 / np.where(norms > 1e-300, norms, 1.0), 0.0)
-        Gn = G * scale[:, None]
-        hn = np.where(scale > 0.0, h * scale, 1.0)
-        if self._feasible(tau_bar, Gn, hn):
-            return QPResult(tau_bar.copy(), "nominal", "solved", 0)
+        # a row with g = 0 cannot be influenced by tau: it drops out of the QP
+        live = ok & (norms > 1e-300)
+        scale = np.where(live, 1.0 / np.where(live, norms, 1.0), 0.0)
+        Gn = np.where(live[:, None], G * scale[:, None], 0.0)
+        hn = np.where(live, h * scale, 1.0)
         t0 = time.perf_counter_ns()
         self.hard.update(c=-2.0 * tau_bar, G=np.asfortranarray(Gn), h_u=hn)
         status = self.hard.solve()

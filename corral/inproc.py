@@ -88,8 +88,8 @@ class Swarm:
     def step(self) -> None:
         k, dt, w = self.k, self.dt, self.world
         t = k * dt
-        lp, lv, _ = w.leaders.state(t)
-        op, ov, oa = w.obstacles.state(t)
+        lp, lv, _ = w.leaders.at_tick(k)
+        op, ov, oa = w.obstacles.at_tick(k)
         obstacles = ObstacleState(op, ov, oa)
         msgs: dict[int, NeighborState] = {}
         for i, fid in enumerate(self.ids):

@@ -27,6 +27,8 @@ import re
 from dataclasses import dataclass
 from typing import Callable, Union
 
+import numpy as np
+
 __all__ = [
     "ExprError",
     "Expr",
@@ -306,6 +308,87 @@ def _compile_jet(node: Node) -> Callable[[float], Jet]:
     return lambda t: _jet_unary(fn, f0(t))
 
 
+def _compile_jet_vec(node: Node) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Jets over an array of times (numpy ufuncs): used to tabulate paths in blocks."""
+    if isinstance(node, Num):
+        v = node.value
+        return lambda t: (np.full_like(t, v), np.zeros_like(t), np.zeros_like(t))
+    if isinstance(node, Var):
+        return lambda t: (t.copy(), np.ones_like(t), np.zeros_like(t))
+    if isinstance(node, Neg):
+        f = _compile_jet_vec(node.arg)
+
+        def neg(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            a = f(t)
+            return (-a[0], -a[1], -a[2])
+
+        return neg
+    if isinstance(node, Bin):
+        fa, fb = _compile_jet_vec(node.left), _compile_jet_vec(node.right)
+        op = node.op
+
+        def binary(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            a, b = fa(t), fb(t)
+            if op == "+":
+                return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+            if op == "-":
+                return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+            if op == "*":
+                return (a[0] * b[0], a[1] * b[0] + a[0] * b[1], a[2] * b[0] + 2.0 * a[1] * b[1] + a[0] * b[2])
+            if op == "/":
+                q = a[0] / b[0]
+                q1 = (a[1] - q * b[1]) / b[0]
+                return (q, q1, (a[2] - 2.0 * q1 * b[1] - q * b[2]) / b[0])
+            if _is_const(node.right):
+                c = float(b[0].flat[0]) if b[0].size else 0.0
+                if c == 0.0:
+                    return (np.ones_like(t), np.zeros_like(t), np.zeros_like(t))
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    p1 = np.where((a[1] != 0) | (a[2] != 0), c * a[0] ** (c - 1.0), 0.0)
+                    p2 = np.where((a[1] != 0) | (a[2] != 0), c * (c - 1.0) * a[0] ** (c - 2.0), 0.0)
+                return (a[0] ** c, p1 * a[1], p2 * a[1] ** 2 + p1 * a[2])
+            la = (np.log(a[0]), a[1] / a[0], a[2] / a[0] - (a[1] / a[0]) ** 2)
+            pr = (b[0] * la[0], b[1] * la[0] + b[0] * la[1], b[2] * la[0] + 2.0 * b[1] * la[1] + b[0] * la[2])
+            e = np.exp(pr[0])
+            return (e, e * pr[1], e * (pr[1] ** 2 + pr[2]))
+
+        return binary
+    fn = node.func
+    fs = [_compile_jet_vec(arg) for arg in node.args]
+    if fn in ("min", "max"):
+        better = np.less if fn == "min" else np.greater
+
+        def pick(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            best = fs[0](t)
+            for f in fs[1:]:
+                cand = f(t)
+                take = better(cand[0], best[0])
+                best = tuple(np.where(take, c, b) for c, b in zip(cand, best))  # type: ignore[assignment]
+            return best
+
+        return pick
+    f0 = fs[0]
+
+    def unary(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x, x1, x2 = f0(t)
+        if fn == "sin":
+            sn, cs = np.sin(x), np.cos(x)
+            return (sn, cs * x1, -sn * x1 * x1 + cs * x2)
+        if fn == "cos":
+            sn, cs = np.sin(x), np.cos(x)
+            return (cs, -sn * x1, -cs * x1 * x1 - sn * x2)
+        if fn == "exp":
+            e = np.exp(x)
+            return (e, e * x1, e * (x1 * x1 + x2))
+        if fn == "sqrt":
+            r = np.sqrt(x)
+            return (r, x1 / (2.0 * r), x2 / (2.0 * r) - x1 * x1 / (4.0 * r**3))
+        sgn = np.where(x < 0.0, -1.0, 1.0)
+        return (np.abs(x), sgn * x1, sgn * x2)
+
+    return unary
+
+
 class Expr:
     """A parsed, compiled expression in ``t``.
 
@@ -320,7 +403,7 @@ class Expr:
         If the text is not in the language (unknown name, bad syntax).
     """
 
-    __slots__ = ("text", "ast", "_value", "_jet")
+    __slots__ = ("text", "ast", "_value", "_jet", "_jet_vec")
 
     def __init__(self, text: str) -> None:
         if not isinstance(text, str):
@@ -339,6 +422,7 @@ class Expr:
         self.ast: Node = ast
         self._value = _compile_value(ast)
         self._jet = _compile_jet(ast)
+        self._jet_vec = _compile_jet_vec(ast)
 
     def __call__(self, t: float) -> float:
         """Value at time ``t``."""
@@ -348,6 +432,13 @@ class Expr:
         """Value, first and second time derivative at ``t``."""
         v = self._jet(float(t))
         return (float(v[0]), float(v[1]), float(v[2]))
+
+    def jet_array(self, ts: np.ndarray) -> np.ndarray:
+        """Jets at every time of ``ts``: array (3, len(ts)) of value, d/dt, d2/dt2."""
+        t = np.asarray(ts, dtype=float)
+        with np.errstate(all="ignore"):
+            v = self._jet_vec(t)
+        return np.stack([np.broadcast_to(np.asarray(x, dtype=float), t.shape) for x in v])
 
     @property
     def is_constant(self) -> bool:

@@ -1,0 +1,86 @@
+"""Barrier terms against finite differences along a smooth trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.barriers import Geometry, barrier_terms, safety_terms
+from agent.models import Planar2
+
+THETA = np.array([1.1, 0.08, 0.45])
+GEOM = Geometry(radii=np.array([2.0, 1.5]), con_a=np.array([[1.0, 0.0], [1.0, 1.0]]), con_b=np.array([20.0, 30.0]))
+
+
+def traj(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q = np.array([3 * np.cos(0.7 * t) + t, 2 * np.sin(1.3 * t)])
+    dq = np.array([-2.1 * np.sin(0.7 * t) + 1, 2.6 * np.cos(1.3 * t)])
+    ddq = np.array([-1.47 * np.cos(0.7 * t), -3.38 * np.sin(1.3 * t)])
+    return q, dq, ddq
+
+
+def obstacles(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    p = np.array([[8 + 0.5 * t**2, -4.0], [np.sin(t), 6 + np.cos(2 * t)]])
+    v = np.array([[t, 0.0], [np.cos(t), -2 * np.sin(2 * t)]])
+    a = np.array([[1.0, 0.0], [-np.sin(t), -4 * np.cos(2 * t)]])
+    return p, v, a
+
+
+def s_of(t: float) -> np.ndarray:
+    q, dq, _ = traj(t)
+    return safety_terms(q, dq, *obstacles(t), GEOM)[0]
+
+
+@pytest.mark.parametrize("t", [0.4, 1.7, 3.2])
+def test_safety_terms_derivatives(t: float) -> None:
+    q, dq, ddq = traj(t)
+    s, sd, alpha, beta = safety_terms(q, dq, *obstacles(t), GEOM)
+    h = 1e-4
+    fd1 = (s_of(t + h) - s_of(t - h)) / (2 * h)
+    fd2 = (s_of(t + h) - 2 * s_of(t) + s_of(t - h)) / h**2
+    np.testing.assert_allclose(sd, fd1, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(alpha + beta @ ddq, fd2, rtol=1e-4, atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["ecbf", "paper"])
+@pytest.mark.parametrize("t", [0.4, 1.7, 3.2])
+def test_psi_derivative_under_nominal_model(kind: str, t: float) -> None:
+    """psi' computed as f + g.tau equals d psi/dt when tau reproduces the trajectory."""
+    model = Planar2()
+
+    def psi_at(tt: float) -> np.ndarray:
+        q, dq, _ = traj(tt)
+        s, sd, al, be = safety_terms(q, dq, *obstacles(tt), GEOM)
+        minv, hh = model.minv_h(q, dq, THETA)
+        return barrier_terms(kind, s, sd, al, be, minv, hh, 0.1, 0.1, 30.0, 1.0, 0.25).psi
+
+    q, dq, ddq = traj(t)
+    s, sd, al, be = safety_terms(q, dq, *obstacles(t), GEOM)
+    assert np.all(s > 0)
+    minv, hh = model.minv_h(q, dq, THETA)
+    bt = barrier_terms(kind, s, sd, al, be, minv, hh, 0.1, 0.1, 30.0, 1.0, 0.25)
+    tau = model.M(q, THETA) @ ddq + hh
+    h = 1e-5
+    fd = (psi_at(t + h) - psi_at(t - h)) / (2 * h)
+    np.testing.assert_allclose(bt.f + bt.g @ tau, fd, rtol=1e-5, atol=1e-5)
+
+
+def test_paper_barrier_loses_control_authority_when_slow() -> None:
+    """(39): the only torque-dependent term is xi atan(delta s'^2), so L_g B -> 0 as s' -> 0."""
+    model = Planar2()
+    q = np.array([10.0, 0.0])
+    obs = (np.array([[12.5, 0.0]]), np.zeros((1, 2)), np.zeros((1, 2)))
+    geom = Geometry(radii=np.array([2.0]), con_a=np.zeros((0, 2)), con_b=np.zeros(0))
+    norms = []
+    for speed in [1.0, 0.1, 0.01, 0.001]:
+        dq = np.array([speed, 0.0])
+        s, sd, al, be = safety_terms(q, dq, *obs, geom)
+        minv, hh = model.minv_h(q, dq, THETA)
+        bt = barrier_terms("paper", s, sd, al, be, minv, hh, 0.1, 0.1, 30.0, 1.0, 0.25)
+        norms.append(float(np.linalg.norm(bt.g)))
+        ecbf = barrier_terms("ecbf", s, sd, al, be, minv, hh, 0.1, 0.1, 30.0, 1.0, 0.25)
+        assert np.linalg.norm(ecbf.g) > 1.0  # the ECBF keeps its authority: |g| = 2|q - p| |Mbar^-1 row|
+    # |L_g B| = |B_sd| |beta Mbar^-1| with B_sd ~ 2 xi delta s' for small s': linear in the speed
+    assert norms[-1] / norms[-2] == pytest.approx(0.1, rel=1e-3)
+    assert norms[-1] < 1e-2 * norms[0]
+    assert all(a > b for a, b in zip(norms, norms[1:]))

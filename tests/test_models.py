@@ -1,0 +1,78 @@
+"""EL models: Properties 1-3 of Section II, checked against independent computations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.models import Planar2, PointMass
+
+vec2 = st.lists(st.floats(-50, 50, allow_nan=False), min_size=2, max_size=2).map(np.array)
+small2 = st.lists(st.floats(-5, 5, allow_nan=False), min_size=2, max_size=2).map(np.array)
+# parameters of the Section V class (true 1.3/0.06/0.3, nominal 1/0.1/0.5 +- 0.1)
+planar_theta = st.tuples(st.floats(0.9, 1.5), st.floats(0.0, 0.2), st.floats(0.2, 0.6)).map(np.array)
+
+
+@settings(max_examples=200, deadline=None)
+@given(vec2, small2, planar_theta)
+def test_property1_skew_symmetry(q: np.ndarray, dq: np.ndarray, theta: np.ndarray) -> None:
+    """a'(M' - 2C)a = 0 with M' = dM/dt along dq, by central finite differences."""
+    m = Planar2()
+    h = 1e-6
+    Mdot = (m.M(q + h * dq, theta) - m.M(q - h * dq, theta)) / (2 * h)
+    S = Mdot - 2.0 * m.C(q, dq, theta)
+    np.testing.assert_allclose(S + S.T, 0.0, atol=1e-6 * (1 + np.abs(dq).max()))
+
+
+@settings(max_examples=200, deadline=None)
+@given(vec2, planar_theta)
+def test_property2_bounded_spd_inertia(q: np.ndarray, theta: np.ndarray) -> None:
+    M = Planar2().M(q, theta)
+    np.testing.assert_allclose(M, M.T)
+    eig = np.linalg.eigvalsh(M)
+    # det = a1 a3 - a3^2 - a2^2 cos^2 q2 + ...: positive on this parameter class
+    assert eig.min() > 1e-3
+    assert eig.max() < 3.0
+
+
+@pytest.mark.parametrize("model_cls", [Planar2, PointMass])
+@settings(max_examples=150, deadline=None)
+@given(q=vec2, dq=small2, x=small2, y=small2, theta=planar_theta)
+def test_property3_regressor(model_cls: type, q: np.ndarray, dq: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray) -> None:
+    """Y(q, dq, x, y) theta == M x + C y + G."""
+    m = model_cls()
+    lhs = m.regressor(q, dq, x, y) @ theta
+    rhs = m.M(q, theta) @ x + m.C(q, dq, theta) @ y + m.G(q, theta)
+    np.testing.assert_allclose(lhs, rhs, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("model_cls", [Planar2, PointMass])
+@settings(max_examples=100, deadline=None)
+@given(q=vec2, dq=small2, tau=small2, theta=planar_theta)
+def test_closed_form_dynamics_match_matrices(model_cls: type, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, theta: np.ndarray) -> None:
+    m = model_cls()
+    minv, h = m.minv_h(q, dq, theta)
+    M = m.M(q, theta)
+    np.testing.assert_allclose(minv @ M, np.eye(2), atol=1e-9)
+    np.testing.assert_allclose(h, m.C(q, dq, theta) @ dq + m.G(q, theta), atol=1e-9)
+    acc = np.linalg.solve(M, tau - h)
+    batch = m.accel_batch(q[None], dq[None], tau[None], theta[None])[0]
+    np.testing.assert_allclose(batch, acc, rtol=1e-9, atol=1e-9)
+
+
+def test_paper_misprint_reading_breaks_property1() -> None:
+    """The literal printed M12 = a3 + a2 cos q1 gives a non-skew M' - 2C: the reading is needed."""
+    theta = np.array([1.3, 0.06, 0.3])
+    q, dq = np.array([0.7, 1.1]), np.array([0.9, -0.4])
+
+    def M_lit(q: np.ndarray) -> np.ndarray:
+        a1, a2, a3 = theta
+        return np.array([[a1 + 2 * a2 * np.cos(q[1]), a3 + a2 * np.cos(q[0])], [a3 + a2 * np.cos(q[0]), a3]])
+
+    C_lit = np.array([[-2 * theta[1] * np.sin(q[1]) * dq[1], -theta[1] + np.sin(q[0]) * dq[0]],
+                      [-theta[1] + np.sin(q[0]) * dq[0], 0.0]])
+    h = 1e-6
+    S = (M_lit(q + h * dq) - M_lit(q - h * dq)) / (2 * h) - 2 * C_lit
+    assert np.abs(S + S.T).max() > 1e-2
