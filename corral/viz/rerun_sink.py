@@ -1,0 +1,409 @@
+"""Live Rerun view of a run: one recording, the simulation timeline, a default blueprint.
+
+:class:`RerunSink` receives the recorded frames of a run (``frame(dict)``, every
+recorded tick) and logs them on a background thread, so the control loop only
+pays for a snapshot and a non-blocking queue put.  Geometry (agents, leaders and
+their hull, trails, obstacles and danger circles) is logged per frame; the time
+series (containment error, every s_k, QP activity, link delays, torques) are
+buffered and sent with :func:`rerun.send_columns` in batches.
+
+Entity layout (all on timeline ``sim``, a duration in seconds)::
+
+    /world/followers        Points2D   (colored by id, labelled F<id>)
+    /world/targets          Points2D   containment targets -(L1^-1 L2) q_L
+    /world/leaders          Points2D
+    /world/hull             LineStrips2D  closed convex hull of the leaders
+    /world/trails           LineStrips2D  recent path of each follower
+    /world/obstacles        Points2D   centres
+    /world/obstacles/danger LineStrips2D  danger circles |q - q_ob| = r
+    /world/constraints      LineStrips2D  (static) boundaries a.q = b clipped to the workspace
+    /world/workspace        Boxes2D    (static)
+    /metrics/err            Scalars    one series per follower
+    /metrics/s/<barrier>    Scalars    one series per follower
+    /metrics/s_min          Scalars    min over followers, one series per barrier
+    /metrics/qp/active      Scalars    1 where the safety filter acted, per follower
+    /metrics/qp/active_count, /metrics/qp/fallbacks
+    /metrics/delay          Scalars    one series per delay class (seconds)
+    /metrics/tau_norm       Scalars    |tau_i|
+    /events                 TextLog    filter activations, fallbacks, violations
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+import uuid
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wire.scenario import Scenario
+
+from .geometry import circles, clip_halfplane_boundary, convex_hull, follower_color, workspace_bounds
+
+__all__ = ["RerunSink", "recording_id_for", "barrier_labels", "APPLICATION_ID", "TIMELINE", "make_blueprint"]
+
+log = logging.getLogger("corral.viz")
+
+APPLICATION_ID = "corral"
+TIMELINE = "sim"
+_STOP = object()
+
+
+def recording_id_for(out_dir: Path | str) -> str:
+    """The Rerun recording id shared by every process of the run writing into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : Path or str
+        The run directory; its resolved absolute path names the run.
+
+    Returns
+    -------
+    str
+        A UUID (version 5) string, the same in every process that passes the same directory.
+    """
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, "corral-run:" + str(Path(out_dir).resolve())))
+
+
+def barrier_labels(sc: Scenario) -> list[str]:
+    """Barrier names in the order of ``frame['s']`` columns (obstacles, then constraints)."""
+    names = [ob.name or f"ob{ob.id}" for ob in sc.obstacle]
+    names += [c.name or f"c{i + 1}" for i, c in enumerate(sc.constraint)]
+    return names
+
+
+def _entity_name(name: str) -> str:
+    """A path-safe entity part for a barrier name such as ``q1+q2<=184``."""
+    safe = "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in name)
+    return safe or "unnamed"
+
+
+def make_blueprint(sc: Scenario) -> Any:
+    """The default layout: the 2-D workspace left, time-series panels right.
+
+    Parameters
+    ----------
+    sc : Scenario
+
+    Returns
+    -------
+    rerun.blueprint.Blueprint
+    """
+    import rerun.blueprint as rrb
+
+    xmin, ymin, xmax, ymax = workspace_bounds(sc)
+    per_barrier = [
+        rrb.TimeSeriesView(origin=f"/metrics/s/{_entity_name(n)}", name=f"s {n}") for n in barrier_labels(sc)
+    ]
+    right = rrb.Vertical(
+        rrb.TimeSeriesView(origin="/metrics/err", name="containment error |q_i - target_i|"),
+        rrb.Tabs(
+            rrb.TimeSeriesView(origin="/metrics/s_min", name="min_i s_k (all barriers)"),
+            *per_barrier,
+        ),
+        rrb.Tabs(
+            rrb.TimeSeriesView(origin="/metrics/qp", name="QP activity / fallbacks"),
+            rrb.TimeSeriesView(origin="/metrics/delay", name="link delays (s)"),
+            rrb.TimeSeriesView(origin="/metrics/tau_norm", name="|tau_i|"),
+        ),
+        rrb.TextLogView(origin="/events", name="events"),
+        row_shares=[3, 3, 3, 2],
+    )
+    world = rrb.Spatial2DView(
+        origin="/world",
+        name="workspace",
+        visual_bounds=rrb.VisualBounds2D(x_range=[xmin, xmax], y_range=[ymin, ymax]),
+    )
+    return rrb.Blueprint(rrb.Horizontal(world, right, column_shares=[3, 2]), collapse_panels=True)
+
+
+class RerunSink:
+    """Logs the frames of one run into one Rerun recording (and ``DIR/run.rrd``).
+
+    Parameters
+    ----------
+    sc : Scenario
+        Static information: ids, obstacle radii, constraints, delay class names.
+    out_dir : Path
+        Run directory; ``out_dir / "run.rrd"`` is always written.
+    viewer : {"none", "spawn", "connect"}
+        Also stream to a spawned viewer or to the viewer at ``url``.
+    url : str or None
+        gRPC URL for ``connect`` (default: Rerun's local default).
+    recording_id : str or None
+        Shared recording id; default :func:`recording_id_for` of ``out_dir``.
+    threaded : bool
+        Log from a background thread (default) or inline in :meth:`frame`.
+    queue_size : int
+        Frames buffered for the logging thread; beyond it frames are dropped (counted).
+    batch : int
+        Frames per :func:`rerun.send_columns` batch (every entity is sent in columns).
+    flush_s : float
+        Also send the batch when this much wall time passed (keeps a live viewer current).
+    trail_s : float
+        Length of the follower trails in simulated seconds (frames assumed 0.1 s apart).
+    trail_stride : int
+        A trail point (and a trail update) every this many frames.
+    rrd_name : str
+        File name of the recording inside ``out_dir``.
+    """
+
+    def __init__(
+        self,
+        sc: Scenario,
+        out_dir: Path,
+        viewer: str = "none",
+        url: str | None = None,
+        *,
+        recording_id: str | None = None,
+        threaded: bool = True,
+        queue_size: int = 2048,
+        batch: int = 64,
+        trail_s: float = 30.0,
+        trail_stride: int = 5,
+        rrd_name: str = "run.rrd",
+        flush_s: float = 0.5,
+    ) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.sc = sc
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.out_dir / rrd_name
+        self.recording_id = recording_id or recording_id_for(self.out_dir)
+        self.fids = list(sc.follower_ids)
+        self.lids = list(sc.leader_ids)
+        self.names = barrier_labels(sc)
+        self.class_names = [dc.name or f"class{i}" for i, dc in enumerate(sc.delay_class)]
+        self.radii = np.array([ob.radius for ob in sc.obstacle], dtype=float)
+        self.colors = np.array([follower_color(f) for f in self.fids], dtype=np.uint8)
+        self.batch = max(1, int(batch))
+        self.trail_stride = max(1, int(trail_stride))
+        self.trails: list[deque] = [deque(maxlen=max(2, int(trail_s / 0.1 / self.trail_stride) + 1)) for _ in self.fids]
+        self.frames_in = 0
+        self.frames_logged = 0
+        self.dropped = 0
+        self._cols: dict[str, tuple[str, list[float], list[Any]]] = {}
+        self._s_entities = [f"metrics/s/{_entity_name(n)}" for n in self.names]
+        self._n_buffered = 0
+        self._last_flush = time.monotonic()
+        self.flush_s = float(flush_s)
+        self._prev_active = np.zeros(len(self.fids), dtype=bool)
+        self._prev_fallback = np.zeros(len(self.fids), dtype=bool)
+        self._violated = np.zeros((len(self.fids), len(self.names)), dtype=bool)
+        self._last_ob: np.ndarray | None = None
+        self._closed = False
+
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        self.rec.set_log_time_enabled(False) if hasattr(self.rec, "set_log_time_enabled") else None
+        self.rec.set_log_tick_enabled(False) if hasattr(self.rec, "set_log_tick_enabled") else None
+        sinks: list[Any] = [rr.FileSink(str(self.path))]
+        if viewer == "spawn":
+            try:
+                rr.spawn(connect=False)
+                sinks.append(rr.GrpcSink())
+            except Exception as exc:  # no viewer binary / no display: keep the file
+                log.warning("could not spawn a Rerun viewer (%s); writing %s only", exc, self.path)
+        elif viewer == "connect":
+            sinks.append(rr.GrpcSink(url) if url else rr.GrpcSink())
+        elif viewer != "none":
+            raise ValueError(f"viewer must be spawn, connect or none, got {viewer!r}")
+        self.rec.set_sinks(*sinks)
+        self.rec.send_recording_name(f"{sc.name or 'corral'} {sc.safety.filter}/{sc.safety.barrier}")
+        self.rec.send_blueprint(make_blueprint(sc))
+        self._log_static()
+        log.info("rerun: recording %s -> %s (viewer=%s)", self.recording_id, self.path, viewer)
+
+        self._q: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._q = queue.Queue(maxsize=queue_size)
+            self._thread = threading.Thread(target=self._run, name="corral-rerun", daemon=True)
+            self._thread.start()
+
+    # ------------------------------------------------------------------ static
+    def _log_static(self) -> None:
+        rr, rec = self.rr, self.rec
+        bounds = workspace_bounds(self.sc)
+        xmin, ymin, xmax, ymax = bounds
+        rec.log("world/workspace", rr.Boxes2D(mins=[xmin, ymin], sizes=[xmax - xmin, ymax - ymin],
+                                              colors=[(200, 200, 200)]), static=True)
+        segs, labels = [], []
+        for i, c in enumerate(self.sc.constraint):
+            seg = clip_halfplane_boundary(np.asarray(c.a[:2]), c.b, bounds)
+            if seg is not None:
+                segs.append(seg)
+                labels.append(f"{c.name or f'c{i + 1}'}: {c.a[0]:g} q1 + {c.a[1]:g} q2 <= {c.b:g}")
+        if segs:
+            rec.log("world/constraints", rr.LineStrips2D(segs, colors=[(230, 120, 0)], radii=[0.35],
+                                                         labels=labels), static=True)
+        names = [f"F{f}" for f in self.fids]
+        # appearance of the per-frame entities is static; positions arrive in columns
+        rec.log("world/followers", rr.Points2D.from_fields(colors=self.colors, radii=[0.9], labels=names,
+                                                          show_labels=False), static=True)
+        rec.log("world/targets", rr.Points2D.from_fields(colors=self.colors, radii=[0.35]), static=True)
+        rec.log("world/leaders", rr.Points2D.from_fields(colors=[(20, 20, 20)], radii=[1.1],
+                                                        labels=[f"L{i}" for i in self.lids]), static=True)
+        rec.log("world/hull", rr.LineStrips2D.from_fields(colors=[(60, 60, 60)], radii=[0.25]), static=True)
+        rec.log("world/trails", rr.LineStrips2D.from_fields(colors=self.colors, radii=[0.15]), static=True)
+        if self.sc.obstacle:
+            rec.log("world/obstacles", rr.Points2D.from_fields(colors=[(200, 30, 30)], radii=[0.6],
+                                                              labels=self.names[: len(self.sc.obstacle)]), static=True)
+            rec.log("world/obstacles/danger", rr.LineStrips2D.from_fields(colors=[(220, 40, 40)], radii=[0.2]),
+                    static=True)
+        rec.log("metrics/err", rr.SeriesLines(names=names, colors=self.colors), static=True)
+        rec.log("metrics/tau_norm", rr.SeriesLines(names=names, colors=self.colors), static=True)
+        rec.log("metrics/qp/active", rr.SeriesPoints(names=names, colors=self.colors, marker_sizes=[2.0] * len(names)),
+                static=True)
+        for n in self.names:
+            rec.log(f"metrics/s/{_entity_name(n)}", rr.SeriesLines(names=names, colors=self.colors), static=True)
+        if self.names:
+            rec.log("metrics/s_min", rr.SeriesLines(names=self.names), static=True)
+        if self.class_names:
+            rec.log("metrics/delay", rr.SeriesLines(names=self.class_names), static=True)
+
+    # ------------------------------------------------------------------ public
+    def frame(self, frame: dict) -> None:
+        """Hand one recorded tick to the sink (never blocks; drops are counted).
+
+        Parameters
+        ----------
+        frame : dict
+            The keys of a run's timeseries (t, q, target, leaders, obstacles, s, err, tau, mode, delay, ...).
+        """
+        self.frames_in += 1
+        snap = {k: (v if isinstance(v, float) else np.array(v)) for k, v in frame.items()}
+        if self._q is None:
+            self._log_frame(snap)
+            return
+        try:
+            self._q.put_nowait(snap)
+        except queue.Full:
+            self.dropped += 1
+
+    def close(self) -> None:
+        """Drain the queue, send the last batch, finish ``run.rrd``."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None and self._q is not None:
+            self._q.put(_STOP)
+            self._thread.join()
+        self._flush_columns()
+        if self.dropped:
+            log.warning("rerun: %d of %d frames dropped (logging thread behind)", self.dropped, self.frames_in)
+        self.rec.flush()
+        self.rec.disconnect()
+        log.info("rerun: %d frames logged to %s", self.frames_logged, self.path)
+
+    # ------------------------------------------------------------------ worker
+    def _run(self) -> None:
+        assert self._q is not None
+        while True:
+            item = self._q.get()
+            if item is _STOP:
+                return
+            try:
+                self._log_frame(item)
+            except Exception:  # a viewer problem must never kill the run
+                log.exception("rerun: logging a frame failed")
+
+    def _push(self, entity: str, t: float, values: Any, kind: str = "scalars") -> None:
+        """Buffer one row of ``entity`` (kind: scalars, points, strips) for the next batch."""
+        buf = self._cols.get(entity)
+        if buf is None:
+            buf = self._cols[entity] = (kind, [], [])
+        buf[1].append(t)
+        buf[2].append(values)
+
+    def _flush_columns(self) -> None:
+        """Send every buffered row with one :func:`rerun.send_columns` per entity."""
+        rr = self.rr
+        for entity, (kind, ts, rows) in self._cols.items():
+            if not ts:
+                continue
+            times = rr.TimeColumn(TIMELINE, duration=np.asarray(ts, dtype=float))
+            if kind == "scalars":
+                cols = rr.Scalars.columns(scalars=np.vstack([np.asarray(r, dtype=float).ravel() for r in rows]))
+            elif kind == "points":
+                cols = rr.Points2D.columns(positions=np.concatenate(rows)).partition([len(r) for r in rows])
+            else:
+                cols = rr.LineStrips2D.columns(strips=[st for r in rows for st in r]).partition([len(r) for r in rows])
+            self.rec.send_columns(entity, indexes=[times], columns=cols)
+            ts.clear()
+            rows.clear()
+        self._n_buffered = 0
+        self._last_flush = time.monotonic()
+
+    def _log_frame(self, f: dict) -> None:
+        t = float(f["t"])
+        q = np.asarray(f["q"], dtype=float)[:, :2]
+        self._push("world/followers", t, q, "points")
+        if "target" in f:
+            self._push("world/targets", t, np.asarray(f["target"], dtype=float)[:, :2], "points")
+        if "leaders" in f and len(f["leaders"]):
+            lp = np.asarray(f["leaders"], dtype=float)[:, :2]
+            self._push("world/leaders", t, lp, "points")
+            hull = convex_hull(lp)
+            if len(hull) >= 2:
+                self._push("world/hull", t, [np.vstack([hull, hull[:1]])], "strips")
+        if self.frames_logged % self.trail_stride == 0:
+            for i, tr in enumerate(self.trails):
+                tr.append(q[i].copy())
+            if len(self.trails[0]) >= 2:
+                self._push("world/trails", t, [np.array(tr) for tr in self.trails], "strips")
+        if "obstacles" in f and len(self.radii):
+            op = np.asarray(f["obstacles"], dtype=float)[:, :2]
+            if self._last_ob is None or not np.allclose(op, self._last_ob, atol=1e-6):
+                self._last_ob = op.copy()
+                self._push("world/obstacles", t, op, "points")
+                self._push("world/obstacles/danger", t, list(circles(op, self.radii[: len(op)])), "strips")
+        self._log_series(t, f)
+        self.frames_logged += 1
+        self._n_buffered += 1
+        if self._n_buffered >= self.batch or time.monotonic() - self._last_flush >= self.flush_s:
+            self._flush_columns()
+
+    def _log_series(self, t: float, f: dict) -> None:
+        rr, rec = self.rr, self.rec
+        m = len(self.fids)
+        self._push("metrics/err", t, np.asarray(f.get("err", np.zeros(m)), dtype=float))
+        s = np.asarray(f.get("s", np.zeros((m, 0))), dtype=float).reshape(m, -1)
+        for j, ent in enumerate(self._s_entities[: s.shape[1]]):
+            self._push(ent, t, s[:, j])
+        if s.shape[1]:
+            self._push("metrics/s_min", t, s.min(axis=0))
+        active = np.asarray(f.get("mode", np.zeros(m)), dtype=bool).ravel()
+        self._push("metrics/qp/active", t, active.astype(float))
+        self._push("metrics/qp/active_count", t, [float(active.sum())])
+        fallback = np.asarray(f["fallback"], dtype=bool).ravel() if "fallback" in f else np.zeros(m, dtype=bool)
+        self._push("metrics/qp/fallbacks", t, [float(fallback.sum())])
+        if "delay" in f and np.size(f["delay"]):
+            self._push("metrics/delay", t, np.asarray(f["delay"], dtype=float))
+        if "tau" in f:
+            self._push("metrics/tau_norm", t, np.linalg.norm(np.asarray(f["tau"], dtype=float).reshape(m, -1), axis=1))
+        # events (rare, logged directly): edges of the filter activity, fallbacks, first violation of each pair
+        changed = (active != self._prev_active) | (fallback & ~self._prev_fallback)
+        new = (s <= 0.0) & ~self._violated if s.size else np.zeros((m, 0), dtype=bool)
+        if changed.any() or new.any():
+            rec.set_time(TIMELINE, duration=t)
+            for i in np.nonzero(active & ~self._prev_active)[0]:
+                j = int(np.argmin(s[i])) if s.shape[1] else -1
+                why = f" (closest {self.names[j]}: s={s[i, j]:.3g})" if j >= 0 else ""
+                rec.log("events", rr.TextLog(f"t={t:.1f}s F{self.fids[i]} safety filter active{why}", level="INFO"))
+            for i in np.nonzero(~active & self._prev_active)[0]:
+                rec.log("events", rr.TextLog(f"t={t:.1f}s F{self.fids[i]} safety filter released", level="DEBUG"))
+            for i in np.nonzero(fallback & ~self._prev_fallback)[0]:
+                rec.log("events", rr.TextLog(f"t={t:.1f}s F{self.fids[i]} QP fallback (brake)", level="WARN"))
+            for i, j in zip(*np.nonzero(new)):
+                rec.log("events", rr.TextLog(f"t={t:.1f}s F{self.fids[i]} VIOLATES {self.names[j]}: s={s[i, j]:.3g}",
+                                             level="ERROR"))
+            if new.size:
+                self._violated |= new
+        self._prev_active, self._prev_fallback = active, fallback
