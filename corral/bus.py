@@ -16,14 +16,26 @@ import argparse
 import json
 import logging
 import queue
+import os
+import signal
 import socket
 import threading
+import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import zenoh
 
-__all__ = ["BusConf", "make_config", "open_session", "free_port", "Inbound", "add_bus_arguments", "bus_conf_from_args"]
+from wire.codec import MAX_PAYLOAD_BYTES, Codec, encode
+from wire.keys import Keys
+from wire.messages import CtlMsg, Header, Message
+
+__all__ = [
+    "BusConf", "make_config", "open_session", "free_port", "Inbound", "add_bus_arguments", "bus_conf_from_args",
+    "Node", "Stop", "install_signal_handlers", "NodeConf", "add_node_arguments", "node_conf_from_args", "node_args",
+    "load_node_scenario", "setup_logging",
+]
 
 log = logging.getLogger("corral.bus")
 
@@ -149,9 +161,216 @@ def bus_conf_from_args(args: argparse.Namespace) -> BusConf:
     return BusConf(args.zenoh_config, args.mode, listen, tuple(args.connect or ()), args.multicast)
 
 
-def timed(fn: Callable[[], Any]) -> float:  # pragma: no cover - debugging aid
-    import time
+class Stop(Exception):
+    """Leave the node's loop: ``code`` is the exit status, ``reason`` one line."""
 
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
+    def __init__(self, reason: str, code: int = 0) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.code = code
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM/SIGINT raise :class:`Stop` in the main thread (clean shutdown, exit 0)."""
+
+    def handler(signum: int, _frame: object) -> None:
+        raise Stop(f"stopped by {signal.Signals(signum).name}", 0)
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+class Node:
+    """What every corral process has: a session, the run's keys, a codec, an inbound queue.
+
+    Parameters
+    ----------
+    proc : str
+        Process name (``world``, ``leaders``, ``agent-3``, ``launcher``).
+    run_id : str
+        The run's key prefix chunk.
+    bus : BusConf
+        How to join the bus.
+    max_bytes : int
+        Inbound payload size limit of the codec.
+    """
+
+    def __init__(self, proc: str, run_id: str, bus: BusConf, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
+        self.proc = proc
+        self.keys = Keys(run_id)
+        self.session = open_session(bus)
+        self.codec = Codec(max_bytes)
+        self.inbound = Inbound(self.session)
+        self.incarnation = (os.getpid() << 16) ^ (time.time_ns() & 0xFFFF)
+        self.published: Counter[str] = Counter()
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._token: zenoh.LivelinessToken | None = None
+
+    def hdr(self, seq: int) -> Header:
+        return Header(self.proc, self.incarnation, seq, time.time())
+
+    def put(self, key: str, msg: Message) -> None:
+        """Publish ``msg`` on ``key`` (reliable, blocking congestion control: nothing is dropped)."""
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+                express=True,
+            )
+            self._pubs[key] = pub
+        pub.put(encode(msg))
+        self.published[type(msg).__name__] += 1
+
+    def ctl(self, what: str, reason: str = "", t0_wall: float = 0.0, value: int = 0, seq: int = 0) -> None:
+        self.put(self.keys.ctl(self.proc), CtlMsg(self.hdr(seq), what, reason, t0_wall, value))  # type: ignore[arg-type]
+
+    def wait_start(self, handle: Callable[[str, str, bytes], None], ready: Callable[[], bool],
+                   probe: Callable[[], None] | None, timeout_s: float) -> CtlMsg:
+        """Answer the world's pings until it sends ``start``; other traffic goes to ``handle``.
+
+        ``ready()`` says whether this node has heard everything it needs (e.g. a probe
+        from each in-neighbour); ``probe()`` is called every 20 ms so that others can
+        check their paths to this node.  Raises :class:`Stop` on abort/stop or timeout.
+        """
+        deadline = time.monotonic() + timeout_s
+        next_probe = 0.0
+        while True:
+            now = time.monotonic()
+            if now > deadline:
+                raise Stop(f"{self.proc}: no start from the world within {timeout_s:g} s", 1)
+            if probe is not None and now >= next_probe:
+                probe()
+                next_probe = now + 0.02
+            item = self.inbound.get(0.02)
+            if item is None:
+                continue
+            tag, key, data = item
+            if tag != "ctl":
+                handle(tag, key, data)
+                continue
+            msg = self.codec.decode(data, CtlMsg, key)
+            if msg is None:
+                continue
+            if msg.what == "ping" and ready():
+                self.ctl("ready")
+            elif msg.what == "start":
+                return msg
+            elif msg.what in ("stop", "abort"):
+                raise Stop(f"{msg.what} from {msg.hdr.sender} before start: {msg.reason}", 0)
+
+    def declare_alive(self) -> None:
+        """Declare the liveliness token ``corral/<run>/alive/<proc>`` (after the subscriptions)."""
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.proc))
+
+    def close(self) -> None:
+        self.inbound.close()
+        for pub in self._pubs.values():
+            try:
+                pub.undeclare()
+            except Exception:
+                pass
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+
+# -- what every node's command line shares ---------------------------------------------------
+@dataclass(frozen=True)
+class NodeConf:
+    """Configuration shared by the world, leader and agent nodes.
+
+    Attributes
+    ----------
+    scenario : str
+        Scenario TOML path; ``duration_s``/``seed``/``filter``/``barrier`` override it.
+    run_id : str
+        Key prefix chunk of the run (``corral/<run_id>/...``).
+    clock : str
+        ``lockstep`` or ``realtime``.
+    speed : float
+        Realtime clock: simulated seconds per wall second.
+    wait_timeout_s : float
+        Longest a node waits for one input before it fails loudly (lockstep) or for the start.
+    loss, duplicate, reorder, jitter_ms : float
+        Extra netem impairments (seeded) on every link.
+    """
+
+    scenario: str
+    run_id: str
+    bus: BusConf
+    clock: str = "lockstep"
+    speed: float = 1.0
+    wait_timeout_s: float = 20.0
+    duration_s: float | None = None
+    seed: int | None = None
+    filter: str | None = None
+    barrier: str | None = None
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    jitter_ms: float = 0.0
+
+
+def add_node_arguments(p: argparse.ArgumentParser) -> None:
+    """The options every node takes (the launcher passes them through)."""
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--run-id", required=True, help="run id: key prefix corral/<run-id>/")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--speed", type=float, default=1.0, help="realtime: simulated seconds per wall second")
+    p.add_argument("--wait-timeout", type=float, default=20.0, help="seconds to wait for an input before failing")
+    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--filter", default=None)
+    p.add_argument("--barrier", default=None)
+    p.add_argument("--loss", type=float, default=0.0, help="netem: loss probability per message")
+    p.add_argument("--duplicate", type=float, default=0.0, help="netem: duplication probability")
+    p.add_argument("--reorder", type=float, default=0.0, help="netem: reordering probability")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
+    p.add_argument("--log-level", default="INFO")
+    add_bus_arguments(p)
+
+
+def node_conf_from_args(args: argparse.Namespace) -> NodeConf:
+    return NodeConf(
+        scenario=args.scenario, run_id=args.run_id, bus=bus_conf_from_args(args), clock=args.clock,
+        speed=float(args.speed), wait_timeout_s=float(args.wait_timeout), duration_s=args.duration, seed=args.seed,
+        filter=args.filter, barrier=args.barrier, loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
+        jitter_ms=args.jitter_ms,
+    )
+
+
+def node_args(conf: NodeConf) -> list[str]:
+    """The command-line options that give a node ``conf`` (minus the bus options)."""
+    out = [conf.scenario, "--run-id", conf.run_id, "--clock", conf.clock, "--speed", repr(conf.speed),
+           "--wait-timeout", repr(conf.wait_timeout_s)]
+    for flag, value in (("--duration", conf.duration_s), ("--seed", conf.seed), ("--filter", conf.filter),
+                        ("--barrier", conf.barrier)):
+        if value is not None:
+            out += [flag, str(value)]
+    for flag, value in (("--loss", conf.loss), ("--duplicate", conf.duplicate), ("--reorder", conf.reorder),
+                        ("--jitter-ms", conf.jitter_ms)):
+        if value:
+            out += [flag, repr(value)]
+    return out
+
+
+def load_node_scenario(conf: NodeConf):  # -> tuple[Scenario, Impairments]
+    """The scenario with the overrides applied, and the netem impairments."""
+    from corral.run_cli import apply_overrides
+    from netem.link import Impairments
+    from wire.scenario import load_scenario
+
+    ns = argparse.Namespace(duration=conf.duration_s, seed=conf.seed, filter=conf.filter, barrier=conf.barrier)
+    sc = apply_overrides(load_scenario(conf.scenario), ns)
+    imp = Impairments(loss=conf.loss, duplicate=conf.duplicate, reorder=conf.reorder, jitter_s=conf.jitter_ms / 1e3)
+    return sc, imp
+
+
+def setup_logging(level: str, proc: str) -> None:
+    logging.basicConfig(level=level.upper(), format=f"%(asctime)s %(levelname)s {proc} %(name)s: %(message)s")

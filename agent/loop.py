@@ -1,0 +1,282 @@
+"""The follower's fixed-rate loop around :class:`agent.controller.FollowerController`.
+
+Per tick k (the same four phases as :mod:`corral.inproc`):
+
+1. take the world's measurement of tick k (own q, dq; obstacles p, v, a);
+2. publish the state message (q, dq, v_hat) with seq k;
+3. take the in-neighbour messages the netem delay line releases at k;
+4. step the controller and publish the torque command for k.
+
+Clocks
+------
+``lockstep``: each phase waits (bounded by ``wait_timeout_s``, failing loudly
+with the names of the missing inputs) for its inputs: the tick-k measurement,
+then every in-neighbour's messages sent before k (all that can be due by k).
+Because the delay line releases exactly the messages due by k, the controller
+sees the same inputs as in the in-process run and the digests agree bit for bit.
+
+``realtime``: the loop wakes at ``t0 + (k + phase) P`` (``P = dt / speed`` wall
+seconds, ``phase`` after the world publishes tick k) and uses whatever has arrived.
+A command published after ``t0 + (k + 1) P`` (when the world integrates tick k)
+is a deadline miss; when the loop overruns by whole periods it skips to the next
+slot (each skipped tick is a miss; the controller's own-state history is held over
+the gap so neighbour samples are paired with the nearest own sample).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.controller import HISTORY, FollowerController, ObstacleState
+from agent.inbox import NeighbourInbox
+from agent.setup import follower_specs
+from corral.bus import Node, Stop
+from corral.inproc import build_links
+from corral.metrics import percentiles
+from netem.link import Impairments
+from wire.keys import agent_proc
+from wire.messages import CmdMsg, CtlMsg, ReportMsg, StateMsg, TickMsg
+from wire.scenario import Scenario
+
+__all__ = ["LoopConf", "AgentLoop", "proc_ids"]
+
+log = logging.getLogger("agent.loop")
+
+
+@dataclass(frozen=True)
+class LoopConf:
+    clock: str = "lockstep"
+    speed: float = 1.0
+    wait_timeout_s: float = 20.0
+    phase: float = 0.5  # realtime: fraction of a period after the world's tick
+
+
+def proc_ids(proc: str, leader_ids: list[int]) -> list[int]:
+    """Agent ids a process name stands for (``agent-3`` -> [3], ``leaders`` -> all leaders)."""
+    if proc.startswith("agent-"):
+        return [int(proc[6:])]
+    if proc.startswith("leader-"):
+        return [int(proc[7:])]
+    if proc == "leaders":
+        return list(leader_ids)
+    return []
+
+
+@dataclass
+class _Counts:
+    deadline_misses: int = 0
+    skipped: int = 0
+    stale: int = 0
+    stale_meas: int = 0
+    waits_s: float = 0.0
+    step_ns: list[int] = field(default_factory=list)
+    jitter_ns: list[int] = field(default_factory=list)
+
+
+class AgentLoop:
+    """One follower on the bus.
+
+    Parameters
+    ----------
+    node : Node
+        The process's bus node (session, keys, codec).
+    sc : Scenario
+        The scenario (overrides applied).
+    agent_id : int
+        This follower's id.
+    conf : LoopConf
+        Clock and waits.
+    imp : Impairments
+        netem impairments on top of the delay classes.
+    """
+
+    def __init__(self, node: Node, sc: Scenario, agent_id: int, conf: LoopConf, imp: Impairments) -> None:
+        self.node, self.sc, self.id, self.conf = node, sc, agent_id, conf
+        self.index = sc.follower_ids.index(agent_id)
+        self.ctrl = FollowerController(follower_specs(sc)[self.index])
+        self.dt = sc.run.control_period_s
+        self.n = int(round(sc.run.duration_s / self.dt))
+        self.dof = sc.dof
+        links = build_links(sc, imp)
+        self.out_degree = sum(1 for _, ln in links if ln.src == agent_id)
+        self.inbox = NeighbourInbox([ln for _, ln in links if ln.dst == agent_id], self.dt, self.dof, node.codec,
+                                    conf.speed)
+        self.leaders = frozenset(sc.leader_ids)
+        self.heard: set[int] = set()
+        self.tick: TickMsg | None = None
+        self.c = _Counts()
+        self.state_key = node.keys.agent_state(agent_id)
+        self.cmd_key = node.keys.agent_cmd(agent_id)
+        self._subscribe()
+
+    # -- bus ---------------------------------------------------------------------------
+    def _subscribe(self) -> None:
+        inb, keys = self.node.inbound, self.node.keys
+        inb.subscribe(keys.ctl("world"), "ctl")
+        inb.subscribe(keys.ctl("launcher"), "ctl")
+        inb.subscribe(keys.tick, "tick")
+        for nid in sorted(self.inbox.neighbours):
+            inb.subscribe(keys.state_of(nid, self.leaders), "state")
+        inb.liveliness(keys.all_alive, "alive")
+
+    def handle(self, tag: str, key: str, data: bytes) -> None:
+        """Dispatch one inbound sample (decoding happens here, on the loop thread)."""
+        codec = self.node.codec
+        if tag == "state":
+            msg = codec.decode(data, (StateMsg, CtlMsg), key)
+            if isinstance(msg, StateMsg):
+                self.inbox.take(msg, key)
+            elif isinstance(msg, CtlMsg) and msg.what == "probe":
+                self.heard.add(msg.value)
+        elif tag == "tick":
+            tick = codec.decode(data, TickMsg, key)
+            if tick is not None and len(tick.q) == len(self.sc.follower) and (self.tick is None or tick.hdr.seq > self.tick.hdr.seq):
+                if len(tick.q[self.index]) != self.dof or len(tick.dq[self.index]) != self.dof:
+                    codec.reject("shape", key)
+                else:
+                    self.tick = tick
+        elif tag == "ctl":
+            msg = codec.decode(data, CtlMsg, key)
+            if msg is not None and msg.what in ("stop", "abort"):
+                raise Stop(f"{msg.what} from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
+        elif tag == "alive":
+            proc = key.rsplit("/", 1)[-1]
+            if data == b"-":
+                if proc == "world":
+                    raise Stop("the world's liveliness token is gone", 1)
+                lost = set(proc_ids(proc, self.sc.leader_ids)) & self.inbox.neighbours
+                if lost:
+                    log.warning("in-neighbour(s) %s lost (liveliness); no longer waiting for them", sorted(lost))
+                    self.inbox.dead |= lost
+
+    def _drain(self, timeout_s: float) -> None:
+        """Handle everything queued, waiting up to ``timeout_s`` for the first item."""
+        inb = self.node.inbound
+        item = inb.get(timeout_s)
+        while item is not None:
+            self.handle(*item)
+            item = inb.get(0)
+
+    def _probe(self) -> None:
+        self.node.put(self.state_key, CtlMsg(self.node.hdr(-1), "probe", value=self.id))
+
+    def _ready(self) -> bool:
+        return self.inbox.neighbours <= self.heard
+
+    # -- one control step ----------------------------------------------------------------
+    def _step(self, k: int, tick: TickMsg, now_wall: float) -> int:
+        """Phases 2-4 of tick k; returns the step time in ns."""
+        node, ctrl, i, d = self.node, self.ctrl, self.index, self.dof
+        q = np.array(tick.q[i], dtype=float)
+        dq = np.array(tick.dq[i], dtype=float)
+        node.put(self.state_key, StateMsg(node.hdr(k), self.id, tick.q[i], tick.dq[i], ctrl.v_hat.tolist()))
+        if self.conf.clock == "lockstep":
+            self._wait_neighbours(k)
+        msgs = self.inbox.pop_due(k, time.time())
+        obstacles = ObstacleState(np.array(tick.ob_p, dtype=float).reshape(-1, d),
+                                  np.array(tick.ob_v, dtype=float).reshape(-1, d),
+                                  np.array(tick.ob_a, dtype=float).reshape(-1, d))
+        out = ctrl.step(k, q, dq, msgs, obstacles)
+        self.c.stale += out.stale
+        node.put(self.cmd_key, CmdMsg(node.hdr(k), self.id, out.tau.tolist(), out.mode, out.s.tolist(), out.step_ns,
+                                      out.qp_ns, out.stale))
+        return out.step_ns
+
+    def _wait_neighbours(self, k: int) -> None:
+        t0 = time.monotonic()
+        while not self.inbox.complete_through(k):
+            self._drain(0.05)
+            if time.monotonic() - t0 > self.conf.wait_timeout_s:
+                names = ", ".join(f"{m} (have seq {self.inbox.line.watermark[m]})" for m in self.inbox.missing(k))
+                raise Stop(f"agent {self.id}: tick {k}: no state from in-neighbour(s) {names} "
+                           f"within {self.conf.wait_timeout_s:g} s", 1)
+        self.c.waits_s += time.monotonic() - t0
+
+    # -- clocks ------------------------------------------------------------------------------
+    def run(self) -> None:
+        """Handshake, then run every tick of the scenario with the configured clock."""
+        start = self.node.wait_start(self.handle, self._ready, self._probe, self.conf.wait_timeout_s * 3)
+        log.info("agent %d: start (%s clock, %d ticks)", self.id, self.conf.clock, self.n)
+        if self.conf.clock == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_realtime(start.t0_wall)
+
+    def _run_lockstep(self) -> None:
+        timeout = self.conf.wait_timeout_s
+        for k in range(self.n):
+            t0 = time.monotonic()
+            while self.tick is None or self.tick.hdr.seq < k:
+                self._drain(0.05)
+                if time.monotonic() - t0 > timeout:
+                    raise Stop(f"agent {self.id}: no measurement for tick {k} from the world within {timeout:g} s", 1)
+            self.c.step_ns.append(self._step(k, self.tick, time.time()))
+
+    def _run_realtime(self, t0_wall: float) -> None:
+        period = self.dt / self.conf.speed
+        phase = self.conf.phase
+        k, last = 0, -1
+        while k < self.n:
+            wake = t0_wall + (k + phase) * period
+            while (left := wake - time.time()) > 0:
+                self._drain(left)
+            now = time.time()
+            self.c.jitter_ns.append(int((now - wake) * 1e9))
+            self._drain(0)
+            tick = self.tick
+            if tick is None:
+                self.c.stale_meas += 1
+                k += 1
+                continue
+            if tick.hdr.seq != k:
+                self.c.stale_meas += 1
+            if last >= 0 and k > last + 1:
+                self._hold_history(last, k)
+            self.c.step_ns.append(self._step(k, tick, now))
+            last = k
+            done = time.time()
+            if done > t0_wall + (k + 1) * period:
+                self.c.deadline_misses += 1
+            nxt = k + 1
+            late_slots = int((done - t0_wall) / period - phase) + 1 - nxt
+            if late_slots > 0:  # overran whole periods: skip to the next slot still ahead
+                self.c.skipped += late_slots
+                self.c.deadline_misses += late_slots
+                nxt += late_slots
+            k = nxt
+
+    def _hold_history(self, last: int, k: int) -> None:
+        """Hold the own-state history over skipped ticks (last, k)."""
+        h = self.ctrl
+        j0 = last % HISTORY
+        for s in range(last + 1, min(k, last + HISTORY)):
+            j = s % HISTORY
+            h.hist_q[j], h.hist_dq[j], h.hist_v[j] = h.hist_q[j0], h.hist_dq[j0], h.hist_v[j0]
+
+    # -- the end ---------------------------------------------------------------------------
+    def report(self, status: str, reason: str = "") -> ReportMsg:
+        c, line, node = self.c, self.inbox.line, self.node
+        jit = percentiles(c.jitter_ns)
+        step = percentiles(c.step_ns)
+        counters = {
+            "sent": node.published["StateMsg"] * self.out_degree,
+            "published_state": node.published["StateMsg"],
+            "published_cmd": node.published["CmdMsg"],
+            "rejected": node.codec.total_rejected,
+            "deadline_misses": c.deadline_misses,
+            "skipped": c.skipped,
+            "stale": c.stale,
+            "stale_meas": c.stale_meas,
+            "ticks": len(c.step_ns),
+            **line.counters(),
+            **node.codec.counts(),
+        }
+        stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
+                 "step_p50_us": step["p50"], "step_p99_us": step["p99"], "wait_s": c.waits_s, **line.stats.as_dict()}
+        stats = {k: float(v) for k, v in stats.items() if np.isfinite(v)}
+        return ReportMsg(node.hdr(len(c.step_ns)), agent_proc(self.id), "agent", status, reason, counters, stats,
+                         self.ctrl.state_vector().tolist(), delays=line.records[:3000])

@@ -1,0 +1,170 @@
+"""Receiver-side network emulation for one node: a delay line over its in-links.
+
+The bus itself delivers every message as fast as it can; each receiving node
+passes what it receives through a :class:`DelayLine` that holds a message sent
+at tick s on link src -> dst until the tick ``Link.due_ticks(s)`` gives (the
+scenario's delay class T_a(s dt), plus the optional seeded loss, duplication,
+reordering and jitter of :class:`netem.link.Impairments`).  Because the due
+ticks are a pure function of (seed, link, seq), the same messages are released
+at the same ticks as in the in-process run, whatever the arrival order -- the
+lockstep clock relies on it.  With the realtime clock ticks are wall-clock
+instants, so the same line releases by wall clock.
+
+The controller never sees this module: the agent loop hands it the released
+messages exactly as the in-process runner's :class:`netem.link.Inbox` does.
+
+Every released message is recorded with the delay it experienced:
+``(src, seq, configured_s, tick_delay_s, wall_delay_s)`` where ``configured_s`` is
+T_a(s dt) of its class, ``tick_delay_s = (release tick - s) dt`` and
+``wall_delay_s`` the measured wall time from send to release, times the clock
+speed (simulated seconds; only meaningful with the realtime clock).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+from .link import Inbox, Link
+
+__all__ = ["DelayLine", "DelayStats"]
+
+log = logging.getLogger("netem.node")
+
+T = TypeVar("T")
+
+
+@dataclass
+class DelayStats:
+    """Running statistics of (experienced - configured) delay, simulated seconds."""
+
+    n: int = 0
+    tick_err_min_s: float = float("inf")
+    tick_err_max_s: float = float("-inf")
+    wall_err_min_s: float = float("inf")
+    wall_err_max_s: float = float("-inf")
+    wall_err_sum_s: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        if self.n == 0:
+            return {"delay_n": 0.0}
+        return {
+            "delay_n": float(self.n),
+            "delay_tick_err_min_s": self.tick_err_min_s,
+            "delay_tick_err_max_s": self.tick_err_max_s,
+            "delay_wall_err_min_s": self.wall_err_min_s,
+            "delay_wall_err_max_s": self.wall_err_max_s,
+            "delay_wall_err_mean_s": self.wall_err_sum_s / self.n,
+        }
+
+
+class DelayLine(Generic[T]):
+    """The in-links of one receiver, each with its delay schedule and impairments.
+
+    Parameters
+    ----------
+    links : dict[int, Link]
+        In-link of each sender id (``link.dst`` is this receiver).
+    dt : float
+        Control period, simulated seconds.
+    speed : float
+        Clock speed (simulated seconds per wall second) for ``wall_delay_s``.
+    record_max : int
+        How many delay records to keep (the statistics cover every message).
+    """
+
+    def __init__(self, links: dict[int, Link], dt: float, speed: float = 1.0, record_max: int = 20000) -> None:
+        self.links = links
+        self.dt = dt
+        self.speed = speed
+        self.inbox: Inbox[tuple[int, int, int, float, T]] = Inbox()
+        self.watermark = {src: -1 for src in links}  # every seq <= watermark has arrived
+        self._above: dict[int, set[int]] = {src: set() for src in links}
+        self.received = 0
+        self.delivered = 0
+        self.dropped = 0
+        self.duplicated = 0
+        self.late = 0
+        self.unknown = 0
+        self.records: list[list[float]] = []
+        self.record_max = record_max
+        self.stats = DelayStats()
+
+    def push(self, src: int, seq: int, item: T, t_send_wall: float) -> bool:
+        """Take a message from the bus; False if ``src`` is not an in-neighbour."""
+        link = self.links.get(src)
+        if link is None:
+            self.unknown += 1
+            return False
+        self.received += 1
+        self._advance_watermark(src, seq)
+        dues = link.due_ticks(seq)
+        if not dues:
+            self.dropped += 1
+            return True
+        if len(dues) > 1:
+            self.duplicated += len(dues) - 1
+        for due in dues:
+            self.inbox.push(due, (src, seq, due, t_send_wall, item))
+        return True
+
+    def _advance_watermark(self, src: int, seq: int) -> None:
+        wm = self.watermark[src]
+        if seq == wm + 1:
+            wm = seq
+            above = self._above[src]
+            while wm + 1 in above:
+                above.discard(wm + 1)
+                wm += 1
+            self.watermark[src] = wm
+        elif seq > wm + 1:
+            self._above[src].add(seq)
+
+    def complete_through(self, tick: int) -> bool:
+        """True when every message any in-neighbour sent before ``tick`` has arrived.
+
+        Messages sent at s are due at s + 1 or later, so this is exactly what is
+        needed to release, at ``tick``, the same messages as the in-process run.
+        """
+        need = tick - 1
+        return all(wm >= need for wm in self.watermark.values())
+
+    def missing(self, tick: int, ignore: set[int] | frozenset[int] = frozenset()) -> list[int]:
+        """In-neighbours whose messages up to ``tick - 1`` have not all arrived."""
+        return [src for src, wm in self.watermark.items() if wm < tick - 1 and src not in ignore]
+
+    def pop_due(self, tick: int, now_wall: float) -> list[T]:
+        """Messages due by ``tick`` (in due order), recording the delay of each."""
+        out: list[T] = []
+        dt, speed, st = self.dt, self.speed, self.stats
+        for src, seq, due, t_send, item in self.inbox.pop_due(tick):
+            link = self.links[src]
+            configured = link.schedule(seq * dt)
+            tick_delay = (tick - seq) * dt
+            wall_delay = (now_wall - t_send) * speed
+            te, we = tick_delay - configured, wall_delay - configured
+            st.n += 1
+            st.tick_err_min_s = min(st.tick_err_min_s, te)
+            st.tick_err_max_s = max(st.tick_err_max_s, te)
+            st.wall_err_min_s = min(st.wall_err_min_s, we)
+            st.wall_err_max_s = max(st.wall_err_max_s, we)
+            st.wall_err_sum_s += we
+            if tick > due:  # released after its due tick (realtime: arrived late or a tick was skipped)
+                self.late += 1
+            if len(self.records) < self.record_max:
+                self.records.append([float(src), float(seq), configured, tick_delay, wall_delay])
+            out.append(item)
+        self.delivered += len(out)
+        return out
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "received": self.received,
+            "delivered": self.delivered,
+            "dropped": self.dropped,
+            "duplicated": self.duplicated,
+            "unknown_sender": self.unknown,
+            "late": self.late,
+            "pending": len(self.inbox),
+        }

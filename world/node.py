@@ -1,0 +1,358 @@
+"""``corral world``: the true plants, obstacles and the run's clock, as a process.
+
+Per tick k the world publishes ``TickMsg`` (every follower's measured q, dq and
+the obstacles' p, v, a at t = k dt), collects the followers' ``CmdMsg`` for k,
+feeds the run metrics (:class:`corral.metrics.Metrics`, the same accumulator as
+the in-process run) and integrates the plants over [t, t + dt] with the torques
+held (:meth:`world.core.World.advance` on the same stacked float64 array as the
+in-process run, so the lockstep digest agrees bit for bit).
+
+``lockstep``: it waits for every command of tick k (bounded) before advancing.
+``realtime``: it wakes at ``t0 + k P`` (P = dt / speed), integrates the last
+period with the latest command of each follower (zero-order hold; a follower
+that missed the period is counted as a stale command), then publishes tick k.
+
+Safe behaviour of a lost follower
+---------------------------------
+When a follower's liveliness token disappears (process killed or crashed) the
+world drives its plant with the braking torque ``tau = clip(-K dq, -tau_max,
+tau_max)`` (K and tau_max of the scenario's ``[control]``): the plant stops
+without any information from the lost controller.  With the realtime clock the
+run goes on like that; with the lockstep clock the world applies the brake for
+the tick it was waiting on, then aborts the run (exit status 3) with a message
+naming the follower -- a lockstep run cannot be the in-process run any more and
+must not hang.
+
+Before tick 0 the world pings until every expected process (``--expect``) has a
+liveliness token and answered ``ready`` (followers answer only once they have
+heard every in-neighbour), then publishes ``start`` with the shared start time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.barriers import safety_terms
+from agent.graph import build_graph
+from agent.setup import geometry_of
+from corral.bus import Node, NodeConf, Stop, add_node_arguments, install_signal_handlers, load_node_scenario, \
+    node_conf_from_args, setup_logging
+from corral.inproc import barrier_names
+from corral.metrics import Metrics, percentiles
+from wire.keys import agent_proc
+from wire.messages import CmdMsg, CtlMsg, ReportMsg, TickMsg
+from wire.scenario import Scenario, ScenarioError
+from world.core import World
+
+__all__ = ["WorldLoop", "run_world", "main", "build_parser"]
+
+log = logging.getLogger("world.node")
+
+ABORTED_LOST = 3  # exit status: lockstep run ended because a follower was lost
+
+
+def _clean(x: object) -> object:
+    """JSON-safe copy of a summary: non-finite floats become None."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.generic):
+        return _clean(x.item())
+    return x
+
+
+class WorldLoop:
+    """The world process's state and loops."""
+
+    def __init__(self, node: Node, sc: Scenario, conf: NodeConf, expect: list[str], out: Path | None) -> None:
+        self.node, self.sc, self.conf, self.out = node, sc, conf, out
+        self.world = World(sc)
+        self.dt = sc.run.control_period_s
+        self.n = int(round(sc.run.duration_s / self.dt))
+        self.ids = sc.follower_ids
+        self.index = {fid: i for i, fid in enumerate(self.ids)}
+        self.W = build_graph(sc).containment_matrix()
+        self.names = barrier_names(sc)
+        self.geom = geometry_of(sc)
+        self.metrics = Metrics(list(self.ids), self.names, self.dt)
+        self.expect = set(expect)
+        self.alive: set[str] = set()
+        self.ready: set[str] = set()
+        self.dead: dict[int, int] = {}  # follower id -> tick its token vanished
+        self.cmds: dict[int, CmdMsg] = {}
+        self.m, self.d = len(self.ids), sc.dof
+        self.tau_held = np.zeros((self.m, self.d))
+        self.brake_ticks = 0
+        self.stale_cmds = 0
+        self.deadline_misses = 0
+        self.jitter_ns: list[int] = []
+        self.k = 0
+        self.events: list[str] = []
+        self.rec: dict[str, list] = {k: [] for k in ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mode")}
+        inb, keys = node.inbound, node.keys
+        inb.subscribe(keys.all_cmds, "cmd")
+        inb.subscribe(keys.all_ctl, "ctl")
+        inb.liveliness(keys.all_alive, "alive")
+
+    # -- inbound -----------------------------------------------------------------------
+    def handle(self, tag: str, key: str, data: bytes) -> None:
+        codec = self.node.codec
+        if tag == "cmd":
+            cmd = codec.decode(data, CmdMsg, key)
+            if cmd is None:
+                return
+            if cmd.agent_id not in self.index or len(cmd.tau) != self.d or len(cmd.s) != len(self.names):
+                codec.reject("shape", key)
+                return
+            cur = self.cmds.get(cmd.agent_id)
+            if cur is None or cmd.hdr.seq > cur.hdr.seq:
+                self.cmds[cmd.agent_id] = cmd
+        elif tag == "ctl":
+            msg = codec.decode(data, CtlMsg, key)
+            if msg is None or msg.hdr.sender == "world":
+                return
+            if msg.what == "ready":
+                self.ready.add(msg.hdr.sender)
+            elif msg.what == "abort":
+                raise Stop(f"abort from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
+        elif tag == "alive":
+            proc = key.rsplit("/", 1)[-1]
+            if data == b"+":
+                self.alive.add(proc)
+                return
+            self.alive.discard(proc)
+            if proc.startswith("agent-") and int(proc[6:]) in self.index and int(proc[6:]) not in self.dead:
+                fid = int(proc[6:])
+                self.dead[fid] = self.k
+                why = f"{proc} lost (liveliness token gone) at tick {self.k} (t = {self.k * self.dt:.2f} s); " \
+                      f"braking its plant: tau = clip(-K dq, +-tau_max)"
+                log.error("%s", why)
+                self.events.append(why)
+                self.node.ctl("lost", why, value=fid, seq=self.k)
+
+    def _drain(self, timeout_s: float) -> None:
+        item = self.node.inbound.get(timeout_s)
+        while item is not None:
+            self.handle(*item)
+            item = self.node.inbound.get(0)
+
+    # -- start -------------------------------------------------------------------------
+    def handshake(self) -> float:
+        """Ping until every expected process is alive and ready; returns the start time."""
+        timeout = self.conf.wait_timeout_s * 3
+        t0 = time.monotonic()
+        while not (self.expect <= self.alive and self.expect <= self.ready):
+            self.node.ctl("ping")
+            self._drain(0.02)
+            if time.monotonic() - t0 > timeout:
+                missing = sorted((self.expect - self.alive) | (self.expect - self.ready))
+                raise Stop(f"world: not ready within {timeout:g} s: {', '.join(missing)}", 1)
+        lead_s = 0.0 if self.conf.clock == "lockstep" else 0.2
+        t_start = time.time() + lead_s
+        self.node.ctl("start", t0_wall=t_start, value=self.n)
+        log.info("start: %d ticks, %s clock, %d processes ready after %.2f s", self.n, self.conf.clock,
+                 len(self.ready), time.monotonic() - t0)
+        return t_start
+
+    # -- one tick ------------------------------------------------------------------------
+    def publish_tick(self, k: int) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        w, t = self.world, k * self.dt
+        lp, _, _ = w.leaders.state(t)
+        ob = w.obstacles.state(t)
+        self.node.put(self.node.keys.tick, TickMsg(self.node.hdr(k), t, w.q.tolist(), w.dq.tolist(), ob[0].tolist(),
+                                                   ob[1].tolist(), ob[2].tolist()))
+        return lp, ob
+
+    def _brake(self, i: int) -> np.ndarray:
+        c = self.sc.control
+        return np.clip(-c.K * self.world.dq[i], -c.tau_max, c.tau_max)
+
+    def close_tick(self, k: int, lp: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray], exact: bool) -> None:
+        """Metrics and recording of tick k with the commands held, then advance the plants."""
+        w, m = self.world, self.metrics
+        taus = np.zeros((self.m, self.d))
+        s_all = np.zeros((self.m, len(self.names)))
+        modes = []
+        for i, fid in enumerate(self.ids):
+            cmd = self.cmds.get(fid)
+            if fid in self.dead:
+                taus[i] = self._brake(i)
+                self.brake_ticks += 1
+                modes.append("brake")
+                s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
+                continue
+            if cmd is None:
+                modes.append("none")
+                s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
+                self.stale_cmds += 1
+                continue
+            if cmd.hdr.seq != k:
+                self.stale_cmds += 1
+            taus[i] = cmd.tau
+            modes.append(cmd.mode)
+            s_all[i] = cmd.s if exact else safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
+            if cmd.hdr.seq == k:
+                m.step_ns.append(cmd.step_ns)
+                if cmd.qp_ns:
+                    m.qp_ns.append(cmd.qp_ns)
+                m.stale += cmd.stale
+        target = self.W @ lp
+        err = np.linalg.norm(w.q - target, axis=1)
+        m.observe(k * self.dt, s_all, err, modes, taus)
+        if k % 10 == 0:
+            for key, val in (("t", k * self.dt), ("q", w.q.copy()), ("dq", w.dq.copy()), ("target", target),
+                             ("leaders", lp.copy()), ("obstacles", ob[0].copy()), ("s", s_all), ("err", err),
+                             ("tau", taus.copy()), ("mode", [x in ("qp", "slack", "brake") for x in modes])):
+                self.rec[key].append(val)
+        w.advance(taus)
+
+    def progress(self, k: int) -> None:
+        if k % 100 == 0 or k == self.n:
+            self.node.ctl("progress", value=self.n, seq=k)
+
+    # -- clocks ----------------------------------------------------------------------------
+    def run_lockstep(self) -> None:
+        timeout = self.conf.wait_timeout_s
+        for k in range(self.n):
+            self.k = k
+            lp, ob = self.publish_tick(k)
+            t0 = time.monotonic()
+            while True:
+                waiting = [fid for fid in self.ids if fid not in self.dead
+                           and (fid not in self.cmds or self.cmds[fid].hdr.seq < k)]
+                if not waiting:
+                    break
+                self._drain(0.05)
+                if time.monotonic() - t0 > timeout:
+                    names = ", ".join(agent_proc(f) for f in waiting)
+                    raise Stop(f"world: tick {k}: no command from {names} within {timeout:g} s", 1)
+            self.close_tick(k, lp, ob, exact=True)
+            self.progress(k + 1)
+            if self.dead:
+                lost = ", ".join(agent_proc(f) for f in sorted(self.dead))
+                raise Stop(f"lockstep run aborted at tick {k}: {lost} lost (liveliness token gone); "
+                           f"safe behaviour (brake) applied to its plant", ABORTED_LOST)
+
+    def run_realtime(self, t_start: float) -> None:
+        period = self.dt / self.conf.speed
+        lp, ob = None, None
+        for k in range(self.n + 1):
+            self.k = k
+            wake = t_start + k * period
+            while (left := wake - time.time()) > 0:
+                self._drain(left)
+            self._drain(0)
+            late = time.time() - wake
+            self.jitter_ns.append(int(late * 1e9))
+            if late > period:
+                self.deadline_misses += 1
+            if lp is not None and ob is not None:
+                self.close_tick(k - 1, lp, ob, exact=False)
+                self.progress(k)
+            if k < self.n:
+                lp, ob = self.publish_tick(k)
+
+    # -- the end -------------------------------------------------------------------------
+    def report(self, status: str, reason: str) -> ReportMsg:
+        node = self.node
+        summary = self.metrics.summary()
+        summary["safe_behaviour"] = {"lost": {str(f): k for f, k in self.dead.items()}, "brake_ticks": self.brake_ticks,
+                                     "law": "tau = clip(-K dq, -tau_max, tau_max)"}
+        summary["events"] = self.events
+        summary["ticks_done"] = self.metrics.ticks
+        jit = percentiles(self.jitter_ns)
+        counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
+                    "deadline_misses": self.deadline_misses, "brake_ticks": self.brake_ticks,
+                    "rejected": node.codec.total_rejected, **node.codec.counts()}
+        stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"]}
+        return ReportMsg(node.hdr(self.k), "world", "world", status, reason, counters,
+                         {k: float(v) for k, v in stats.items() if np.isfinite(v)}, [], self.world.q.tolist(),
+                         self.world.dq.tolist(), [], _clean(summary))  # type: ignore[arg-type]
+
+    def write_series(self) -> None:
+        if self.out is None or not self.rec["t"]:
+            return
+        self.out.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(self.out / "timeseries.npz", **{k: np.asarray(v) for k, v in self.rec.items()})
+
+
+def run_world(conf: NodeConf, expect: list[str], out: Path | None) -> int:
+    """Run the world until the end of the scenario; returns the exit status."""
+    try:
+        sc, _ = load_node_scenario(conf)
+    except ScenarioError as exc:
+        print(f"corral world: {exc}", file=sys.stderr)
+        return 2
+    node = Node("world", conf.run_id, conf.bus)
+    loop = WorldLoop(node, sc, conf, expect, out)
+    node.declare_alive()
+    status, reason, code = "ok", "", 0
+    try:
+        try:
+            t_start = loop.handshake()
+            if conf.clock == "lockstep":
+                loop.run_lockstep()
+            else:
+                loop.run_realtime(t_start)
+            node.ctl("stop", seq=loop.k)
+        except Stop as stop:
+            status = "aborted" if stop.code in (0, ABORTED_LOST) else "failed"
+            reason, code = stop.reason, stop.code
+            (log.warning if stop.code == 0 else log.error)("%s", stop.reason)
+            node.ctl("abort", stop.reason, seq=loop.k)
+        loop.write_series()
+        node.put(node.keys.report("world"), loop.report(status, reason))
+    finally:
+        node.close()
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="corral world", description="Run the world node (plants, obstacles, clock).")
+    p.add_argument("--expect", default="", help="comma-separated process names to wait for before tick 0 "
+                   "(default: agent-<id> for every follower and 'leaders')")
+    p.add_argument("--out", default=None, help="run directory for timeseries.npz")
+    p.add_argument("--leaders", default=None, help="run the leader node instead, hosting these comma-separated ids "
+                   "(or 'all')")
+    add_node_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    conf = node_conf_from_args(args)
+    install_signal_handlers()
+    try:
+        if args.leaders is not None:
+            from .leaders import leaders_proc, run_leaders
+
+            sc, _ = load_node_scenario(conf)
+            ids = sc.leader_ids if args.leaders == "all" else [int(x) for x in args.leaders.split(",")]
+            setup_logging(args.log_level, leaders_proc(ids, sc.leader_ids))
+            return run_leaders(conf, sc, ids)
+        setup_logging(args.log_level, "world")
+        if args.expect:
+            expect = [x for x in args.expect.split(",") if x]
+        else:
+            expect = [agent_proc(f.id) for f in load_node_scenario(conf)[0].follower] + ["leaders"]
+        return run_world(conf, expect, Path(args.out) if args.out else None)
+    except ScenarioError as exc:
+        print(f"corral world: {exc}", file=sys.stderr)
+        return 2
+    except Stop as stop:
+        log.info("%s", stop.reason)
+        return stop.code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
