@@ -14,8 +14,8 @@ Entity layout (all on timeline ``sim``, a duration in seconds)::
     /world/leaders          Points2D
     /world/hull             LineStrips2D  closed convex hull of the leaders
     /world/trails           LineStrips2D  recent path of each follower
-    /world/obstacles        Points2D   centres
-    /world/obstacles/danger LineStrips2D  danger circles |q - q_ob| = r
+    /world/obstacles/<ob>   Points2D   centre (logged when it moves)
+    /world/obstacles/<ob>/danger  LineStrips2D  danger circle |q - q_ob| = r
     /world/constraints      LineStrips2D  (static) boundaries a.q = b clipped to the workspace
     /world/workspace        Boxes2D    (static)
     /metrics/err            Scalars    one series per follower
@@ -190,6 +190,7 @@ class RerunSink:
         self.frames_logged = 0
         self.dropped = 0
         self._cols: dict[str, tuple[str, list[float], list[Any]]] = {}
+        self._ob_entities = [f"world/obstacles/{_entity_name(n)}" for n in self.names[: len(sc.obstacle)]]
         self._s_entities = [f"metrics/s/{_entity_name(n)}" for n in self.names]
         self._n_buffered = 0
         self._last_flush = time.monotonic()
@@ -252,11 +253,10 @@ class RerunSink:
                                                         labels=[f"L{i}" for i in self.lids]), static=True)
         rec.log("world/hull", rr.LineStrips2D.from_fields(colors=[(60, 60, 60)], radii=[0.25]), static=True)
         rec.log("world/trails", rr.LineStrips2D.from_fields(colors=self.colors, radii=[0.15]), static=True)
-        if self.sc.obstacle:
-            rec.log("world/obstacles", rr.Points2D.from_fields(colors=[(200, 30, 30)], radii=[0.6],
-                                                              labels=self.names[: len(self.sc.obstacle)]), static=True)
-            rec.log("world/obstacles/danger", rr.LineStrips2D.from_fields(colors=[(220, 40, 40)], radii=[0.2]),
+        for k, ent in enumerate(self._ob_entities):
+            rec.log(ent, rr.Points2D.from_fields(colors=[(200, 30, 30)], radii=[0.6], labels=[self.names[k]]),
                     static=True)
+            rec.log(f"{ent}/danger", rr.LineStrips2D.from_fields(colors=[(220, 40, 40)], radii=[0.2]), static=True)
         rec.log("metrics/err", rr.SeriesLines(names=names, colors=self.colors), static=True)
         rec.log("metrics/tau_norm", rr.SeriesLines(names=names, colors=self.colors), static=True)
         rec.log("metrics/qp/active", rr.SeriesPoints(names=names, colors=self.colors, marker_sizes=[2.0] * len(names)),
@@ -360,10 +360,14 @@ class RerunSink:
                 self._push("world/trails", t, [np.array(tr) for tr in self.trails], "strips")
         if "obstacles" in f and len(self.radii):
             op = np.asarray(f["obstacles"], dtype=float)[:, :2]
-            if self._last_ob is None or not np.allclose(op, self._last_ob, atol=1e-6):
-                self._last_ob = op.copy()
-                self._push("world/obstacles", t, op, "points")
-                self._push("world/obstacles/danger", t, list(circles(op, self.radii[: len(op)])), "strips")
+            if self._last_ob is None:
+                self._last_ob = np.full_like(op, np.inf)
+            moved = np.any(np.abs(op - self._last_ob) > 1e-6, axis=1)
+            for k in np.nonzero(moved)[0]:
+                ent = self._ob_entities[k]
+                self._push(ent, t, op[k : k + 1], "points")
+                self._push(f"{ent}/danger", t, list(circles(op[k : k + 1], self.radii[k : k + 1], n=40)), "strips")
+            self._last_ob[moved] = op[moved]
         self._log_series(t, f)
         self.frames_logged += 1
         self._n_buffered += 1
