@@ -39,8 +39,8 @@ class LeaderLoop:
     def __init__(self, node: Node, sc: Scenario, ids: list[int], conf: NodeConf) -> None:
         self.node, self.sc, self.ids, self.conf = node, sc, ids, conf
         by_id = {ld.id: ld for ld in sc.leader}
-        self.paths = PathSet([by_id[i].position for i in ids], sc.dof)
         self.dt = sc.run.control_period_s
+        self.paths = PathSet([by_id[i].position for i in ids], sc.dof, self.dt)
         self.n = int(round(sc.run.duration_s / self.dt))
         self.keys = [node.keys.leader_state(i) for i in ids]
         self.out_degree = {i: sum(1 for dc in sc.delay_class for src, _ in dc.edges if src == i) for i in ids}
@@ -78,7 +78,7 @@ class LeaderLoop:
             self.node.put(key, CtlMsg(self.node.hdr(-1), "probe", value=i))
 
     def publish(self, k: int) -> None:
-        p, v, _ = self.paths.state(k * self.dt)
+        p, v, _ = self.paths.at_tick(k)
         node = self.node
         for j, (i, key) in enumerate(zip(self.ids, self.keys)):
             q, dq = p[j].tolist(), v[j].tolist()

@@ -167,8 +167,8 @@ class WorldLoop:
     # -- one tick ------------------------------------------------------------------------
     def publish_tick(self, k: int) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         w, t = self.world, k * self.dt
-        lp, _, _ = w.leaders.state(t)
-        ob = w.obstacles.state(t)
+        lp = w.leaders.at_tick(k)[0].copy()
+        ob = tuple(a.copy() for a in w.obstacles.at_tick(k))
         self.node.put(self.node.keys.tick, TickMsg(self.node.hdr(k), t, w.q.tolist(), w.dq.tolist(), ob[0].tolist(),
                                                    ob[1].tolist(), ob[2].tolist()))
         return lp, ob

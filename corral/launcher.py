@@ -1,0 +1,354 @@
+"""``corral run SCENARIO --transport zenoh``: every node as its own OS process.
+
+The launcher starts the world (which listens on a free loopback port it picks),
+one ``leaders`` process and one process per follower (which listen on ephemeral
+loopback ports and connect to the world; gossip links them into a full mesh),
+then joins the bus itself to follow the progress and collect each process's
+report.  Logs go to ``DIR/logs/<process>.log``; the run directory gets the same
+``summary.json`` as the in-process run plus ``messages`` {sent, delivered,
+dropped, rejected}, ``deadline_misses`` and per-process details, and
+``delays.npz`` (every recorded per-message delay).
+
+On Ctrl-C, on a child that dies, or on timeout it publishes ``abort``, gives the
+children a bounded grace period to report and exit, then terminates and finally
+kills their process groups -- and says which process failed and why.  Children
+also get ``PR_SET_PDEATHSIG`` so that they die with the launcher.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import logging
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from wire.keys import agent_proc
+from wire.messages import CtlMsg, ReportMsg
+from wire.scenario import Scenario
+
+from .bus import BusConf, Node, NodeConf, free_port, node_args
+from .metrics import digest_of
+
+__all__ = ["LaunchConf", "add_zenoh_arguments", "run_zenoh_cli", "launch", "Child"]
+
+log = logging.getLogger("corral.launcher")
+
+GRACE_S = 5.0  # after abort: time for children to report and exit before SIGTERM
+TERM_S = 3.0  # after SIGTERM, before SIGKILL
+
+
+@dataclass(frozen=True)
+class LaunchConf:
+    """What the launcher needs beyond the scenario."""
+
+    clock: str = "lockstep"
+    speed: float = 1.0
+    timeout_s: float | None = None
+    wait_timeout_s: float = 20.0
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    jitter_ms: float = 0.0
+    log_level: str = "INFO"
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the Zenoh transport (for ``corral run``'s parser)."""
+    g = p.add_argument_group("zenoh transport")
+    g.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep (deterministic, as fast as possible) or realtime (wall-clock loops)")
+    g.add_argument("--speed", type=float, default=1.0, help="realtime: simulated seconds per wall second")
+    g.add_argument("--timeout", type=float, default=None, help="abort the run after this many wall seconds")
+    g.add_argument("--wait-timeout", type=float, default=20.0, help="a node fails when an input is this late (s)")
+    g.add_argument("--loss", type=float, default=0.0, help="netem: message loss probability")
+    g.add_argument("--duplicate", type=float, default=0.0, help="netem: duplication probability")
+    g.add_argument("--reorder", type=float, default=0.0, help="netem: reordering probability")
+    g.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay [0, jitter] ms")
+
+
+def _conf_from_args(args: argparse.Namespace) -> LaunchConf:
+    env = os.environ
+    return LaunchConf(
+        clock=getattr(args, "clock", None) or env.get("CORRAL_CLOCK", "lockstep"),
+        speed=float(getattr(args, "speed", None) or env.get("CORRAL_SPEED", 1.0)),
+        timeout_s=getattr(args, "timeout", None) or (float(env["CORRAL_TIMEOUT_S"]) if "CORRAL_TIMEOUT_S" in env else None),
+        wait_timeout_s=float(getattr(args, "wait_timeout", None) or env.get("CORRAL_WAIT_TIMEOUT_S", 20.0)),
+        loss=float(getattr(args, "loss", 0.0) or 0.0), duplicate=float(getattr(args, "duplicate", 0.0) or 0.0),
+        reorder=float(getattr(args, "reorder", 0.0) or 0.0), jitter_ms=float(getattr(args, "jitter_ms", 0.0) or 0.0),
+        log_level=env.get("CORRAL_NODE_LOG_LEVEL", "INFO"),
+    )
+
+
+def _pdeathsig() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    """One child process and its log."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    log_file: IO[bytes] | None = None
+    rc: int | None = None
+    ended_at: float = 0.0
+
+    def start(self) -> None:
+        self.log_file = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self.log_file,
+                                     stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_pdeathsig)
+
+    def poll(self) -> int | None:
+        if self.rc is None and self.proc is not None:
+            self.rc = self.proc.poll()
+            if self.rc is not None:
+                self.ended_at = time.monotonic()
+        return self.rc
+
+    def signal_group(self, sig: int) -> None:
+        if self.proc is not None and self.poll() is None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def cause(self) -> str:
+        rc = self.rc
+        if rc is None:
+            return "still running"
+        if rc < 0:
+            return f"killed by {signal.Signals(-rc).name}"
+        last = ""
+        try:
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if " ERROR " in ln or "Error" in ln]
+            last = lines[-1].split(": ", 1)[-1] if lines else ""
+        except OSError:
+            pass
+        return f"exited with status {rc}" + (f" ({last})" if last else "")
+
+
+@dataclass
+class _State:
+    reports: dict[str, ReportMsg] = field(default_factory=dict)
+    progress: tuple[int, int] = (0, 1)
+    world_abort: str = ""
+    lost: list[str] = field(default_factory=list)
+    stopped: bool = False
+
+
+def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str) -> list[Child]:
+    py = [sys.executable, "-m", "corral.cli"]
+    base = node_args(nconf) + ["--log-level", level]
+    world_ep = f"tcp/127.0.0.1:{port}"
+    logs = out / "logs"
+    kids = [Child("world", py + ["world"] + base + ["--listen", world_ep, "--out", str(out)], logs / "world.log")]
+    peer = ["--listen", "tcp/127.0.0.1:0", "--connect", world_ep]
+    kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + peer, logs / "leaders.log"))
+    for f in sc.follower:
+        name = agent_proc(f.id)
+        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + peer, logs / f"{name}.log"))
+    return kids
+
+
+def _handle(node: Node, st: _State, tag: str, key: str, data: bytes) -> None:
+    if tag == "report":
+        rep = node.codec.decode(data, ReportMsg, key)
+        if rep is not None:
+            st.reports[rep.proc] = rep
+    elif tag == "ctl":
+        msg = node.codec.decode(data, CtlMsg, key)
+        if msg is None:
+            return
+        if msg.what == "progress":
+            st.progress = (msg.hdr.seq, max(msg.value, 1))
+        elif msg.what == "abort" and not st.world_abort:
+            st.world_abort = f"{msg.hdr.sender}: {msg.reason}"
+        elif msg.what == "lost":
+            st.lost.append(msg.reason)
+        elif msg.what == "stop":
+            st.stopped = True
+
+
+def _shutdown(node: Node, kids: list[Child], st: _State, reason: str) -> None:
+    """Abort on the bus, then SIGTERM, then SIGKILL, each with a bounded wait."""
+    try:
+        node.ctl("abort", reason)
+    except Exception:  # the session may be gone already
+        pass
+    for sig, wait_s in ((None, GRACE_S), (signal.SIGTERM, TERM_S), (signal.SIGKILL, TERM_S)):
+        if sig is not None:
+            for c in kids:
+                c.signal_group(sig)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and any(c.poll() is None for c in kids):
+            item = node.inbound.get(0.05)
+            if item is not None:
+                _handle(node, st, *item)
+        if all(c.poll() is not None for c in kids):
+            return
+
+
+def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet: bool = False,
+           ) -> dict | None:
+    """Run ``sc`` as processes; returns the summary, or None when the run failed (message on stderr)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from .output import write_run
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    run_id = f"r{os.getpid()}x{secrets.token_hex(3)}"
+    port = free_port()
+    nconf = NodeConf(scenario=str(scenario_path), run_id=run_id, bus=BusConf(), clock=conf.clock, speed=conf.speed,
+                     wait_timeout_s=conf.wait_timeout_s, duration_s=sc.run.duration_s, seed=sc.run.seed,
+                     filter=sc.safety.filter, barrier=sc.safety.barrier, loss=conf.loss, duplicate=conf.duplicate,
+                     reorder=conf.reorder, jitter_ms=conf.jitter_ms)
+    n = int(round(sc.run.duration_s / sc.run.control_period_s))
+    timeout_s = conf.timeout_s or (90.0 + (2.0 * sc.run.duration_s if conf.clock == "lockstep"
+                                           else 1.5 * sc.run.duration_s / conf.speed))
+    node = Node("launcher", run_id, BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)), max_bytes=64 << 20)
+    node.inbound.subscribe(node.keys.all_reports, "report")
+    node.inbound.subscribe(node.keys.ctl("world"), "ctl")
+    kids = _children(sc, nconf, port, out, conf.log_level)
+    st = _State()
+    failure = ""
+    t_start = time.monotonic()
+    try:
+        for c in kids:
+            c.start()
+        log.info("run %s: %d processes, world on 127.0.0.1:%d", run_id, len(kids), port)
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), disable=quiet, transient=False) as bar:
+            task = bar.add_task(f"zenoh {conf.clock} {len(kids)} procs", total=n)
+            while True:
+                item = node.inbound.get(0.05)
+                while item is not None:
+                    _handle(node, st, *item)
+                    item = node.inbound.get(0)
+                bar.update(task, completed=st.progress[0], total=st.progress[1])
+                crashed = [c for c in kids if c.poll() not in (None, 0) and not (c.name == "world" and st.world_abort)]
+                if crashed:
+                    first = min(crashed, key=lambda c: c.ended_at)
+                    failure = f"{first.name} (pid {first.proc.pid if first.proc else '?'}) {first.cause()}"
+                    break
+                if all(c.poll() is not None for c in kids):
+                    break
+                if st.world_abort:
+                    failure = f"run aborted by {st.world_abort}"
+                    break
+                if time.monotonic() - t_start > timeout_s:
+                    failure = f"timeout: the run took longer than {timeout_s:g} s (tick {st.progress[0]}/{n})"
+                    break
+    except KeyboardInterrupt:
+        failure = "interrupted (Ctrl-C)"
+    try:
+        if failure:
+            _shutdown(node, kids, st, failure)
+        else:
+            _shutdown(node, kids, st, "")  # all exited: returns at once
+        # reports published just before a child exited may still be in flight
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and len(st.reports) < len(kids):
+            item = node.inbound.get(0.05)
+            if item is not None:
+                _handle(node, st, *item)
+    finally:
+        node.close()
+        for c in kids:
+            if c.log_file is not None:
+                c.log_file.close()
+    wall = time.monotonic() - t_start
+    if not failure:
+        bad = [c for c in kids if c.rc != 0]
+        if bad:
+            failure = "; ".join(f"{c.name} {c.cause()}" for c in bad)
+        elif "world" not in st.reports or st.reports["world"].status != "ok":
+            failure = "no successful report from the world"
+    summary = build_summary(sc, conf, st.reports, [(c.name, c.rc, c.cause()) for c in kids], wall, n, failure, st.lost)
+    write_run(out, summary, {}, Path(scenario_path))
+    _write_delays(out, st.reports)
+    if failure:
+        detail = f"; the world reported: {st.world_abort}" if st.world_abort and st.world_abort not in failure else ""
+        lost = f"; {' '.join(st.lost)}" if st.lost else ""
+        print(f"corral: zenoh run failed: {failure}{detail}{lost}. Logs: {out / 'logs'}", file=sys.stderr)
+        return None
+    return summary
+
+
+def build_summary(sc: Scenario, conf: LaunchConf, reports: dict[str, ReportMsg], kids: list[tuple[str, int | None, str]],
+                  wall_s: float, n: int, failure: str, lost: list[str]) -> dict:
+    """summary.json: the world's metrics plus digest, messages, deadline misses and per-process details."""
+    from .inproc import barrier_names
+
+    world = reports.get("world")
+    summary: dict = dict(world.body) if world is not None else {}
+    agents = [reports.get(agent_proc(f)) for f in sc.follower_ids]
+    digest = None
+    if world is not None and world.status == "ok" and all(a is not None and a.status == "ok" for a in agents):
+        digest = digest_of(np.asarray(world.final_q, dtype=float), np.asarray(world.final_dq, dtype=float),
+                           *[np.asarray(a.state_vector, dtype=float) for a in agents if a is not None])
+    senders = [r for name, r in reports.items() if name.startswith(("agent-", "leader"))]
+    receivers = [a for a in agents if a is not None]
+    total = lambda reps, key: int(sum(r.counters.get(key, 0) for r in reps))  # noqa: E731
+    messages = {"sent": total(senders, "sent"), "delivered": total(receivers, "delivered"),
+                "dropped": total(receivers, "dropped"), "rejected": total(reports.values(), "rejected"),
+                "duplicated": total(receivers, "duplicated"), "late": total(receivers, "late"),
+                "pending_at_end": total(receivers, "pending"),
+                "rejected_by_reason": {k[9:]: total(reports.values(), k) for k in
+                                       ("rejected_oversize", "rejected_malformed", "rejected_schema", "rejected_kind",
+                                        "rejected_nonfinite", "rejected_shape")}}
+    def worst(key: str, fn) -> float | None:  # noqa: ANN001
+        vals = [r.stats[key] for r in receivers if key in r.stats]
+        return float(fn(vals)) if vals else None
+    jit = [r.stats["jitter_p99_us"] for r in reports.values() if "jitter_p99_us" in r.stats and r.proc != "launcher"]
+    summary.update({
+        "status": "failed" if failure else "ok", "failure": failure or None, "lost": lost,
+        "wall_s": wall_s, "steps": int(summary.get("ticks_done", n)), "digest": digest, "transport": "zenoh",
+        "clock": conf.clock, "speed": conf.speed if conf.clock == "realtime" else None,
+        "filter": sc.safety.filter, "barrier": sc.safety.barrier, "seed": sc.run.seed,
+        "duration_s": n * sc.run.control_period_s, "barriers": barrier_names(sc), "messages": messages,
+        "deadline_misses": total(reports.values(), "deadline_misses"),
+        "stale_commands": total([world] if world is not None else [], "stale_cmds"),
+        "delays": {"n": int(sum(r.stats.get("delay_n", 0) for r in receivers)),
+                   "tick_err_min_s": worst("delay_tick_err_min_s", min), "tick_err_max_s": worst("delay_tick_err_max_s", max),
+                   "wall_err_min_s": worst("delay_wall_err_min_s", min), "wall_err_max_s": worst("delay_wall_err_max_s", max)},
+        "loop_jitter_us": {"p99_max": max(jit) if jit else None, "p99_median": float(np.median(jit)) if jit else None},
+        "processes": {name: {"rc": rc, "exit": cause, "status": reports[name].status if name in reports else None,
+                             "reason": reports[name].reason if name in reports else None,
+                             "counters": dict(reports[name].counters) if name in reports else {},
+                             "stats": dict(reports[name].stats) if name in reports else {}}
+                      for name, rc, cause in kids},
+    })
+    return summary
+
+
+def _write_delays(out: Path, reports: dict[str, ReportMsg]) -> None:
+    rows = []
+    for name, rep in reports.items():
+        if name.startswith("agent-") and rep.delays:
+            a = np.asarray(rep.delays, dtype=float)
+            rows.append(np.column_stack([np.full(len(a), float(name[6:])), a]))
+    if rows:
+        np.savez_compressed(out / "delays.npz", delays=np.concatenate(rows),
+                            columns=np.array(["dst", "src", "seq", "configured_s", "tick_delay_s", "wall_delay_s"]))
+
+
+def run_zenoh_cli(sc: Scenario, args: argparse.Namespace) -> dict | None:
+    """Entry point for ``corral run --transport zenoh`` (see :func:`add_zenoh_arguments`)."""
+    return launch(sc, _conf_from_args(args), args.scenario, Path(args.out), quiet=bool(getattr(args, "quiet", False)))
+
