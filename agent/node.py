@@ -18,7 +18,7 @@ import sys
 import time
 
 from corral.bus import Node, NodeConf, Stop, add_node_arguments, install_signal_handlers, load_node_scenario, \
-    node_conf_from_args, setup_logging
+    node_conf_from_args, profiled, setup_logging
 from wire.keys import agent_proc
 from wire.messages import CtlMsg
 from wire.scenario import ScenarioError
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level, agent_proc(args.id))
     install_signal_handlers()
     try:
-        return run_agent(node_conf_from_args(args), args.id)
+        return profiled(agent_proc(args.id), lambda: run_agent(node_conf_from_args(args), args.id))
     except Stop as stop:  # signal during setup
         log.info("%s", stop.reason)
         return stop.code

@@ -19,6 +19,7 @@ import queue
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections import Counter
@@ -34,10 +35,13 @@ from wire.messages import CtlMsg, Header, Message
 __all__ = [
     "BusConf", "make_config", "open_session", "free_port", "Inbound", "add_bus_arguments", "bus_conf_from_args",
     "Node", "Stop", "install_signal_handlers", "NodeConf", "add_node_arguments", "node_conf_from_args", "node_args",
-    "load_node_scenario", "setup_logging",
+    "load_node_scenario", "setup_logging", "profiled",
 ]
 
 log = logging.getLogger("corral.bus")
+
+#: GIL switch interval of node processes (default 5 ms would delay every callback hand-off)
+SWITCH_INTERVAL_S = float(os.environ.get("CORRAL_SWITCH_INTERVAL_S", "0.0002"))
 
 
 @dataclass(frozen=True)
@@ -202,6 +206,7 @@ class Node:
         self.codec = Codec(max_bytes)
         self.inbound = Inbound(self.session)
         self.incarnation = (os.getpid() << 16) ^ (time.time_ns() & 0xFFFF)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)  # zenoh callback threads must get the GIL quickly
         self.published: Counter[str] = Counter()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._token: zenoh.LivelinessToken | None = None
@@ -315,6 +320,7 @@ class NodeConf:
     duplicate: float = 0.0
     reorder: float = 0.0
     jitter_ms: float = 0.0
+    validate: bool = True
 
 
 def add_node_arguments(p: argparse.ArgumentParser) -> None:
@@ -333,6 +339,8 @@ def add_node_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reorder", type=float, default=0.0, help="netem: reordering probability")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--prevalidated", action="store_true",
+                   help="skip the scenario's semantic checks (the launcher already ran them)")
     add_bus_arguments(p)
 
 
@@ -341,7 +349,7 @@ def node_conf_from_args(args: argparse.Namespace) -> NodeConf:
         scenario=args.scenario, run_id=args.run_id, bus=bus_conf_from_args(args), clock=args.clock,
         speed=float(args.speed), wait_timeout_s=float(args.wait_timeout), duration_s=args.duration, seed=args.seed,
         filter=args.filter, barrier=args.barrier, loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
-        jitter_ms=args.jitter_ms,
+        jitter_ms=args.jitter_ms, validate=not args.prevalidated,
     )
 
 
@@ -357,6 +365,8 @@ def node_args(conf: NodeConf) -> list[str]:
                         ("--jitter-ms", conf.jitter_ms)):
         if value:
             out += [flag, repr(value)]
+    if not conf.validate:
+        out.append("--prevalidated")
     return out
 
 
@@ -364,12 +374,40 @@ def load_node_scenario(conf: NodeConf):  # -> tuple[Scenario, Impairments]
     """The scenario with the overrides applied, and the netem impairments."""
     from corral.run_cli import apply_overrides
     from netem.link import Impairments
-    from wire.scenario import load_scenario
+    from wire.scenario import Scenario, ScenarioError, load_scenario
 
     ns = argparse.Namespace(duration=conf.duration_s, seed=conf.seed, filter=conf.filter, barrier=conf.barrier)
-    sc = apply_overrides(load_scenario(conf.scenario), ns)
+    if conf.validate:
+        sc = load_scenario(conf.scenario)
+    else:  # decoded and typed, but the (slow) semantic checks were done once by the launcher
+        import tomllib
+
+        import msgspec
+
+        try:
+            with open(conf.scenario, "rb") as f:
+                sc = msgspec.convert(tomllib.load(f), Scenario, strict=True)
+        except (OSError, tomllib.TOMLDecodeError, msgspec.ValidationError) as exc:
+            raise ScenarioError(f"{conf.scenario}: {exc}") from None
+    sc = apply_overrides(sc, ns)
     imp = Impairments(loss=conf.loss, duplicate=conf.duplicate, reorder=conf.reorder, jitter_s=conf.jitter_ms / 1e3)
     return sc, imp
+
+
+def profiled(proc: str, fn: Callable[[], int]) -> int:
+    """Run ``fn``; with CORRAL_PROFILE=<proc>[,<proc>...] under cProfile (stats to CORRAL_PROFILE_DIR)."""
+    wanted = os.environ.get("CORRAL_PROFILE", "")
+    if proc not in wanted.split(","):
+        return fn()
+    import cProfile
+
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(fn)
+    finally:
+        path = os.path.join(os.environ.get("CORRAL_PROFILE_DIR", "."), f"{proc}.prof")
+        prof.dump_stats(path)
+        log.info("profile written to %s", path)
 
 
 def setup_logging(level: str, proc: str) -> None:

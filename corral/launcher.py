@@ -217,7 +217,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     nconf = NodeConf(scenario=str(scenario_path), run_id=run_id, bus=BusConf(), clock=conf.clock, speed=conf.speed,
                      wait_timeout_s=conf.wait_timeout_s, duration_s=sc.run.duration_s, seed=sc.run.seed,
                      filter=sc.safety.filter, barrier=sc.safety.barrier, loss=conf.loss, duplicate=conf.duplicate,
-                     reorder=conf.reorder, jitter_ms=conf.jitter_ms)
+                     reorder=conf.reorder, jitter_ms=conf.jitter_ms, validate=False)
     n = int(round(sc.run.duration_s / sc.run.control_period_s))
     timeout_s = conf.timeout_s or (90.0 + (2.0 * sc.run.duration_s if conf.clock == "lockstep"
                                            else 1.5 * sc.run.duration_s / conf.speed))

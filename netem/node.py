@@ -78,7 +78,7 @@ class DelayLine(Generic[T]):
         self.links = links
         self.dt = dt
         self.speed = speed
-        self.inbox: Inbox[tuple[int, int, int, float, T]] = Inbox()
+        self.inbox: Inbox[tuple[int, int, int, float, float, T]] = Inbox()
         self.watermark = {src: -1 for src in links}  # every seq <= watermark has arrived
         self._above: dict[int, set[int]] = {src: set() for src in links}
         self.received = 0
@@ -99,14 +99,15 @@ class DelayLine(Generic[T]):
             return False
         self.received += 1
         self._advance_watermark(src, seq)
-        dues = link.due_ticks(seq)
+        configured = link.schedule(seq * self.dt)  # T_a(s dt), evaluated once per message
+        dues = link.due_ticks(seq, configured)
         if not dues:
             self.dropped += 1
             return True
         if len(dues) > 1:
             self.duplicated += len(dues) - 1
         for due in dues:
-            self.inbox.push(due, (src, seq, due, t_send_wall, item))
+            self.inbox.push(due, (src, seq, due, configured, t_send_wall, item))
         return True
 
     def _advance_watermark(self, src: int, seq: int) -> None:
@@ -138,9 +139,7 @@ class DelayLine(Generic[T]):
         """Messages due by ``tick`` (in due order), recording the delay of each."""
         out: list[T] = []
         dt, speed, st = self.dt, self.speed, self.stats
-        for src, seq, due, t_send, item in self.inbox.pop_due(tick):
-            link = self.links[src]
-            configured = link.schedule(seq * dt)
+        for src, seq, due, configured, t_send, item in self.inbox.pop_due(tick):
             tick_delay = (tick - seq) * dt
             wall_delay = (now_wall - t_send) * speed
             te, we = tick_delay - configured, wall_delay - configured

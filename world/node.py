@@ -43,7 +43,7 @@ from agent.barriers import safety_terms
 from agent.graph import build_graph
 from agent.setup import geometry_of
 from corral.bus import Node, NodeConf, Stop, add_node_arguments, install_signal_handlers, load_node_scenario, \
-    node_conf_from_args, setup_logging
+    node_conf_from_args, profiled, setup_logging
 from corral.inproc import barrier_names
 from corral.metrics import Metrics, percentiles
 from wire.keys import agent_proc
@@ -151,9 +151,13 @@ class WorldLoop:
         """Ping until every expected process is alive and ready; returns the start time."""
         timeout = self.conf.wait_timeout_s * 3
         t0 = time.monotonic()
+        next_ping = 0.0
         while not (self.expect <= self.alive and self.expect <= self.ready):
-            self.node.ctl("ping")
-            self._drain(0.02)
+            now = time.monotonic()
+            if now >= next_ping:
+                self.node.ctl("ping")
+                next_ping = now + 0.02
+            self._drain(max(next_ping - now, 0.001))
             if time.monotonic() - t0 > timeout:
                 missing = sorted((self.expect - self.alive) | (self.expect - self.ready))
                 raise Stop(f"world: not ready within {timeout:g} s: {', '.join(missing)}", 1)
@@ -345,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
             expect = [x for x in args.expect.split(",") if x]
         else:
             expect = [agent_proc(f.id) for f in load_node_scenario(conf)[0].follower] + ["leaders"]
-        return run_world(conf, expect, Path(args.out) if args.out else None)
+        return profiled("world", lambda: run_world(conf, expect, Path(args.out) if args.out else None))
     except ScenarioError as exc:
         print(f"corral world: {exc}", file=sys.stderr)
         return 2
