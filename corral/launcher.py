@@ -204,16 +204,19 @@ def _shutdown(node: Node, kids: list[Child], st: _State, reason: str) -> None:
 
 
 def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet: bool = False,
-           ) -> dict | None:
-    """Run ``sc`` as processes; returns the summary, or None when the run failed (message on stderr)."""
+           run_id: str | None = None, port: int | None = None) -> dict | None:
+    """Run ``sc`` as processes; returns the summary, or None when the run failed (message on stderr).
+
+    ``run_id`` and ``port`` (the world's loopback port) are chosen when not given.
+    """
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .output import write_run
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    run_id = f"r{os.getpid()}x{secrets.token_hex(3)}"
-    port = free_port()
+    run_id = run_id or f"r{os.getpid()}x{secrets.token_hex(3)}"
+    port = port or free_port()
     nconf = NodeConf(scenario=str(scenario_path), run_id=run_id, bus=BusConf(), clock=conf.clock, speed=conf.speed,
                      wait_timeout_s=conf.wait_timeout_s, duration_s=sc.run.duration_s, seed=sc.run.seed,
                      filter=sc.safety.filter, barrier=sc.safety.barrier, loss=conf.loss, duplicate=conf.duplicate,
@@ -280,6 +283,9 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         elif "world" not in st.reports or st.reports["world"].status != "ok":
             failure = "no successful report from the world"
     summary = build_summary(sc, conf, st.reports, [(c.name, c.rc, c.cause()) for c in kids], wall, n, failure, st.lost)
+    for c in kids:
+        summary["processes"][c.name]["pid"] = c.proc.pid if c.proc else None
+    summary["run_id"] = run_id
     write_run(out, summary, {}, Path(scenario_path))
     _write_delays(out, st.reports)
     if failure:
