@@ -1,0 +1,87 @@
+"""The receiver-side delay line releases exactly what the in-process inbox releases."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from corral.inproc import build_links
+from netem.link import Impairments, Inbox
+from netem.node import DelayLine
+from netem.schedule import due_tick
+from wire.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scenario("scenarios/paper.toml")
+
+
+@pytest.mark.parametrize("imp", [Impairments(), Impairments(loss=0.1, duplicate=0.1, reorder=0.1, jitter_s=0.02)])
+@pytest.mark.parametrize("dst", [1, 9])
+def test_same_releases_as_inproc_inbox_in_any_arrival_order(paper, imp: Impairments, dst: int) -> None:
+    dt = paper.run.control_period_s
+    links = [ln for _, ln in build_links(paper, imp) if ln.dst == dst]
+    line: DelayLine[tuple[int, int]] = DelayLine({ln.src: ln for ln in links}, dt)
+    ref: Inbox[tuple[int, int]] = Inbox()
+    rng = random.Random(7)
+    n = 400
+    pending: list[tuple[int, int]] = []
+    for k in range(n):
+        for ln in links:  # reference: pushed in order, as corral.inproc does
+            for due in ln.due_ticks(k, ln.schedule(k * dt)):
+                ref.push(due, (ln.src, k))
+            pending.append((ln.src, k))
+        rng.shuffle(pending)  # the bus may deliver in any order before the tick that needs them
+        for src, seq in pending:
+            line.push(src, seq, (src, seq), 0.0)
+        pending.clear()
+        assert line.complete_through(k + 1)
+        got = sorted(line.pop_due(k, 0.0))
+        want = sorted(ref.pop_due(k))
+        assert got == want, k
+    c = line.counters()
+    assert c["received"] == n * len(links)
+    if imp.any:
+        assert c["dropped"] > 0 and c["duplicated"] > 0
+    else:
+        assert c["dropped"] == 0 == c["duplicated"]
+        # every delay is the configured one rounded up to the control grid (>= 1 tick)
+        for src, seq, configured, tick_delay, _ in line.records:
+            assert tick_delay == pytest.approx((due_tick(int(seq), configured, dt) - seq) * dt, abs=1e-12)
+            assert 0.0 <= tick_delay - configured < dt + 1e-12 or configured < dt
+        assert line.stats.tick_err_max_s < dt + 1e-12
+
+
+def test_watermark_waits_for_gaps(paper) -> None:
+    dt = paper.run.control_period_s
+    links = {ln.src: ln for _, ln in build_links(paper) if ln.dst == 9}
+    line: DelayLine[int] = DelayLine(links, dt)
+    assert line.complete_through(0)  # nothing can be due at tick 0
+    assert not line.complete_through(1)
+    for src in links:
+        line.push(src, 0, 0, 0.0)
+        line.push(src, 2, 2, 0.0)
+    assert line.complete_through(1) and not line.complete_through(3)
+    assert sorted(line.missing(3)) == sorted(links)
+    for src in links:
+        line.push(src, 1, 1, 0.0)
+    assert line.complete_through(3)
+    assert not line.push(12345, 0, 0, 0.0)  # not an in-neighbour
+    assert line.counters()["unknown_sender"] == 1
+
+
+def test_wall_clock_delay_record(paper) -> None:
+    dt = paper.run.control_period_s
+    links = {ln.src: ln for _, ln in build_links(paper) if ln.dst == 1}
+    line: DelayLine[int] = DelayLine(links, dt, speed=10.0)
+    src = next(iter(links))
+    line.push(src, 0, 0, t_send_wall=100.0)
+    due = links[src].due_ticks(0)[0]
+    assert line.pop_due(due - 1, 100.0) == []
+    assert line.pop_due(due, 100.0 + due * dt / 10.0) == [0]
+    _, _, configured, tick_delay, wall_delay = line.records[0]
+    assert math.isclose(wall_delay, tick_delay, rel_tol=1e-9)
+    assert line.late == 0
