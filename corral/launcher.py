@@ -45,6 +45,7 @@ log = logging.getLogger("corral.launcher")
 
 GRACE_S = 5.0  # after abort: time for children to report and exit before SIGTERM
 TERM_S = 3.0  # after SIGTERM, before SIGKILL
+AGENT_NICE = int(os.environ.get("CORRAL_AGENT_NICE", "5"))  # realtime: agents yield the CPU to the world
 
 
 @dataclass(frozen=True)
@@ -108,10 +109,19 @@ class Child:
     rc: int | None = None
     ended_at: float = 0.0
 
+    nice: int = 0
+
     def start(self) -> None:
         self.log_file = open(self.log_path, "wb")
+        nice = self.nice
+
+        def pre() -> None:
+            _pdeathsig()
+            if nice:
+                os.nice(nice)
+
         self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self.log_file,
-                                     stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_pdeathsig)
+                                     stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=pre)
 
     def poll(self) -> int | None:
         if self.rc is None and self.proc is not None:
@@ -161,7 +171,9 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str) -
     kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + peer, logs / "leaders.log"))
     for f in sc.follower:
         name = agent_proc(f.id)
-        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + peer, logs / f"{name}.log"))
+        # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade
+        nice = AGENT_NICE if nconf.clock == "realtime" else 0
+        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + peer, logs / f"{name}.log", nice=nice))
     return kids
 
 
@@ -182,6 +194,17 @@ def _handle(node: Node, st: _State, tag: str, key: str, data: bytes) -> None:
             st.lost.append(msg.reason)
         elif msg.what == "stop":
             st.stopped = True
+
+
+def _await_world(node: Node, st: _State, kids: list[Child], name: str, timeout_s: float = 3.0) -> None:
+    """Give the world a moment to notice the lost agent (and brake its plant) before aborting."""
+    world = next(c for c in kids if c.name == "world")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and world.poll() is None and not st.world_abort \
+            and not any(name in why for why in st.lost):
+        item = node.inbound.get(0.05)
+        if item is not None:
+            _handle(node, st, *item)
 
 
 def _shutdown(node: Node, kids: list[Child], st: _State, reason: str) -> None:
@@ -248,6 +271,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                 if crashed:
                     first = min(crashed, key=lambda c: c.ended_at)
                     failure = f"{first.name} (pid {first.proc.pid if first.proc else '?'}) {first.cause()}"
+                    if first.name.startswith("agent-"):
+                        _await_world(node, st, kids, first.name)
                     break
                 if all(c.poll() is not None for c in kids):
                     break

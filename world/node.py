@@ -23,6 +23,10 @@ the tick it was waiting on, then aborts the run (exit status 3) with a message
 naming the follower -- a lockstep run cannot be the in-process run any more and
 must not hang.
 
+Command watchdog (realtime): a follower's last command is held for at most
+``CMD_TIMEOUT_TICKS`` ticks; after that (a starved or stuck controller) the world
+applies the same brake until a fresh command arrives.  Counted as ``watchdog_ticks``.
+
 Before tick 0 the world pings until every expected process (``--expect``) has a
 liveliness token and answered ``ready`` (followers answer only once they have
 heard every in-neighbour), then publishes ``start`` with the shared start time.
@@ -56,6 +60,8 @@ __all__ = ["WorldLoop", "run_world", "main", "build_parser"]
 log = logging.getLogger("world.node")
 
 ABORTED_LOST = 3  # exit status: lockstep run ended because a follower was lost
+#: realtime command watchdog: a follower's last command is held at most this many ticks, then the brake
+CMD_TIMEOUT_TICKS = 5
 
 
 def _clean(x: object) -> object:
@@ -93,6 +99,7 @@ class WorldLoop:
         self.m, self.d = len(self.ids), sc.dof
         self.tau_held = np.zeros((self.m, self.d))
         self.brake_ticks = 0
+        self.watchdog_ticks = 0
         self.stale_cmds = 0
         self.deadline_misses = 0
         self.jitter_ns: list[int] = []
@@ -195,8 +202,11 @@ class WorldLoop:
                 modes.append("brake")
                 s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
                 continue
-            if cmd is None:
-                modes.append("none")
+            if cmd is None or (not exact and k - cmd.hdr.seq > CMD_TIMEOUT_TICKS):
+                # command watchdog (realtime): no command yet, or too old to hold -> brake
+                taus[i] = self._brake(i)
+                self.watchdog_ticks += 1
+                modes.append("brake")
                 s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
                 self.stale_cmds += 1
                 continue
@@ -277,6 +287,7 @@ class WorldLoop:
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
                     "deadline_misses": self.deadline_misses, "brake_ticks": self.brake_ticks,
+                    "watchdog_ticks": self.watchdog_ticks,
                     "rejected": node.codec.total_rejected, **node.codec.counts()}
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"]}
         return ReportMsg(node.hdr(self.k), "world", "world", status, reason, counters,

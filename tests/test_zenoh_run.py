@@ -1,0 +1,211 @@
+"""The swarm as real processes on 127.0.0.1: determinism, realtime, garbage, a killed agent.
+
+Every wait is bounded and waits for a condition (a bus message, a process
+state), never a fixed sleep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+import zenoh
+
+from corral.bus import BusConf, free_port, open_session
+from corral.inproc import run_inproc
+from corral.launcher import LaunchConf, launch
+from corral.run_cli import apply_overrides
+from netem.schedule import due_tick
+from wire.codec import Codec, encode
+from wire.keys import Keys
+from wire.messages import CtlMsg, Header, StateMsg
+from wire.scenario import Scenario, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "paper.toml"
+
+
+def scenario(duration_s: float) -> Scenario:
+    ns = argparse.Namespace(duration=duration_s, seed=None, filter=None, barrier=None)
+    return apply_overrides(load_scenario(PAPER), ns)
+
+
+def run(out: Path, duration_s: float, **kw) -> dict | None:
+    run_id, port = kw.pop("run_id", None), kw.pop("port", None)
+    return launch(scenario(duration_s), LaunchConf(**kw), str(PAPER), out, quiet=True, run_id=run_id, port=port)
+
+
+def assert_no_orphans(summary: dict) -> None:
+    for name, proc in summary["processes"].items():
+        pid = proc["pid"]
+        alive = psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+        assert not alive, f"{name} (pid {pid}) still running"
+
+
+class Watcher:
+    """A test-side bus session: follows the world's progress, can publish anything."""
+
+    def __init__(self, run_id: str, port: int) -> None:
+        self.keys = Keys(run_id)
+        self.session = open_session(BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+        self.tick = -1
+        self.cond = threading.Condition()
+        codec = Codec()
+
+        def on_ctl(sample: zenoh.Sample) -> None:
+            msg = codec.decode(sample.payload.to_bytes(), CtlMsg)
+            if msg is not None and msg.what == "progress":
+                with self.cond:
+                    self.tick = max(self.tick, msg.hdr.seq)
+                    self.cond.notify_all()
+
+        self.sub = self.session.declare_subscriber(self.keys.ctl("world"), on_ctl)
+
+    def wait_tick(self, k: int, timeout_s: float) -> None:
+        with self.cond:
+            assert self.cond.wait_for(lambda: self.tick >= k, timeout_s), f"no progress to tick {k} (at {self.tick})"
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.session.put(key, payload)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def in_thread(fn, *args, **kw) -> tuple[threading.Thread, dict]:
+    box: dict = {}
+
+    def target() -> None:
+        box["summary"] = fn(*args, **kw)
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    return th, box
+
+
+@pytest.fixture(scope="module")
+def lockstep_2s(tmp_path_factory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("lockstep")
+    summary = run(out, 2.0)
+    assert summary is not None, (out / "logs" / "world.log").read_text()
+    return summary, out
+
+
+@pytest.mark.timeout(180)
+def test_lockstep_digest_equals_inproc(lockstep_2s) -> None:
+    summary, out = lockstep_2s
+    ref = run_inproc(scenario(2.0)).summary
+    assert summary["digest"] == ref["digest"]
+    assert summary["steps"] == ref["steps"] == 200
+    assert summary["min_s"] == ref["min_s"]
+    assert summary["containment_error"] == ref["containment_error"]
+    assert summary["qp"]["modes"] == ref["qp"]["modes"]
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["digest"] == ref["digest"] and on_disk["transport"] == "zenoh"
+    m = summary["messages"]
+    assert m["rejected"] == 0 and m["dropped"] == 0 and m["delivered"] > 0
+    assert m["sent"] >= m["delivered"]
+    assert all(p["rc"] == 0 and p["status"] == "ok" for p in summary["processes"].values())
+    assert {f"agent-{i}" for i in range(1, 11)} | {"world", "leaders"} == set(summary["processes"])
+    assert (out / "logs" / "agent-3.log").stat().st_size > 0 and (out / "timeseries.npz").exists()
+    assert_no_orphans(summary)
+
+
+@pytest.mark.timeout(180)
+def test_two_lockstep_runs_same_digest(lockstep_2s, tmp_path) -> None:
+    again = run(tmp_path, 2.0)
+    assert again is not None
+    assert again["digest"] == lockstep_2s[0]["digest"]
+
+
+@pytest.mark.timeout(180)
+def test_measured_delays_match_schedule(lockstep_2s) -> None:
+    summary, out = lockstep_2s
+    data = np.load(out / "delays.npz")
+    rows = data["delays"]
+    dt = 0.01
+    assert len(rows) > 1000
+    want = np.array([(due_tick(int(seq), conf, dt) - seq) * dt for _, _, seq, conf, _, _ in rows])
+    assert np.array_equal(rows[:, 4], want)  # released exactly at the due tick of the schedule
+    err = rows[:, 4] - rows[:, 3]  # experienced - configured T(t), simulated seconds
+    assert err.min() >= -1e-12
+    assert err[rows[:, 3] >= dt].max() < dt + 1e-12  # quantisation to the 10 ms control grid, at most
+    assert summary["delays"]["tick_err_max_s"] <= dt + 1e-12
+
+
+@pytest.mark.timeout(180)
+def test_realtime_speed_10_keeps_s_positive(tmp_path) -> None:
+    summary = run(tmp_path, 3.0, clock="realtime", speed=10.0)
+    assert summary is not None
+    assert summary["clock"] == "realtime" and summary["steps"] == 300
+    assert summary["violations"] == 0, summary["violating_pairs"]
+    assert summary["min_s"]["overall"] > 0
+    assert summary["deadline_misses"] >= 0 and summary["loop_jitter_us"]["p99_max"] is not None
+    assert_no_orphans(summary)
+
+
+@pytest.mark.timeout(180)
+def test_garbage_on_agent_keys_is_rejected_and_nothing_stalls(tmp_path) -> None:
+    run_id, port = "garbage", free_port()
+    th, box = in_thread(run, tmp_path, 3.0, run_id=run_id, port=port)
+    w = Watcher(run_id, port)
+    try:
+        w.wait_tick(100, 90.0)
+        nan_state = encode(StateMsg(Header("evil", 1, 150, time.time()), 3, [math.nan, 0.0], [0.0, 0.0], [0.0, 0.0]))
+        garbage = [nan_state, b'{"not": "msgpack of a message"}', os.urandom(10 * 1024 * 1024)]
+        for payload in garbage:
+            w.put(w.keys.agent_state(3), payload)  # received by agents 4, 6 and 8
+            w.put(w.keys.agent_cmd(3), payload)  # received by the world
+    finally:
+        th.join(150)
+        w.close()
+    summary = box.get("summary")
+    assert summary is not None, "the run failed or stalled"
+    ref = run_inproc(scenario(3.0)).summary
+    assert summary["digest"] == ref["digest"]  # nothing reached a controller
+    by = summary["messages"]["rejected_by_reason"]
+    assert summary["messages"]["rejected"] == 12, by
+    assert by["nonfinite"] == 4 and by["oversize"] == 4 and by["schema"] + by["malformed"] == 4
+    assert_no_orphans(summary)
+
+
+@pytest.mark.timeout(180)
+def test_killed_agent_is_named_braked_and_everyone_else_exits(tmp_path, capfd) -> None:
+    run_id, port = "kill", free_port()
+    th, box = in_thread(run, tmp_path, 60.0, run_id=run_id, port=port)
+    w = Watcher(run_id, port)
+    try:
+        w.wait_tick(200, 90.0)
+        victim = next(p for p in psutil.process_iter(["cmdline"])
+                      if run_id in (p.info["cmdline"] or []) and "agent" in p.info["cmdline"]
+                      and p.info["cmdline"][p.info["cmdline"].index("--id") + 1] == "3")
+        victim.kill()
+    finally:
+        th.join(90)
+        w.close()
+    assert not th.is_alive()
+    assert box["summary"] is None  # the launcher exits non-zero
+    err = capfd.readouterr().err
+    assert "agent-3" in err and "SIGKILL" in err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "failed" and "agent-3" in summary["failure"] and "SIGKILL" in summary["failure"]
+    assert summary["safe_behaviour"]["lost"] == {"3": pytest.approx(summary["steps"], abs=2)}
+    assert summary["safe_behaviour"]["brake_ticks"] >= 1
+    procs = summary["processes"]
+    assert procs["agent-3"]["rc"] == -9
+    for name, p in procs.items():
+        if name == "world":
+            assert p["rc"] == 3 and "agent-3 lost" in p["reason"]
+        elif name != "agent-3":
+            assert p["rc"] == 0, (name, p)
+            assert p["status"] in ("ok", "aborted")
+    assert_no_orphans(summary)
