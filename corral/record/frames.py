@@ -41,6 +41,8 @@ __all__ = [
     "topics_for",
     "frames_from_recovered",
     "scenario_from_recovered",
+    "scenario_builtins",
+    "scenario_from_builtins",
 ]
 
 
@@ -111,6 +113,27 @@ _SCHEMAS = {
 }
 
 
+def _json_safe(x: object) -> object:
+    """Builtins with non-finite floats as strings ("inf", "-inf", "nan"): JSON has no infinities."""
+    if isinstance(x, float) and not np.isfinite(x):
+        return str(x)
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def scenario_builtins(sc: Scenario) -> dict:
+    """The scenario as JSON-safe builtins (read back with :func:`scenario_from_builtins`)."""
+    return _json_safe(msgspec.to_builtins(sc))  # type: ignore[return-value]
+
+
+def scenario_from_builtins(data: dict) -> Scenario:
+    """Inverse of :func:`scenario_builtins` (strings such as "inf" become floats again)."""
+    return msgspec.convert(data, Scenario, strict=False)
+
+
 def run_key(out_dir: Path | str) -> str:
     """A key-safe run name from the run directory name."""
     return re.sub(r"[^A-Za-z0-9_-]+", "_", Path(out_dir).resolve().name) or "run"
@@ -161,7 +184,7 @@ class McapFrameSink:
             self.recorder.add_channel(topic, schema_name, msgspec.json.schema(typ))
         self.per_frame = 2 * len(self.fids) + 3
         info = ScenarioInfo(run=self.run, recording_id=recording_id, barriers=self.names,
-                            delay_classes=self.class_names, scenario=msgspec.to_builtins(sc))
+                            delay_classes=self.class_names, scenario=scenario_builtins(sc))
         self.recorder.publish(f"corral/{self.run}/meta/scenario", info, 0)
         self.recorder.add_metadata("corral.run", {"run": self.run, "recording_id": recording_id,
                                                   "filter": sc.safety.filter, "barrier": sc.safety.barrier})
@@ -206,7 +229,7 @@ def scenario_from_recovered(rec: Recovered) -> tuple[Scenario, dict]:
     for m in rec.messages:
         if rec.topic_of(m).endswith("/meta/scenario"):
             info = msgspec.json.decode(m.data)
-            return msgspec.convert(info["scenario"], Scenario), info
+            return scenario_from_builtins(info["scenario"]), info
     raise ValueError("recording has no corral/<run>/meta/scenario message")
 
 

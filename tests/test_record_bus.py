@@ -1,0 +1,93 @@
+"""The bus recorder: a Zenoh subscriber on corral/<run>/** writing one channel per key."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+zenoh = pytest.importorskip("zenoh")
+from corral.bus import BusConf, free_port, open_session  # noqa: E402
+from corral.record.bus_recorder import BusRecorder, frames_from_bus, wire_type_for_key  # noqa: E402
+from corral.record.recover import read_mcap  # noqa: E402
+from wire.codec import encode, header  # noqa: E402
+from wire.messages import CmdMsg, CtlMsg, StateMsg, TickMsg  # noqa: E402
+from wire.scenario import load_scenario  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_key_types() -> None:
+    assert wire_type_for_key("corral/r/agent/3/state") is StateMsg
+    assert wire_type_for_key("corral/r/leader/11/state") is StateMsg
+    assert wire_type_for_key("corral/r/agent/3/cmd") is CmdMsg
+    assert wire_type_for_key("corral/r/world/tick") is TickMsg
+    assert wire_type_for_key("corral/r/ctl/world") is CtlMsg
+    assert wire_type_for_key("corral/r/alive/world") is None
+
+
+def _messages(sc, n_ticks: int):
+    m, nb, no = len(sc.follower), len(sc.obstacle) + len(sc.constraint), len(sc.obstacle)
+    dt = sc.run.control_period_s
+    out = []
+    for k in range(n_ticks):
+        t_send = time.time()
+        q = np.full((m, 2), 10.0 + k)
+        out.append(("corral/rb/world/tick", TickMsg(hdr=header("world", 0, k, t_send), t_s=k * dt, q=q.tolist(),
+                                                     dq=np.zeros((m, 2)).tolist(), ob_p=np.zeros((no, 2)).tolist(),
+                                                     ob_v=np.zeros((no, 2)).tolist(), ob_a=np.zeros((no, 2)).tolist())))
+        for fid in sc.follower_ids:
+            out.append((f"corral/rb/agent/{fid}/cmd", CmdMsg(hdr=header(f"agent-{fid}", 0, k, t_send), agent_id=fid,
+                                                           tau=[1.0, 2.0], mode="qp" if fid == 1 else "nominal",
+                                                           s=[float(k)] * nb, step_ns=1000, qp_ns=0, stale=0)))
+        for lid in sc.leader_ids:
+            out.append((f"corral/rb/leader/{lid}/state", StateMsg(hdr=header("leaders", 0, k, t_send), agent_id=lid,
+                                                                 q=[60.0, 60.0], dq=[0.0, 0.0], v=[0.0, 0.0])))
+    return out
+
+
+def test_bus_recorder_writes_every_key(tmp_path: Path) -> None:
+    sc = load_scenario(ROOT / "scenarios" / "paper.toml")
+    port = free_port()
+    a = open_session(BusConf(listen=(f"tcp/127.0.0.1:{port}",)))
+    b = open_session(BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        rec = BusRecorder(a, "rb", tmp_path, sc.run.control_period_s, sc)
+        time.sleep(0.5)  # subscription propagates
+        msgs = _messages(sc, 20)
+        pubs = {}
+        for key, msg in msgs:
+            pubs.setdefault(key, b.declare_publisher(key)).put(encode(msg))
+        b.put("corral/rb/world/tick", b"\x00garbage")  # rejected by the codec, counted
+        deadline = time.time() + 10
+        while rec.received < len(msgs) + 1 and time.time() < deadline:
+            time.sleep(0.05)
+        stats = rec.close()
+    finally:
+        b.close()
+        a.close()
+    assert sum(v for k, v in stats.items() if k.startswith("rejected_")) == 1
+    assert stats["dropped"] == 0
+    out = read_mcap(tmp_path / "recording.mcap")
+    assert out.complete
+    counts = out.counts()
+    keys = {k for k, _ in msgs}
+    assert set(counts) == keys | {"corral/rb/meta/scenario"}
+    for key in keys:
+        assert counts[key] == 20, key
+        ch = next(c for c in out.channels.values() if c.topic == key)
+        assert out.schemas[ch.schema_id].name == "corral.wire." + wire_type_for_key(key).__name__
+    tick = [m for m in out.messages if out.topic_of(m) == "corral/rb/world/tick"]
+    assert [m.log_time for m in tick] == [round(k * sc.run.control_period_s * 1e9) for k in range(20)]
+    assert msgspec.json.decode(tick[3].data, type=TickMsg).q[0][0] == 13.0
+    # frames for replay: every 10th tick
+    frames = frames_from_bus(out, sc, every=10)
+    assert [round(f["t"], 6) for f in frames] == [0.0, 0.1]
+    f = frames[1]
+    assert f["mode"][0] and not f["mode"][1:].any()
+    np.testing.assert_allclose(f["s"], 10.0)
+    np.testing.assert_allclose(f["q"], 20.0)
+    np.testing.assert_allclose(f["target"], 60.0)  # every leader at (60, 60)
