@@ -15,12 +15,14 @@ then every in-neighbour's messages sent before k (all that can be due by k).
 Because the delay line releases exactly the messages due by k, the controller
 sees the same inputs as in the in-process run and the digests agree bit for bit.
 
-``realtime``: the loop wakes at ``t0 + (k + phase) P`` (``P = dt / speed`` wall
-seconds, ``phase`` after the world publishes tick k) and uses whatever has arrived.
-A command published after ``t0 + (k + 1) P`` (when the world integrates tick k)
-is a deadline miss; when the loop overruns by whole periods it skips to the next
-slot (each skipped tick is a miss; the controller's own-state history is held over
-the gap so neighbour samples are paired with the nearest own sample).
+``realtime``: the world publishes tick k at ``t0 + k P`` (``P = dt / speed`` wall
+seconds) by its wall clock; the agent steps as soon as the measurement arrives and
+uses whatever neighbour messages the delay line has released by then -- nothing
+waits.  A command published after ``t0 + (k + 1) P`` (when the world integrates
+tick k) is a deadline miss; a loop that falls behind takes the newest measurement
+and skips the ticks in between (each skipped tick is a miss; the controller's
+own-state history is held over the gap so neighbour samples are paired with the
+nearest own sample).  The loop jitter is the delay from ``t0 + k P`` to the step.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.controller import HISTORY, FollowerController, ObstacleState
+from agent.controller import HISTORY, FollowerController, FollowerSpec, ObstacleState
 from agent.inbox import NeighbourInbox
 from agent.setup import follower_specs
 from corral.bus import Node, Stop
@@ -41,6 +43,7 @@ from netem.link import Impairments
 from wire.keys import agent_proc
 from wire.messages import CmdMsg, CtlMsg, ReportMsg, StateMsg, TickMsg
 from wire.scenario import Scenario
+from world.core import PathSet
 
 __all__ = ["LoopConf", "AgentLoop", "proc_ids"]
 
@@ -77,6 +80,17 @@ class _Counts:
     jitter_ns: list[int] = field(default_factory=list)
 
 
+def _warm_up(spec: FollowerSpec, sc: Scenario) -> None:
+    """A few throwaway steps of a second controller: imports, solver set-up and caches
+    are paid before the start, not in the first realtime periods."""
+    ctrl = FollowerController(spec)
+    fo = next(f for f in sc.follower if f.id == spec.agent_id)
+    ob = PathSet([o.position for o in sc.obstacle], sc.dof, sc.run.control_period_s).at_tick(0)
+    q = np.array(fo.q0, dtype=float)
+    for k in range(3):
+        ctrl.step(k, q, np.zeros_like(q), [], ObstacleState(*(a.copy() for a in ob)))
+
+
 class AgentLoop:
     """One follower on the bus.
 
@@ -97,7 +111,9 @@ class AgentLoop:
     def __init__(self, node: Node, sc: Scenario, agent_id: int, conf: LoopConf, imp: Impairments) -> None:
         self.node, self.sc, self.id, self.conf = node, sc, agent_id, conf
         self.index = sc.follower_ids.index(agent_id)
-        self.ctrl = FollowerController(follower_specs(sc)[self.index])
+        spec = follower_specs(sc)[self.index]
+        self.ctrl = FollowerController(spec)
+        _warm_up(spec, sc)
         self.dt = sc.run.control_period_s
         self.n = int(round(sc.run.duration_s / self.dt))
         self.dof = sc.dof
@@ -111,6 +127,9 @@ class AgentLoop:
         self.c = _Counts()
         self.state_key = node.keys.agent_state(agent_id)
         self.cmd_key = node.keys.agent_cmd(agent_id)
+        self.tick_path = False  # the world's ping arrived on the tick key
+        for key in (self.state_key, self.cmd_key, node.keys.ctl(node.proc)):
+            node.declare(key)
         self._subscribe()
 
     # -- bus ---------------------------------------------------------------------------
@@ -133,8 +152,10 @@ class AgentLoop:
             elif isinstance(msg, CtlMsg) and msg.what == "probe":
                 self.heard.add(msg.value)
         elif tag == "tick":
-            tick = codec.decode(data, TickMsg, key)
-            if tick is not None and len(tick.q) == len(self.sc.follower) and (self.tick is None or tick.hdr.seq > self.tick.hdr.seq):
+            tick = codec.decode(data, (TickMsg, CtlMsg), key)
+            if isinstance(tick, CtlMsg):
+                self.tick_path = self.tick_path or tick.what == "ping"
+            elif tick is not None and len(tick.q) == len(self.sc.follower) and (self.tick is None or tick.hdr.seq > self.tick.hdr.seq):
                 if len(tick.q[self.index]) != self.dof or len(tick.dq[self.index]) != self.dof:
                     codec.reject("shape", key)
                 else:
@@ -165,7 +186,11 @@ class AgentLoop:
         self.node.put(self.state_key, CtlMsg(self.node.hdr(-1), "probe", value=self.id))
 
     def _ready(self) -> bool:
-        return self.inbox.neighbours <= self.heard
+        return self.tick_path and self.inbox.neighbours <= self.heard
+
+    def _reply_ready(self) -> None:
+        """'ready' goes on the command key: it proves the path the commands take."""
+        self.node.put(self.cmd_key, CtlMsg(self.node.hdr(-1), "ready"))
 
     # -- one control step ----------------------------------------------------------------
     def _step(self, k: int, tick: TickMsg, now_wall: float) -> int:
@@ -199,7 +224,8 @@ class AgentLoop:
     # -- clocks ------------------------------------------------------------------------------
     def run(self) -> None:
         """Handshake, then run every tick of the scenario with the configured clock."""
-        start = self.node.wait_start(self.handle, self._ready, self._probe, self.conf.wait_timeout_s * 3)
+        start = self.node.wait_start(self.handle, self._ready, self._probe, self.conf.wait_timeout_s * 3,
+                                     self._reply_ready)
         log.info("agent %d: start (%s clock, %d ticks)", self.id, self.conf.clock, self.n)
         if self.conf.clock == "lockstep":
             self._run_lockstep()
@@ -217,37 +243,34 @@ class AgentLoop:
             self.c.step_ns.append(self._step(k, self.tick, time.time()))
 
     def _run_realtime(self, t0_wall: float) -> None:
+        """Step on each new measurement; the world's tick k is scheduled at ``t0 + k P``.
+
+        The command for k is due before ``t0 + (k + 1) P`` (when the world integrates
+        tick k): later is a deadline miss.  A loop that falls behind takes the newest
+        measurement and skips the ticks in between (counted as misses too).
+        """
         period = self.dt / self.conf.speed
-        phase = self.conf.phase
-        k, last = 0, -1
-        while k < self.n:
-            wake = t0_wall + (k + phase) * period
-            while (left := wake - time.time()) > 0:
-                self._drain(left)
-            now = time.time()
-            self.c.jitter_ns.append(int((now - wake) * 1e9))
-            self._drain(0)
+        last = -1
+        timeout = self.conf.wait_timeout_s
+        while last < self.n - 1:
+            t_wait = time.monotonic()
+            while self.tick is None or self.tick.hdr.seq <= last:
+                self._drain(0.05)
+                if time.monotonic() - t_wait > timeout:
+                    raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
+            self._drain(0)  # take the newest measurement if several are queued
             tick = self.tick
-            if tick is None:
-                self.c.stale_meas += 1
-                k += 1
-                continue
-            if tick.hdr.seq != k:
-                self.c.stale_meas += 1
-            if last >= 0 and k > last + 1:
+            k = tick.hdr.seq
+            now = time.time()
+            self.c.jitter_ns.append(int((now - (t0_wall + k * period)) * 1e9))
+            if k > last + 1 and last >= 0:
+                self.c.skipped += k - last - 1
+                self.c.deadline_misses += k - last - 1
                 self._hold_history(last, k)
             self.c.step_ns.append(self._step(k, tick, now))
-            last = k
-            done = time.time()
-            if done > t0_wall + (k + 1) * period:
+            if time.time() > t0_wall + (k + 1) * period:
                 self.c.deadline_misses += 1
-            nxt = k + 1
-            late_slots = int((done - t0_wall) / period - phase) + 1 - nxt
-            if late_slots > 0:  # overran whole periods: skip to the next slot still ahead
-                self.c.skipped += late_slots
-                self.c.deadline_misses += late_slots
-                nxt += late_slots
-            k = nxt
+            last = k
 
     def _hold_history(self, last: int, k: int) -> None:
         """Hold the own-state history over skipped ticks (last, k)."""

@@ -214,8 +214,11 @@ class Node:
     def hdr(self, seq: int) -> Header:
         return Header(self.proc, self.incarnation, seq, time.time())
 
-    def put(self, key: str, msg: Message) -> None:
-        """Publish ``msg`` on ``key`` (reliable, blocking congestion control: nothing is dropped)."""
+    def declare(self, key: str) -> zenoh.Publisher:
+        """The publisher of ``key`` (reliable, blocking congestion control: nothing is dropped).
+
+        Nodes declare their publishers before the handshake, so routing is settled by tick 0.
+        """
         pub = self._pubs.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
@@ -223,6 +226,11 @@ class Node:
                 express=True,
             )
             self._pubs[key] = pub
+        return pub
+
+    def put(self, key: str, msg: Message) -> None:
+        """Publish ``msg`` on ``key``."""
+        pub = self._pubs.get(key) or self.declare(key)
         pub.put(encode(msg))
         self.published[type(msg).__name__] += 1
 
@@ -230,7 +238,8 @@ class Node:
         self.put(self.keys.ctl(self.proc), CtlMsg(self.hdr(seq), what, reason, t0_wall, value))  # type: ignore[arg-type]
 
     def wait_start(self, handle: Callable[[str, str, bytes], None], ready: Callable[[], bool],
-                   probe: Callable[[], None] | None, timeout_s: float) -> CtlMsg:
+                   probe: Callable[[], None] | None, timeout_s: float,
+                   reply: Callable[[], None] | None = None) -> CtlMsg:
         """Answer the world's pings until it sends ``start``; other traffic goes to ``handle``.
 
         ``ready()`` says whether this node has heard everything it needs (e.g. a probe
@@ -257,7 +266,7 @@ class Node:
             if msg is None:
                 continue
             if msg.what == "ping" and ready():
-                self.ctl("ready")
+                (reply or (lambda: self.ctl("ready")))()
             elif msg.what == "start":
                 return msg
             elif msg.what in ("stop", "abort"):

@@ -53,12 +53,14 @@ class LeaderLoop:
         if conf.clock == "lockstep":
             inb.subscribe(node.keys.tick, "tick")
         inb.liveliness(node.keys.alive("world"), "alive")
+        for key in self.keys + [node.keys.ctl(node.proc)]:
+            node.declare(key)
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         codec = self.node.codec
         if tag == "tick":
-            tick = codec.decode(data, TickMsg, key)
-            if tick is not None:
+            tick = codec.decode(data, (TickMsg, CtlMsg), key)  # the world also pings on the tick key
+            if isinstance(tick, TickMsg):
                 self.seq = max(self.seq, tick.hdr.seq)
         elif tag == "ctl":
             msg = codec.decode(data, CtlMsg, key)

@@ -110,12 +110,18 @@ class WorldLoop:
         inb.subscribe(keys.all_cmds, "cmd")
         inb.subscribe(keys.all_ctl, "ctl")
         inb.liveliness(keys.all_alive, "alive")
+        node.declare(keys.tick)
+        node.declare(keys.ctl("world"))
 
     # -- inbound -----------------------------------------------------------------------
     def handle(self, tag: str, key: str, data: bytes) -> None:
         codec = self.node.codec
         if tag == "cmd":
-            cmd = codec.decode(data, CmdMsg, key)
+            cmd = codec.decode(data, (CmdMsg, CtlMsg), key)
+            if isinstance(cmd, CtlMsg):
+                if cmd.what == "ready":
+                    self.ready.add(cmd.hdr.sender)
+                return
             if cmd is None:
                 return
             if cmd.agent_id not in self.index or len(cmd.tau) != self.d or len(cmd.s) != len(self.names):
@@ -161,8 +167,9 @@ class WorldLoop:
         next_ping = 0.0
         while not (self.expect <= self.alive and self.expect <= self.ready):
             now = time.monotonic()
-            if now >= next_ping:
+            if now >= next_ping:  # on the tick key too: followers answer once that path works
                 self.node.ctl("ping")
+                self.node.put(self.node.keys.tick, CtlMsg(self.node.hdr(-1), "ping"))
                 next_ping = now + 0.02
             self._drain(max(next_ping - now, 0.001))
             if time.monotonic() - t0 > timeout:
@@ -184,6 +191,13 @@ class WorldLoop:
                                                    ob[1].tolist(), ob[2].tolist()))
         return lp, ob
 
+    def _true_s(self, ob_p: np.ndarray) -> np.ndarray:
+        """s_k of every follower and barrier at once (m, nb): |q - p|^2 - r^2, then b - a.q."""
+        q, g = self.world.q, self.geom
+        diff = q[:, None, :] - ob_p[None, :, :]
+        s_ob = np.einsum("ijk,ijk->ij", diff, diff) - g.radii[None, :] ** 2
+        return np.concatenate([s_ob, g.con_b[None, :] - q @ g.con_a.T], axis=1)
+
     def _brake(self, i: int) -> np.ndarray:
         c = self.sc.control
         return np.clip(-c.K * self.world.dq[i], -c.tau_max, c.tau_max)
@@ -192,7 +206,8 @@ class WorldLoop:
         """Metrics and recording of tick k with the commands held, then advance the plants."""
         w, m = self.world, self.metrics
         taus = np.zeros((self.m, self.d))
-        s_all = np.zeros((self.m, len(self.names)))
+        # lockstep: the controllers' own s (same inputs, same bits as the in-process run); realtime: the truth
+        s_all = np.zeros((self.m, len(self.names))) if exact else self._true_s(ob[0])
         modes = []
         for i, fid in enumerate(self.ids):
             cmd = self.cmds.get(fid)
@@ -200,21 +215,24 @@ class WorldLoop:
                 taus[i] = self._brake(i)
                 self.brake_ticks += 1
                 modes.append("brake")
-                s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
+                if exact:
+                    s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
                 continue
             if cmd is None or (not exact and k - cmd.hdr.seq > CMD_TIMEOUT_TICKS):
                 # command watchdog (realtime): no command yet, or too old to hold -> brake
                 taus[i] = self._brake(i)
                 self.watchdog_ticks += 1
                 modes.append("brake")
-                s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
+                if exact:
+                    s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
                 self.stale_cmds += 1
                 continue
             if cmd.hdr.seq != k:
                 self.stale_cmds += 1
             taus[i] = cmd.tau
             modes.append(cmd.mode)
-            s_all[i] = cmd.s if exact else safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
+            if exact:
+                s_all[i] = cmd.s
             if cmd.hdr.seq == k:
                 m.step_ns.append(cmd.step_ns)
                 if cmd.qp_ns:
