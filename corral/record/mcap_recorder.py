@@ -83,6 +83,8 @@ class McapRecorder:
         Write here instead of opening ``path`` (tests use a slow stream).
     profile : str
         MCAP profile string of the header.
+    poll_s : float
+        The writer thread wakes this often and writes everything queued (no wake-up per message).
     """
 
     def __init__(
@@ -95,6 +97,7 @@ class McapRecorder:
         flush_interval_s: float = 1.0,
         stream: IO[bytes] | None = None,
         profile: str = "",
+        poll_s: float = 0.1,
     ) -> None:
         self.path = Path(path)
         self.stats = RecorderStats()
@@ -106,6 +109,8 @@ class McapRecorder:
         self._schema_ids: dict[tuple[str, bytes], int] = {}
         self._metadata: list[tuple[str, dict[str, str]]] = []
         self._flush_interval = float(flush_interval_s)
+        self._poll = min(float(poll_s), self._flush_interval)
+        self._wake = threading.Event()
         self._own_stream = stream is None
         if stream is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -189,6 +194,7 @@ class McapRecorder:
             return self.stats
         self._closed = True
         self._q.put(_STOP)
+        self._wake.set()
         self._thread.join(timeout)
         if self._thread.is_alive():
             log.error("mcap: writer thread did not finish within %.0f s", timeout)
@@ -227,16 +233,19 @@ class McapRecorder:
             self.stats.bytes += len(data)
 
     def _run(self) -> None:
+        """Wake every ``poll_s``, write everything queued since, close a chunk every flush interval."""
         last_flush = time.monotonic()
         done = False
         while not done:
-            try:
-                item = self._q.get(timeout=max(0.01, self._flush_interval / 2))
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                done = True
-            elif item is not None:
+            self._wake.wait(self._poll)
+            while True:
+                try:
+                    item = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if item is _STOP:
+                    done = True
+                    break
                 self._register_pending()
                 body, count = item
                 try:

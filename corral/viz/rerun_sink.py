@@ -145,6 +145,8 @@ class RerunSink:
         Frames per :func:`rerun.send_columns` batch (every entity is sent in columns).
     flush_s : float
         Also send the batch when this much wall time passed (keeps a live viewer current).
+    poll_s : float
+        The logging thread wakes this often and logs every queued frame (no wake-up per frame).
     trail_s : float
         Length of the follower trails in simulated seconds (frames assumed 0.1 s apart).
     trail_stride : int
@@ -168,6 +170,7 @@ class RerunSink:
         trail_stride: int = 5,
         rrd_name: str = "run.rrd",
         flush_s: float = 0.5,
+        poll_s: float = 0.1,
     ) -> None:
         import rerun as rr
 
@@ -223,6 +226,8 @@ class RerunSink:
 
         self._q: queue.Queue | None = None
         self._thread: threading.Thread | None = None
+        self._wake = threading.Event()
+        self.poll_s = float(poll_s)
         if threaded:
             self._q = queue.Queue(maxsize=queue_size)
             self._thread = threading.Thread(target=self._run, name="corral-rerun", daemon=True)
@@ -294,6 +299,7 @@ class RerunSink:
         self._closed = True
         if self._thread is not None and self._q is not None:
             self._q.put(_STOP)
+            self._wake.set()
             self._thread.join()
         self._flush_columns()
         if self.dropped:
@@ -304,15 +310,21 @@ class RerunSink:
 
     # ------------------------------------------------------------------ worker
     def _run(self) -> None:
+        """Wake every ``poll_s``, log everything queued since (batching keeps GIL hand-offs rare)."""
         assert self._q is not None
         while True:
-            item = self._q.get()
-            if item is _STOP:
-                return
-            try:
-                self._log_frame(item)
-            except Exception:  # a viewer problem must never kill the run
-                log.exception("rerun: logging a frame failed")
+            self._wake.wait(self.poll_s)
+            while True:
+                try:
+                    item = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if item is _STOP:
+                    return
+                try:
+                    self._log_frame(item)
+                except Exception:  # a viewer problem must never kill the run
+                    log.exception("rerun: logging a frame failed")
 
     def _push(self, entity: str, t: float, values: Any, kind: str = "scalars") -> None:
         """Buffer one row of ``entity`` (kind: scalars, points, strips) for the next batch."""
