@@ -174,7 +174,8 @@ def test_garbage_on_agent_keys_is_rejected_and_nothing_stalls(tmp_path) -> None:
     assert summary["digest"] == ref["digest"]  # nothing reached a controller
     by = summary["messages"]["rejected_by_reason"]
     assert summary["messages"]["rejected"] == 12, by
-    assert by["nonfinite"] == 4 and by["oversize"] == 4 and by["schema"] + by["malformed"] == 4
+    # the NaN state is 'nonfinite' for the agents, 'kind' (a state on a command key) for the world
+    assert by["nonfinite"] == 3 and by["kind"] == 1 and by["oversize"] == 4 and by["schema"] + by["malformed"] == 4
     assert_no_orphans(summary)
 
 
