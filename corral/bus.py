@@ -42,6 +42,8 @@ log = logging.getLogger("corral.bus")
 
 #: GIL switch interval of node processes (default 5 ms would delay every callback hand-off)
 SWITCH_INTERVAL_S = float(os.environ.get("CORRAL_SWITCH_INTERVAL_S", "0.0002"))
+#: run subscriber callbacks through zenoh's extra hand-off thread (slower; CORRAL_INDIRECT=1)
+DIRECT = os.environ.get("CORRAL_INDIRECT", "0") == "1"
 
 
 @dataclass(frozen=True)
@@ -122,7 +124,8 @@ class Inbound:
         def on_sample(sample: zenoh.Sample) -> None:
             put((tag, str(sample.key_expr), sample.payload.to_bytes()))
 
-        self._subs.append(self.session.declare_subscriber(key, on_sample))
+        # direct callback: called on the zenoh rx thread (no extra hand-off thread per sample)
+        self._subs.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=DIRECT)))
 
     def liveliness(self, key: str, tag: str) -> None:
         """Queue liveliness put/delete events on ``key`` (``payload`` is b"+" or b"-")."""

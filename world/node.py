@@ -103,6 +103,8 @@ class WorldLoop:
         self.stale_cmds = 0
         self.deadline_misses = 0
         self.jitter_ns: list[int] = []
+        self.tick_ns: list[int] = []
+        self.loop_t0 = 0.0
         self.k = 0
         self.events: list[str] = []
         self.rec: dict[str, list] = {k: [] for k in ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mode")}
@@ -255,8 +257,14 @@ class WorldLoop:
     # -- clocks ----------------------------------------------------------------------------
     def run_lockstep(self) -> None:
         timeout = self.conf.wait_timeout_s
+        self.loop_t0 = time.perf_counter()
+        last = time.perf_counter_ns()
         for k in range(self.n):
             self.k = k
+            now_ns = time.perf_counter_ns()
+            if k:
+                self.tick_ns.append(now_ns - last)
+            last = now_ns
             lp, ob = self.publish_tick(k)
             t0 = time.monotonic()
             while True:
@@ -277,6 +285,7 @@ class WorldLoop:
 
     def run_realtime(self, t_start: float) -> None:
         period = self.dt / self.conf.speed
+        self.loop_t0 = time.perf_counter()
         lp, ob = None, None
         for k in range(self.n + 1):
             self.k = k
@@ -307,7 +316,10 @@ class WorldLoop:
                     "deadline_misses": self.deadline_misses, "brake_ticks": self.brake_ticks,
                     "watchdog_ticks": self.watchdog_ticks,
                     "rejected": node.codec.total_rejected, **node.codec.counts()}
-        stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"]}
+        tick = percentiles(self.tick_ns)
+        stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
+                 "tick_min_us": tick["min"], "tick_p50_us": tick["p50"], "tick_p99_us": tick["p99"],
+                 "loop_wall_s": time.perf_counter() - self.loop_t0 if self.loop_t0 else 0.0}
         return ReportMsg(node.hdr(self.k), "world", "world", status, reason, counters,
                          {k: float(v) for k, v in stats.items() if np.isfinite(v)}, [], self.world.q.tolist(),
                          self.world.dq.tolist(), [], _clean(summary))  # type: ignore[arg-type]
