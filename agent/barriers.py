@@ -19,8 +19,9 @@ dB/dt terms of moving obstacles).  With the nominal model
 ``Delta`` being the model error in psi' (52).  Two families:
 
 ``paper``   psi = B = -ln(s/(1+s)) + xi atan(delta s'^2)          (39), u = iota / B  (40)
-``ecbf``    psi = -s',  u = alpha1 s' + alpha0 s, i.e. s'' + alpha1 s' + alpha0 s >= 0,
-            the exponential CBF of refs. [67], [68] on the same safe set s > 0.
+``ecbf``    psi = -h',  u = alpha1 h' + alpha0 h, i.e. h'' + alpha1 h' + alpha0 h >= 0,
+            the exponential CBF of refs. [67], [68] on the signed clearance h
+            (:func:`distance_terms`), whose zero set is the same as s = 0.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Geometry", "safety_terms", "BarrierTerms", "barrier_terms", "S_FLOOR"]
+__all__ = ["Geometry", "safety_terms", "distance_terms", "BarrierTerms", "barrier_terms", "robust_term", "S_FLOOR"]
 
 #: s is floored here before the log barrier is evaluated (it is undefined for s <= 0)
 S_FLOOR = 1e-12
@@ -81,6 +82,46 @@ def safety_terms(
     sd[no:] = -(geom.con_a @ dq)
     beta = np.concatenate([2.0 * p, -geom.con_a])
     return s, sd, alpha, beta
+
+
+def distance_terms(
+    q: np.ndarray,
+    dq: np.ndarray,
+    obs_p: np.ndarray,
+    obs_v: np.ndarray,
+    obs_a: np.ndarray,
+    geom: Geometry,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(h, h', alpha, beta) of the signed clearances, with ``h'' = alpha + beta @ ddq``.
+
+    ``h = |q - p| - r`` for obstacles and ``(b - a.q)/|a|`` for half-planes: the same
+    safe sets as s > 0, but with derivatives of order one at any distance (s grows
+    like the squared distance, so its rows and model errors for far obstacles are
+    hundreds of times larger than for near ones).  With n = (q - p)/|q - p|, w = dq - v::
+
+        h'  = n.w,   h'' = (|w|^2 - (n.w)^2)/|q - p| - n.a + n.ddq
+    """
+    no = geom.radii.shape[0]
+    p = q - obs_p
+    w = dq - obs_v
+    dist = np.sqrt((p * p).sum(axis=1))
+    n = p / dist[:, None]
+    nw = (n * w).sum(axis=1)
+    ww = (w * w).sum(axis=1)
+    na = (n * obs_a).sum(axis=1)
+    norms = np.sqrt((geom.con_a * geom.con_a).sum(axis=1))
+    a_unit = geom.con_a / norms[:, None]
+    nbar = geom.n_barriers
+    h = np.empty(nbar)
+    hd = np.empty(nbar)
+    alpha = np.zeros(nbar)
+    h[:no] = dist - geom.radii
+    hd[:no] = nw
+    alpha[:no] = (ww - nw * nw) / dist - na
+    h[no:] = (geom.con_b - geom.con_a @ q) / norms
+    hd[no:] = -(a_unit @ dq)
+    beta = np.concatenate([n, -a_unit])
+    return h, hd, alpha, beta
 
 
 @dataclass

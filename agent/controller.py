@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .barriers import Geometry, barrier_terms, safety_terms
+from .barriers import Geometry, barrier_terms, distance_terms, safety_terms
 from .models import ELModel
 from .qp import SafetyQP
-from .uncertainty import DisturbanceObserver, GPResidual, parameter_grid, worst_case_bound
+from .uncertainty import DisturbanceObserver, GPResidual, input_sensitivity, parameter_grid, worst_case_bound
 
 __all__ = ["Gains", "SafetyParams", "FollowerSpec", "NeighborState", "ObstacleState", "StepOutput", "FollowerController"]
 
@@ -55,6 +55,7 @@ class SafetyParams:
     gp_lengthscale: float
     gp_beta: float
     gp_noise: float
+    input_robust: bool = True
 
 
 @dataclass(frozen=True)
@@ -122,13 +123,16 @@ class FollowerController:
         nb = spec.geometry.n_barriers
         sp = spec.safety
         self.uses_qp = sp.filter in ("ob-cbf", "n-cbf", "r-cbf", "gp-cbf") and nb > 0
-        self.qp = SafetyQP(d, nb, spec.gains.tau_max, sp.slack_penalty) if self.uses_qp else None
+        self.input_robust = sp.filter == "ob-cbf" and sp.input_robust
+        self.qp = SafetyQP(d, nb, spec.gains.tau_max, sp.slack_penalty, self.input_robust) if self.uses_qp else None
         self.observer = DisturbanceObserver(nb, sp.k1, sp.eps0, sp.l_delta) if sp.filter == "ob-cbf" else None
-        self.grid = parameter_grid(spec.theta_bounds) if sp.filter == "r-cbf" else None
+        self.grid = parameter_grid(spec.theta_bounds) if sp.filter == "r-cbf" or self.input_robust else None
         self.gp = (
             GPResidual(d, sp.gp_window, sp.gp_lengthscale, sp.gp_noise, sp.gp_beta) if sp.filter == "gp-cbf" else None
         )
         self.tau_prev = np.zeros(d)
+        self.lo_tau = -spec.gains.tau_max * np.ones(d)
+        self.hi_tau = spec.gains.tau_max * np.ones(d)
         self.nb = nb
         self._sign = np.array([n in spec.leader_ids for n in spec.neighbors])
 
@@ -183,15 +187,20 @@ class FollowerController:
 
     # -- the safety filter ----------------------------------------------------------
     def _filter(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState) -> tuple[np.ndarray, str, int, np.ndarray]:
-        spec, sp, tau_max = self.spec, self.spec.safety, self.spec.gains.tau_max
+        spec, sp, g = self.spec, self.spec.safety, self.spec.gains
         geom = spec.geometry
         s, sd, alpha, beta = safety_terms(q, dq, ob.p, ob.v, ob.a, geom)
+        lo, hi = self.lo_tau, self.hi_tau  # the actuator box
         if sp.filter == "none" or self.nb == 0:
-            return np.clip(tau_bar, -tau_max, tau_max), "none", 0, s
+            return np.minimum(np.maximum(tau_bar, lo), hi), "none", 0, s
         if sp.filter == "apf":
-            return np.clip(tau_bar + self._apf(q, ob), -tau_max, tau_max), "apf", 0, s
+            return np.minimum(np.maximum(tau_bar + self._apf(q, ob), lo), hi), "apf", 0, s
         minv, h = spec.model.minv_h(q, dq, self.theta_nom)
-        bt = barrier_terms(sp.barrier, s, sd, alpha, beta, minv, h, sp.xi, sp.delta, sp.iota, sp.alpha1, sp.alpha0)
+        if sp.barrier == "ecbf":
+            s_, sd, alpha, beta = distance_terms(q, dq, ob.p, ob.v, ob.a, geom)
+        else:
+            s_ = s
+        bt = barrier_terms(sp.barrier, s_, sd, alpha, beta, minv, h, sp.xi, sp.delta, sp.iota, sp.alpha1, sp.alpha0)
         if sp.filter == "ob-cbf":
             assert self.observer is not None
             delta_hat, n_t = self.observer.estimate(bt.psi, t)
@@ -199,16 +208,20 @@ class FollowerController:
         elif sp.filter == "n-cbf":
             margin = np.zeros(self.nb)
         elif sp.filter == "r-cbf":
-            margin = worst_case_bound(spec.model, q, dq, bt.c, minv, h, self.grid, tau_max)
+            margin = worst_case_bound(spec.model, q, dq, bt.c, minv, h, self.grid, g.tau_max)
         else:  # gp-cbf
             assert self.gp is not None
             self.gp.observe(q, dq, spec.dt, spec.model, self.theta_nom)
             mean, std = self.gp.predict(np.concatenate([q, dq, self.tau_prev]))
             margin = bt.c @ mean + sp.gp_beta * np.sqrt(np.einsum("ij,ij->i", bt.c, bt.c)) * std
         h_rows = bt.u - bt.f - margin
-        brake = -spec.gains.K * dq
+        brake = -g.K * dq
         assert self.qp is not None
-        res = self.qp.solve(tau_bar, bt.g, h_rows, brake)
+        if self.input_robust:
+            W = input_sensitivity(spec.model, q, dq, bt.c, minv, self.grid)
+            res = self.qp.solve(tau_bar, bt.g, h_rows, brake, W, self.tau_prev, lo, hi)
+        else:
+            res = self.qp.solve(tau_bar, bt.g, h_rows, brake, lo=lo, hi=hi)
         tau = res.tau
         if self.observer is not None:
             self.observer.update(bt.f, bt.g, tau, delta_hat, spec.dt)

@@ -52,6 +52,8 @@ class ELModel(Protocol):
 
     def accel_batch(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, theta: np.ndarray) -> np.ndarray: ...
 
+    def minv_h_many(self, q: np.ndarray, dq: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
 
 class Planar2:
     """Two-link planar arm of Section V, theta = (a1, a2, a3)."""
@@ -97,6 +99,23 @@ class Planar2:
         h = np.array([-a2s * dq2 * dq1 - a2s * (dq1 + dq2) * dq2, a2s * dq1 * dq1])
         return minv, h
 
+    def minv_h_many(self, q: np.ndarray, dq: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M^{-1}, h) at one state for many parameter vectors (G, 3): shapes (G, 2, 2), (G, 2)."""
+        a1, a2, a3 = thetas[:, 0], thetas[:, 1], thetas[:, 2]
+        c, s = math.cos(q[1]), math.sin(q[1])
+        m11 = a1 + 2.0 * a2 * c
+        m12 = a3 + a2 * c
+        inv_det = 1.0 / (m11 * a3 - m12 * m12)
+        minv = np.empty((thetas.shape[0], 2, 2))
+        minv[:, 0, 0] = a3 * inv_det
+        minv[:, 0, 1] = minv[:, 1, 0] = -m12 * inv_det
+        minv[:, 1, 1] = m11 * inv_det
+        dq1, dq2 = float(dq[0]), float(dq[1])
+        h = np.empty((thetas.shape[0], 2))
+        h[:, 0] = -a2 * s * (dq2 * dq1 + (dq1 + dq2) * dq2)
+        h[:, 1] = a2 * s * dq1 * dq1
+        return minv, h
+
     def accel_batch(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """ddq = M^{-1}(tau - C dq - G) for stacks q, dq, tau (m, 2) and theta (m, 3)."""
         a1, a2, a3 = theta[:, 0], theta[:, 1], theta[:, 2]
@@ -139,6 +158,10 @@ class PointMass:
 
     def accel_batch(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return (tau - theta[:, 1:3]) / theta[:, :1]
+
+    def minv_h_many(self, q: np.ndarray, dq: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        minv = np.eye(2)[None, :, :] / thetas[:, 0][:, None, None]
+        return minv, thetas[:, 1:3].copy()
 
 
 def make_model(kind: str) -> ELModel:

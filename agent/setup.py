@@ -66,6 +66,7 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
         gp_lengthscale=s.gp_lengthscale,
         gp_beta=s.gp_beta,
         gp_noise=s.gp_noise,
+        input_robust=s.input_robust,
     )
     geom = geometry_of(sc)
     leaders = frozenset(sc.leader_ids)

@@ -21,7 +21,7 @@ import numpy as np
 
 from .models import ELModel
 
-__all__ = ["DisturbanceObserver", "worst_case_bound", "parameter_grid", "GPResidual"]
+__all__ = ["DisturbanceObserver", "worst_case_bound", "input_sensitivity", "parameter_grid", "GPResidual"]
 
 
 class DisturbanceObserver:
@@ -71,14 +71,22 @@ def worst_case_bound(
     Delta = c . (ddq_true - ddq_nom) = c . [(M^{-1} - Mbar^{-1}) tau - (M^{-1} h - Mbar^{-1} hbar)],
     linear in tau, so its sup over |tau_j| <= tau_max is |c.(M^{-1}-Mbar^{-1})|_1 tau_max + |c.(...)|.
     """
-    worst = np.zeros(c.shape[0])
-    base = minv_nom @ h_nom
-    for theta in grid:
-        minv, h = model.minv_h(q, dq, theta)
-        dm = c @ (minv - minv_nom)
-        dh = c @ (minv @ h - base)
-        worst = np.maximum(worst, np.abs(dm).sum(axis=1) * tau_max + np.abs(dh))
-    return worst
+    minv, h = model.minv_h_many(q, dq, grid)
+    dm = np.einsum("kd,gde->gke", c, minv - minv_nom)  # (G, nb, d)
+    drift = np.einsum("gde,ge->gd", minv, h) - minv_nom @ h_nom  # (G, d)
+    return (np.abs(dm).sum(axis=2) * tau_max + np.abs(drift @ c.T)).max(axis=0)
+
+
+def input_sensitivity(model: ELModel, q: np.ndarray, dq: np.ndarray, c: np.ndarray, minv_nom: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """W (nb, d): |dDelta_k / dtau_j| <= W_kj over the parameter grid.
+
+    Delta_k(tau) - Delta_k(tau') = c_k (M^{-1} - Mbar^{-1}) (tau - tau'), so an
+    estimate of Delta made at the last applied torque tau' is off by at most
+    W_k . |tau - tau'| at the new torque -- the part of Delta that the observer
+    (53) cannot see, because with only the nominal M known Delta depends on tau.
+    """
+    minv, _ = model.minv_h_many(q, dq, grid)
+    return np.abs(np.einsum("kd,gde->gke", c, minv - minv_nom)).max(axis=0)
 
 
 class GPResidual:

@@ -67,6 +67,24 @@ def test_non_finite_rows_never_produce_nan(bad: float) -> None:
 
 def test_box_is_part_of_the_qp() -> None:
     qp = SafetyQP(2, 1, tau_max=10.0, slack_penalty=1e6)
+    # barrier row inactive at the clipped torque: the clip is the QP's exact minimiser
     res = qp.solve(np.array([100.0, 0.0]), np.array([[0.0, 1.0]]), np.array([1.0]), np.zeros(2))
+    assert res.mode == "nominal"
+    np.testing.assert_allclose(res.tau, [10.0, 0.0], atol=1e-12)
+    # barrier row active together with the box: solved by PIQP, box respected
+    res = qp.solve(np.array([100.0, 40.0]), np.array([[1.0, 1.0]]), np.array([12.0]), np.zeros(2))
     assert res.mode == "qp"
-    np.testing.assert_allclose(res.tau, [10.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(res.tau, [10.0, 2.0], atol=1e-6)
+    ref = clarabel_qp(np.array([100.0, 40.0]), np.array([[1.0, 1.0]]), np.array([12.0]), 10.0)
+    np.testing.assert_allclose(res.tau, ref, atol=1e-6)
+
+
+def test_input_sensitivity_rows() -> None:
+    """G tau + W |tau - tau_ref| <= h through the auxiliary variables agrees with Clarabel on the
+    equivalent split (valid when the solution keeps the sign of tau - tau_ref)."""
+    qp = SafetyQP(2, 1, tau_max=10.0, slack_penalty=1e6, sensitivity=True)
+    G, h, W = np.array([[1.0, 0.0]]), np.array([5.0]), np.array([[0.1, 0.1]])
+    res = qp.solve(np.array([10.0, 0.0]), G, h, np.zeros(2), W, np.zeros(2))
+    assert res.mode == "qp"
+    # with tau2 = 0: tau1 + 0.1 tau1 <= 5
+    np.testing.assert_allclose(res.tau, [5.0 / 1.1, 0.0], atol=1e-6)

@@ -105,6 +105,8 @@ class Safety(_Base):
     gp_lengthscale: float = 2.0
     gp_beta: float = 2.0
     gp_noise: float = 1.0e-2
+    #: OB-CBF: bound the torque dependence of Delta (input sensitivity over param_bounds)
+    input_robust: bool = False
 
 
 class Leader(_Base):

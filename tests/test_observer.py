@@ -1,0 +1,76 @@
+"""Observer (53) and its quantified bound (54), against a known disturbance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.uncertainty import DisturbanceObserver, GPResidual, parameter_grid, worst_case_bound
+from agent.models import Planar2
+
+
+@pytest.mark.parametrize("amp, omega, offset", [(2.0, 0.5, 1.0), (0.5, 3.0, -4.0), (5.0, 0.1, 0.0)])
+def test_observer_error_within_lemma3_bound(amp: float, omega: float, offset: float) -> None:
+    """psi' = f + g.tau + Delta(t); Delta_hat must satisfy |eps| <= (|eps0| - l/k1) e^{-k1 t} + l/k1."""
+    k1, dt = 5.0, 1e-3
+    l = amp * omega  # Lipschitz constant of Delta(t) = offset + amp sin(omega t)
+    obs = DisturbanceObserver(1, k1, eps0=abs(offset) + amp, l_delta=l)
+    psi = np.array([0.3])
+    g = np.array([[0.7, -0.2]])
+    worst_excess = -np.inf
+    eps0 = None
+    for k in range(int(8.0 / dt)):
+        t = k * dt
+        delta = offset + amp * math.sin(omega * t)
+        dhat, n_t = obs.estimate(psi, t)
+        eps = delta - dhat[0]
+        if eps0 is None:
+            eps0 = abs(eps)
+        bound = (eps0 - l / k1) * math.exp(-k1 * t) + l / k1
+        worst_excess = max(worst_excess, abs(eps) - bound * 1.02 - 5 * dt * (l + abs(delta)))
+        assert abs(eps) <= n_t + 5 * dt * (l + abs(delta)) + 1e-9  # N(t) dominates the error
+        tau = np.array([math.cos(t), 2.0])
+        f = np.array([0.1 * t])
+        obs.update(f, g, tau, dhat, dt)
+        psi = psi + dt * (f + g @ tau + delta)
+    assert worst_excess <= 0.0
+
+
+def test_worst_case_bound_dominates_true_error() -> None:
+    """R-CBF: the bound over the parameter grid covers the true model error at any torque in the box."""
+    model = Planar2()
+    rng = np.random.default_rng(1)
+    bounds = np.array([[1.0, 1.5], [0.0, 0.2], [0.25, 0.6]])
+    grid = parameter_grid(bounds)
+    nominal = np.array([1.1, 0.1, 0.5])
+    true = np.array([1.3, 0.06, 0.3])  # a grid point's neighbourhood, inside the box
+    for _ in range(200):
+        q, dq = rng.normal(size=2) * 10, rng.normal(size=2)
+        c = rng.normal(size=(3, 2))
+        minv_n, h_n = model.minv_h(q, dq, nominal)
+        bound = worst_case_bound(model, q, dq, c, minv_n, h_n, grid, tau_max=20.0)
+        tau = rng.uniform(-20, 20, size=2)
+        minv_t, h_t = model.minv_h(q, dq, true)
+        err = c @ (minv_t @ (tau - h_t) - minv_n @ (tau - h_n))
+        # the grid is not the continuum, so allow the interpolation gap of a 3-point grid
+        assert np.all(np.abs(err) <= 1.25 * bound + 1e-9)
+
+
+def test_gp_learns_a_constant_residual() -> None:
+    gp = GPResidual(2, window=40, lengthscale=2.0, noise=1e-3, beta=2.0)
+    rng = np.random.default_rng(0)
+    true_resid = np.array([0.4, -0.7])
+    dq = np.zeros(2)
+    for _ in range(60):
+        q = rng.normal(size=2)
+        tau = rng.normal(size=2)
+        acc_nom = rng.normal(size=2)
+        gp.remember(q, dq, tau, acc_nom)
+        dq_next = dq + 0.01 * (acc_nom + true_resid)
+        gp.observe(q, dq_next, 0.01, Planar2(), np.ones(3))
+        dq = dq_next
+    mean, std = gp.predict(np.concatenate([rng.normal(size=2), dq, rng.normal(size=2)]))
+    np.testing.assert_allclose(mean, true_resid, atol=1e-2)
+    assert std < 0.5
