@@ -4,7 +4,9 @@
    (``summary['wall_s']``: the loop only) with no sink, the Rerun sink, the MCAP
    sink and both (what ``corral run`` uses); variants are interleaved, repeated,
    and reported as min / median with the ratio to "no sink".  The time spent
-   inside ``frame()`` on the control thread is measured separately.
+   inside ``frame()`` on the control thread, the control thread's CPU time
+   (``time.thread_time``, robust to other load on the machine) and the whole
+   process's CPU time (logging threads included) are reported too.
 2. MCAP throughput: FollowerState-sized JSON messages through :class:`McapRecorder`
    (producer rate, and end-to-end rate until the file is closed).
 
@@ -51,19 +53,21 @@ class Timed:
         self.n += 1
 
 
-def one_run(sc, variant: str) -> tuple[float, float, float]:
-    """(loop wall s, close s, mean us per frame() call) of one run."""
+def one_run(sc, variant: str) -> tuple[float, float, float, float, float]:
+    """(loop wall s, close s, mean us per frame() call, control-thread CPU s, process CPU s) of one run."""
     with tempfile.TemporaryDirectory() as d:
         sink = None
         if variant != "none":
             sink = Timed(open_sink(sc, Path(d), "none", None, rerun="rerun" in variant, mcap="mcap" in variant))
+        th0, pr0 = time.thread_time(), time.process_time()
         res = run_inproc(sc, on_frame=sink.frame if sink else None)
         t0 = time.perf_counter()
         if sink:
             sink.sink.close()
         close_s = time.perf_counter() - t0
+        th, pr = time.thread_time() - th0, time.process_time() - pr0
         per = sink.ns / max(sink.n, 1) / 1e3 if sink else 0.0
-        return float(res.summary["wall_s"]), close_s, per
+        return float(res.summary["wall_s"]), close_s, per, th, pr
 
 
 def bench_sinks(duration: float, repeats: int) -> list[dict]:
@@ -73,12 +77,16 @@ def bench_sinks(duration: float, repeats: int) -> list[dict]:
     walls: dict[str, list[float]] = {v: [] for v in VARIANTS}
     closes: dict[str, list[float]] = {v: [] for v in VARIANTS}
     calls: dict[str, list[float]] = {v: [] for v in VARIANTS}
+    thread_cpu: dict[str, list[float]] = {v: [] for v in VARIANTS}
+    proc_cpu: dict[str, list[float]] = {v: [] for v in VARIANTS}
     for _ in range(repeats):
         for v in VARIANTS:  # interleaved: drifts of the machine hit every variant alike
-            w, c, p = one_run(sc, v)
+            w, c, p, th, pr = one_run(sc, v)
             walls[v].append(w)
             closes[v].append(c)
             calls[v].append(p)
+            thread_cpu[v].append(th)
+            proc_cpu[v].append(pr)
     base_min, base_med = min(walls["none"]), statistics.median(walls["none"])
     rows = []
     for v in VARIANTS:
@@ -86,6 +94,8 @@ def bench_sinks(duration: float, repeats: int) -> list[dict]:
             "variant": v, "min_s": min(walls[v]), "median_s": statistics.median(walls[v]),
             "ratio_min": min(walls[v]) / base_min, "ratio_median": statistics.median(walls[v]) / base_med,
             "frame_call_us": statistics.median(calls[v]), "close_s": statistics.median(closes[v]),
+            "control_thread_cpu_s": min(thread_cpu[v]), "process_cpu_s": min(proc_cpu[v]),
+            "cpu_ratio": min(thread_cpu[v]) / min(thread_cpu["none"]),
         })
     return rows
 
@@ -124,11 +134,13 @@ def main(argv: list[str] | None = None) -> int:
     console = Console(width=160)
     rows = bench_sinks(args.duration, args.repeats)
     t = Table(title=f"control loop wall time, {args.duration:g} s simulated, {args.repeats} repeats (loop only)")
-    for col in ("variant", "min s", "median s", "ratio (min)", "ratio (median)", "frame() us", "close s"):
+    for col in ("variant", "min s", "median s", "ratio (min)", "ratio (median)", "frame() us", "close s",
+                "control-thread CPU s", "CPU ratio", "process CPU s"):
         t.add_column(col, justify="left" if col == "variant" else "right")
     for r in rows:
         t.add_row(r["variant"], f"{r['min_s']:.3f}", f"{r['median_s']:.3f}", f"{r['ratio_min']:.3f}",
-                  f"{r['ratio_median']:.3f}", f"{r['frame_call_us']:.1f}", f"{r['close_s']:.3f}")
+                  f"{r['ratio_median']:.3f}", f"{r['frame_call_us']:.1f}", f"{r['close_s']:.3f}",
+                  f"{r['control_thread_cpu_s']:.3f}", f"{r['cpu_ratio']:.3f}", f"{r['process_cpu_s']:.3f}")
     console.print(t)
     m = bench_mcap(args.messages)
     t2 = Table(title="MCAP recorder throughput (zstd chunks, JSON FollowerState payloads)")

@@ -169,3 +169,35 @@ def test_workspace_bounds_frames_the_paper(sc) -> None:
     assert xmin < 15 < xmax and ymin < 60 < ymax  # follower start
     assert xmax > 106  # the constraint q1 <= 106 is visible
     assert ymin > -40  # ob2 (far below) does not stretch the view
+
+
+def test_connect_to_a_missing_viewer_still_writes_the_file(sc, tmp_path: Path) -> None:
+    t0 = time.perf_counter()
+    sink = RerunSink(sc, tmp_path, "connect", "rerun+http://127.0.0.1:9/proxy", close_timeout_s=2.0)
+    for f in synthetic_frames(sc, n=10):
+        sink.frame(f)
+    sink.close()
+    assert time.perf_counter() - t0 < 8.0
+    _, chunks = read_rrd(tmp_path / "run.rrd")
+    assert rows(chunks, "/world/followers") == 10
+
+
+def test_connect_streams_to_a_live_viewer(sc, tmp_path: Path) -> None:
+    """An SDK gRPC server stands in for the viewer: the sink streams to it and still writes the file."""
+    import socket
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        port = so.getsockname()[1]
+    server = rr.RecordingStream("probe")
+    url = server.serve_grpc(grpc_port=port)
+    try:
+        sink = RerunSink(sc, tmp_path, "connect", url)
+        assert sink.live_url == url
+        for f in synthetic_frames(sc, n=5):
+            sink.frame(f)
+        sink.close()
+    finally:
+        server.disconnect()
+    _, chunks = read_rrd(tmp_path / "run.rrd")
+    assert rows(chunks, "/world/followers") == 5

@@ -34,7 +34,6 @@ import logging
 import queue
 import threading
 import time
-import uuid
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -44,82 +43,29 @@ import numpy as np
 from wire.scenario import Scenario
 
 from .geometry import circles, clip_halfplane_boundary, convex_hull, follower_color, workspace_bounds
+from .layout import APPLICATION_ID, TIMELINE, barrier_labels, entity_name, make_blueprint, recording_id_for
 
 __all__ = ["RerunSink", "recording_id_for", "barrier_labels", "APPLICATION_ID", "TIMELINE", "make_blueprint"]
 
 log = logging.getLogger("corral.viz")
 
-APPLICATION_ID = "corral"
-TIMELINE = "sim"
 _STOP = object()
+#: where ``rerun`` listens by default (``GrpcSink()`` without a URL)
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 
 
-def recording_id_for(out_dir: Path | str) -> str:
-    """The Rerun recording id shared by every process of the run writing into ``out_dir``.
+def _reachable(url: str, timeout_s: float = 0.5) -> bool:
+    """Whether a TCP connection to the host:port of a Rerun gRPC URL succeeds."""
+    import socket
+    from urllib.parse import urlparse
 
-    Parameters
-    ----------
-    out_dir : Path or str
-        The run directory; its resolved absolute path names the run.
-
-    Returns
-    -------
-    str
-        A UUID (version 5) string, the same in every process that passes the same directory.
-    """
-    return str(uuid.uuid5(uuid.NAMESPACE_URL, "corral-run:" + str(Path(out_dir).resolve())))
-
-
-def barrier_labels(sc: Scenario) -> list[str]:
-    """Barrier names in the order of ``frame['s']`` columns (obstacles, then constraints)."""
-    names = [ob.name or f"ob{ob.id}" for ob in sc.obstacle]
-    names += [c.name or f"c{i + 1}" for i, c in enumerate(sc.constraint)]
-    return names
-
-
-def _entity_name(name: str) -> str:
-    """A path-safe entity part for a barrier name such as ``q1+q2<=184``."""
-    safe = "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in name)
-    return safe or "unnamed"
-
-
-def make_blueprint(sc: Scenario) -> Any:
-    """The default layout: the 2-D workspace left, time-series panels right.
-
-    Parameters
-    ----------
-    sc : Scenario
-
-    Returns
-    -------
-    rerun.blueprint.Blueprint
-    """
-    import rerun.blueprint as rrb
-
-    xmin, ymin, xmax, ymax = workspace_bounds(sc)
-    per_barrier = [
-        rrb.TimeSeriesView(origin=f"/metrics/s/{_entity_name(n)}", name=f"s {n}") for n in barrier_labels(sc)
-    ]
-    right = rrb.Vertical(
-        rrb.TimeSeriesView(origin="/metrics/err", name="containment error |q_i - target_i|"),
-        rrb.Tabs(
-            rrb.TimeSeriesView(origin="/metrics/s_min", name="min_i s_k (all barriers)"),
-            *per_barrier,
-        ),
-        rrb.Tabs(
-            rrb.TimeSeriesView(origin="/metrics/qp", name="QP activity / fallbacks"),
-            rrb.TimeSeriesView(origin="/metrics/delay", name="link delays (s)"),
-            rrb.TimeSeriesView(origin="/metrics/tau_norm", name="|tau_i|"),
-        ),
-        rrb.TextLogView(origin="/events", name="events"),
-        row_shares=[3, 3, 3, 2],
-    )
-    world = rrb.Spatial2DView(
-        origin="/world",
-        name="workspace",
-        visual_bounds=rrb.VisualBounds2D(x_range=[xmin, xmax], y_range=[ymin, ymax]),
-    )
-    return rrb.Blueprint(rrb.Horizontal(world, right, column_shares=[3, 2]), collapse_panels=True)
+    u = urlparse(url.replace("rerun+", "", 1))
+    port = u.port or (443 if u.scheme == "https" else 9876)
+    try:
+        with socket.create_connection((u.hostname or "127.0.0.1", port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
 
 
 class RerunSink:
@@ -147,6 +93,8 @@ class RerunSink:
         Also send the batch when this much wall time passed (keeps a live viewer current).
     poll_s : float
         The logging thread wakes this often and logs every queued frame (no wake-up per frame).
+    close_timeout_s : float
+        :meth:`close` waits at most this long for an unreachable viewer.
     trail_s : float
         Length of the follower trails in simulated seconds (frames assumed 0.1 s apart).
     trail_stride : int
@@ -171,6 +119,7 @@ class RerunSink:
         rrd_name: str = "run.rrd",
         flush_s: float = 0.5,
         poll_s: float = 0.1,
+        close_timeout_s: float = 5.0,
     ) -> None:
         import rerun as rr
 
@@ -193,8 +142,8 @@ class RerunSink:
         self.frames_logged = 0
         self.dropped = 0
         self._cols: dict[str, tuple[str, list[float], list[Any]]] = {}
-        self._ob_entities = [f"world/obstacles/{_entity_name(n)}" for n in self.names[: len(sc.obstacle)]]
-        self._s_entities = [f"metrics/s/{_entity_name(n)}" for n in self.names]
+        self._ob_entities = [f"world/obstacles/{entity_name(n)}" for n in self.names[: len(sc.obstacle)]]
+        self._s_entities = [f"metrics/s/{entity_name(n)}" for n in self.names]
         self._n_buffered = 0
         self._last_flush = time.monotonic()
         self.flush_s = float(flush_s)
@@ -204,18 +153,27 @@ class RerunSink:
         self._last_ob: np.ndarray | None = None
         self._closed = False
 
+        self.viewer, self.url = viewer, url
+        self.close_timeout_s = float(close_timeout_s)
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
-        self.rec.set_log_time_enabled(False) if hasattr(self.rec, "set_log_time_enabled") else None
-        self.rec.set_log_tick_enabled(False) if hasattr(self.rec, "set_log_tick_enabled") else None
+        self.rec.set_log_time_enabled(False)  # one timeline: simulation time
+        self.rec.set_log_tick_enabled(False)
         sinks: list[Any] = [rr.FileSink(str(self.path))]
+        #: the viewer URL this sink streams to (None: file only)
+        self.live_url: str | None = None
         if viewer == "spawn":
             try:
                 rr.spawn(connect=False)
                 sinks.append(rr.GrpcSink())
+                self.live_url = DEFAULT_URL
             except Exception as exc:  # no viewer binary / no display: keep the file
                 log.warning("could not spawn a Rerun viewer (%s); writing %s only", exc, self.path)
         elif viewer == "connect":
-            sinks.append(rr.GrpcSink(url) if url else rr.GrpcSink())
+            if _reachable(url or DEFAULT_URL):
+                sinks.append(rr.GrpcSink(url) if url else rr.GrpcSink())
+                self.live_url = url or DEFAULT_URL
+            else:
+                log.warning("no Rerun viewer at %s; writing %s only", url or DEFAULT_URL, self.path)
         elif viewer != "none":
             raise ValueError(f"viewer must be spawn, connect or none, got {viewer!r}")
         self.rec.set_sinks(*sinks)
@@ -267,7 +225,7 @@ class RerunSink:
         rec.log("metrics/qp/active", rr.SeriesPoints(names=names, colors=self.colors, marker_sizes=[2.0] * len(names)),
                 static=True)
         for n in self.names:
-            rec.log(f"metrics/s/{_entity_name(n)}", rr.SeriesLines(names=names, colors=self.colors), static=True)
+            rec.log(f"metrics/s/{entity_name(n)}", rr.SeriesLines(names=names, colors=self.colors), static=True)
         if self.names:
             rec.log("metrics/s_min", rr.SeriesLines(names=self.names), static=True)
         if self.class_names:
@@ -304,8 +262,20 @@ class RerunSink:
         self._flush_columns()
         if self.dropped:
             log.warning("rerun: %d of %d frames dropped (logging thread behind)", self.dropped, self.frames_in)
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self.rec.flush(timeout_sec=self.close_timeout_s)
+        except Exception as exc:  # an unreachable viewer: the file sink may still hold data
+            log.warning("rerun: flush did not finish within %.0f s (%s); viewer unreachable?", self.close_timeout_s, exc)
+        if self.viewer == "none":
+            self.rec.disconnect()  # finishes run.rrd (footer)
+        else:
+            # disconnect() waits for the gRPC sink too; do it off-thread, bounded
+            t = threading.Thread(target=self.rec.disconnect, name="corral-rerun-close", daemon=True)
+            t.start()
+            t.join(self.close_timeout_s)
+            if t.is_alive():
+                log.warning("rerun: viewer at %s did not take the recording; %s is complete up to the last flush",
+                            self.url or "default URL", self.path)
         log.info("rerun: %d frames logged to %s", self.frames_logged, self.path)
 
     # ------------------------------------------------------------------ worker
