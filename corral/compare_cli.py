@@ -24,10 +24,10 @@ __all__ = ["main", "compare_runs"]
 log = logging.getLogger("corral.compare")
 
 
-def _plots(runs: list[Any], out: Path) -> dict[str, Path]:
+def _plots(runs: list[Any], out: Path, dpi: int = 130) -> dict[str, Path]:
     from corral.report.figures import fig_snapshots, fig_tracking, plt, save
 
-    written = {"tracking_error": save(fig_tracking(runs), out / "tracking_error.png")}
+    written = {"tracking_error": save(fig_tracking(runs), out / "tracking_error.png", dpi)}
     fig, ax = plt.subplots(figsize=(8, 4))
     for n, run in enumerate(runs):
         S = run.series["s"]
@@ -39,7 +39,7 @@ def _plots(runs: list[Any], out: Path) -> dict[str, Path]:
     ax.set_ylabel("min over followers and barriers of s_k")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    written["min_s"] = save(fig, out / "min_s.png")
+    written["min_s"] = save(fig, out / "min_s.png", dpi)
     names = runs[0].barriers
     fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(names) * max(1, len(runs)) / 2), 4))
     w = 0.8 / max(len(runs), 1)
@@ -52,15 +52,15 @@ def _plots(runs: list[Any], out: Path) -> dict[str, Path]:
     ax.set_xticks(np.arange(len(names)) + 0.4 - w / 2, names, rotation=30, fontsize=8)
     ax.set_ylabel("min s over the run")
     ax.legend(fontsize=8)
-    written["barriers"] = save(fig, out / "barriers.png")
+    written["barriers"] = save(fig, out / "barriers.png", dpi)
     apf = [r for r in runs if r.filter == "apf"]
     cbf = [r for r in runs if r.filter.endswith("cbf")]
     if apf and cbf:
-        written["cbf_vs_apf"] = save(fig_snapshots(cbf[0], apf[0]), out / "cbf_vs_apf.png")
+        written["cbf_vs_apf"] = save(fig_snapshots(cbf[0], apf[0]), out / "cbf_vs_apf.png", dpi)
     return written
 
 
-def compare_runs(dirs: list[Path], out: Path, console: Any = None) -> dict[str, Any]:
+def compare_runs(dirs: list[Path], out: Path, console: Any = None, dpi: int = 130) -> dict[str, Any]:
     """Table + plots of ``dirs``; returns ``{"rows": [...], "files": {...}}``.
 
     Parameters
@@ -70,6 +70,8 @@ def compare_runs(dirs: list[Path], out: Path, console: Any = None) -> dict[str, 
     out : Path
         Output directory.
     console : rich.console.Console or None
+    dpi : int
+        Resolution of the PNGs.
     """
     from rich.console import Console
     from rich.table import Table
@@ -93,7 +95,7 @@ def compare_runs(dirs: list[Path], out: Path, console: Any = None) -> dict[str, 
             console = Console(width=220)
     console.print(table)
     out.mkdir(parents=True, exist_ok=True)
-    files = _plots(runs, out)
+    files = _plots(runs, out, dpi)
     (out / "compare.json").write_text(json.dumps(rows, indent=2, default=str))
     md = ["# corral compare", "", markdown_table(rows), "", *[f"![{k}]({p.name})" for k, p in files.items()], ""]
     (out / "compare.md").write_text("\n".join(md))
@@ -106,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="corral compare", description="Compare runs in one table and one set of plots.")
     p.add_argument("dirs", nargs="+", help="run directories")
     p.add_argument("--out", help="output directory (default: <parent of the first dir>/compare)")
+    p.add_argument("--dpi", type=int, default=130, help="PNG resolution (default 130)")
     p.add_argument("--log-level", default="WARNING")
     return p
 
@@ -118,7 +121,7 @@ def main(argv: list[str]) -> int:
     dirs = [Path(d) for d in args.dirs]
     out = Path(args.out) if args.out else dirs[0].resolve().parent / "compare"
     try:
-        res = compare_runs(dirs, out)
+        res = compare_runs(dirs, out, dpi=args.dpi)
     except RunDirError as exc:
         print(f"corral compare: {exc}", file=sys.stderr)
         return 2

@@ -54,7 +54,7 @@ def assert_not_blank(png: Path) -> None:
 
 def test_report_writes_paper_figures(runs, capsys) -> None:
     d = runs["ob-cbf"]
-    assert report_main([str(d), "--apf", str(runs["apf"]), "--compare", str(runs["r-cbf"])]) == 0
+    assert report_main([str(d), "--apf", str(runs["apf"]), "--compare", str(runs["r-cbf"]), "--dpi", "70"]) == 0
     for name in ("fig2_paths", "fig3_errors", "fig4_cbf_vs_apf", "fig5_barriers", "fig6_tracking"):
         assert_not_blank(d / "figures" / f"{name}.png")
     md = (d / "report.md").read_text()
@@ -72,7 +72,7 @@ def test_report_without_apf_skips_fig4(runs, tmp_path: Path) -> None:
 
     d = tmp_path / "copy"
     shutil.copytree(runs["apf"], d)
-    assert report_main([str(d)]) == 0
+    assert report_main([str(d), "--dpi", "70"]) == 0
     assert not (d / "figures" / "fig4_cbf_vs_apf.png").exists()
     assert_not_blank(d / "figures" / "fig6_tracking.png")
 
@@ -85,7 +85,7 @@ def test_report_rejects_a_non_run_dir(tmp_path: Path, capsys) -> None:
 def test_compare_table_and_plots(runs, tmp_path: Path, capsys) -> None:
     out = tmp_path / "cmp"
     dirs = [str(runs[f]) for f in ("ob-cbf", "r-cbf", "apf")]
-    assert compare_main([*dirs, "--out", str(out)]) == 0
+    assert compare_main([*dirs, "--out", str(out), "--dpi", "70"]) == 0
     text = capsys.readouterr().out
     for f in ("ob-cbf", "r-cbf", "apf"):
         assert f in text
@@ -99,7 +99,7 @@ def test_compare_table_and_plots(runs, tmp_path: Path, capsys) -> None:
 
 
 def test_compare_default_out_is_next_to_the_first_run(runs) -> None:
-    assert compare_main([str(runs["ob-cbf"]), str(runs["r-cbf"])]) == 0
+    assert compare_main([str(runs["ob-cbf"]), str(runs["r-cbf"]), "--dpi", "70"]) == 0
     assert (runs["ob-cbf"].parent / "compare" / "compare.md").is_file()
 
 
