@@ -91,3 +91,40 @@ def test_bus_recorder_writes_every_key(tmp_path: Path) -> None:
     np.testing.assert_allclose(f["s"], 10.0)
     np.testing.assert_allclose(f["q"], 20.0)
     np.testing.assert_allclose(f["target"], 60.0)  # every leader at (60, 60)
+
+
+def test_recorder_node_process(tmp_path: Path) -> None:
+    """``python -m corral.record.bus_recorder`` as its own process: alive token, SIGTERM, complete file."""
+    import shutil
+    import signal
+    import subprocess
+    import sys
+
+    sc = load_scenario(ROOT / "scenarios" / "paper.toml")
+    shutil.copyfile(ROOT / "scenarios" / "paper.toml", tmp_path / "scenario.toml")
+    port = free_port()
+    a = open_session(BusConf(listen=(f"tcp/127.0.0.1:{port}",)))
+    proc = subprocess.Popen([sys.executable, "-m", "corral.record.bus_recorder", "--run", "rn", "--out", str(tmp_path),
+                             "--connect", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"], cwd=ROOT)
+    try:
+        deadline, alive = time.time() + 30, False
+        while not alive and time.time() < deadline:
+            alive = any(r.ok is not None for r in a.liveliness().get("corral/rn/alive/recorder", timeout=1.0))
+            time.sleep(0.1)
+        assert alive, "recorder never declared corral/rn/alive/recorder"
+        pub = a.declare_publisher("corral/rn/world/tick")
+        m = len(sc.follower)
+        for k in range(30):
+            pub.put(encode(TickMsg(hdr=header("world", 0, k, time.time()), t_s=k * 0.01, q=[[0.0, 0.0]] * m,
+                                   dq=[[0.0, 0.0]] * m, ob_p=[], ob_v=[], ob_a=[])))
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        a.close()
+    out = read_mcap(tmp_path / "recording.mcap")
+    assert out.complete
+    assert out.counts()["corral/rn/world/tick"] == 30
+    assert out.counts()["corral/rn/meta/scenario"] == 1

@@ -13,7 +13,9 @@ Run by hand (or by the launcher)::
 
     python -m corral.record.bus_recorder --run RUN --out DIR [--scenario DIR/scenario.toml] --connect tcp/...
 
-It stops on SIGINT/SIGTERM, or shortly after a ``ctl`` stop/abort message.
+It declares the liveliness token ``corral/<run>/alive/recorder`` once subscribed (a
+launcher waits for it before starting the run) and stops on SIGINT/SIGTERM, or
+shortly after a ``ctl`` stop/abort message.
 :func:`frames_from_bus` rebuilds the run's frames from such a recording (for replay).
 """
 
@@ -104,6 +106,8 @@ class BusRecorder:
                 delay_classes=[dc.name or f"class{i}" for i, dc in enumerate(scenario.delay_class)],
                 scenario=scenario_builtins(scenario)), 0)
         self._sub = session.declare_subscriber(f"corral/{run_id}/**", self._on_sample)
+        # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
+        self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
 
     def _on_sample(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -131,10 +135,11 @@ class BusRecorder:
 
     def close(self) -> dict[str, int]:
         """Stop listening, finish the file; returns the counters."""
-        try:
-            self._sub.undeclare()
-        except Exception:  # session already closed
-            pass
+        for handle in (self._token, self._sub):
+            try:
+                handle.undeclare()
+            except Exception:  # session already closed
+                pass
         stats = self.recorder.close().as_dict()
         stats.update(self.codec.counts())
         stats["skipped_keys"] = self.skipped
