@@ -46,6 +46,7 @@ STATUS_NAMES = {
 
 _FEAS_TOL = 1e-6
 _Z_REG = 1e-6  # tiny weight on z keeps the Hessian positive definite
+_H_CAP = 1e3
 
 
 @dataclass
@@ -173,7 +174,9 @@ class SafetyQP:
         # a row that tau cannot influence (g = 0) or that is not finite drops out of the QP
         scale = np.where(live, 1.0 / np.where(live, norms, 1.0), 0.0)
         Gn = np.where(live[:, None], rowmat, 0.0) * scale[:, None]
-        hn = np.where(live, np.where(live, h, 0.0) * scale, 1.0)
+        # unit rows with |tau| <= tau_max: a bound beyond this can never bind (and PIQP treats huge
+        # bounds as infinite, with a warning), so cap it
+        hn = np.minimum(np.where(live, np.where(live, h, 0.0) * scale, 1.0), _H_CAP * (1.0 + self.tau_max))
         self._c[:d] = -2.0 * tau_bar
         self._G[:nb, : Gn.shape[1]] = Gn
         self._h[:nb] = hn
