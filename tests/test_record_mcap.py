@@ -74,7 +74,8 @@ def test_frame_sink_channels_schemas_and_counts(sc, tmp_path: Path) -> None:
             assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
             assert schema.name == expected[topic][0]
             js = json.loads(schema.data)
-            assert "$defs" in js or "properties" in js
+            typ = expected[topic][1]
+            assert js["type"] == "object" and set(js["properties"]) == set(typ.__struct_fields__), topic
             assert counts.get(topic, 0) == (1 if topic.endswith("/meta/scenario") else len(frames)), topic
     rec = read_mcap(path)
     assert rec.complete and rec.error is None

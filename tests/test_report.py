@@ -108,3 +108,23 @@ def test_snapshot_windows() -> None:
     assert snapshot_windows(200.0) == [(10.0, 106.0)]
     w = snapshot_windows(6.0)
     assert len(w) == 3 and w[0][0] == 0.0 and w[-1][1] == 6.0
+
+
+@pytest.mark.slow
+def test_paper_window_a_end_to_end(tmp_path: Path) -> None:
+    """110 s of the paper scenario (window (a) of Fig. 4, ob1 near t = 81 s): run, report, replay."""
+    import subprocess
+    import sys
+
+    dirs = {}
+    for filt in ("ob-cbf", "apf"):
+        dirs[filt] = tmp_path / filt
+        subprocess.run([sys.executable, "-m", "corral.cli", "run", str(SCENARIO), "--duration", "110", "--filter",
+                        filt, "--out", str(dirs[filt]), "--quiet"], check=True, cwd=ROOT, timeout=1800)
+    assert report_main([str(dirs["ob-cbf"]), "--apf", str(dirs["apf"])]) == 0
+    for name in ("fig2_paths", "fig3_errors", "fig4_cbf_vs_apf", "fig5_barriers", "fig6_tracking"):
+        assert_not_blank(dirs["ob-cbf"] / "figures" / f"{name}.png")
+    from corral.replay_cli import main as replay_main
+
+    assert replay_main([str(dirs["ob-cbf"] / "recording.mcap")]) == 0
+    assert (dirs["ob-cbf"] / "recording.rrd").stat().st_size > 100_000

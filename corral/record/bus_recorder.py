@@ -35,7 +35,7 @@ import numpy as np
 
 from wire.scenario import Scenario
 
-from .mcap_recorder import McapRecorder, Msg
+from .mcap_recorder import McapRecorder, Msg, json_schema
 from .recover import Recovered
 
 __all__ = ["BusRecorder", "wire_type_for_key", "frames_from_bus", "main", "WIRE_SCHEMA_PREFIX"]
@@ -100,7 +100,7 @@ class BusRecorder:
             from .frames import ScenarioInfo, scenario_builtins
 
             topic = f"corral/{run_id}/meta/scenario"
-            self.recorder.add_channel(topic, "corral.ScenarioInfo", msgspec.json.schema(ScenarioInfo))
+            self.recorder.add_channel(topic, "corral.ScenarioInfo", json_schema(ScenarioInfo))
             self.recorder.publish(topic, ScenarioInfo(
                 run=run_id, recording_id=recording_id_for(out), barriers=barrier_labels(scenario),
                 delay_classes=[dc.name or f"class{i}" for i, dc in enumerate(scenario.delay_class)],
@@ -117,7 +117,7 @@ class BusRecorder:
             return
         self.received += 1
         if not self.recorder.has_channel(key):
-            self.recorder.add_channel(key, WIRE_SCHEMA_PREFIX + typ.__name__, msgspec.json.schema(typ))
+            self.recorder.add_channel(key, WIRE_SCHEMA_PREFIX + typ.__name__, json_schema(typ))
         data = sample.payload.to_bytes()
         self.recorder.submit(lambda: self._convert(key, typ, data), 1)
 

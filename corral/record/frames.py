@@ -26,7 +26,7 @@ import numpy as np
 
 from wire.scenario import Scenario
 
-from .mcap_recorder import McapRecorder, Msg
+from .mcap_recorder import McapRecorder, Msg, json_schema
 from .recover import Recovered
 
 __all__ = [
@@ -181,7 +181,7 @@ class McapFrameSink:
         self.recorder = McapRecorder(Path(out_dir) / name, **recorder_kw)  # type: ignore[arg-type]
         self.topics = topics_for(sc, self.run)
         for topic, (schema_name, typ) in self.topics.items():
-            self.recorder.add_channel(topic, schema_name, msgspec.json.schema(typ))
+            self.recorder.add_channel(topic, schema_name, json_schema(typ))
         self.per_frame = 2 * len(self.fids) + 3
         info = ScenarioInfo(run=self.run, recording_id=recording_id, barriers=self.names,
                             delay_classes=self.class_names, scenario=scenario_builtins(sc))

@@ -30,7 +30,7 @@ import msgspec
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["McapRecorder", "RecorderStats", "enc_hook", "Msg"]
+__all__ = ["McapRecorder", "RecorderStats", "enc_hook", "json_schema", "Msg"]
 
 log = logging.getLogger("corral.record")
 
@@ -47,6 +47,24 @@ def enc_hook(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     raise NotImplementedError(f"cannot encode {type(obj).__name__}")
+
+
+def json_schema(typ: type) -> dict:
+    """The JSON schema of a msgspec struct with the struct itself at the root.
+
+    ``msgspec.json.schema`` returns ``{"$ref": ..., "$defs": ...}``; viewers (Foxglove)
+    want the message's object schema at the top, with nested types kept in ``$defs``.
+    """
+    s = msgspec.json.schema(typ)
+    ref = s.get("$ref")
+    if not ref:
+        return s
+    name = ref.rsplit("/", 1)[-1]
+    defs = dict(s.get("$defs", {}))
+    root = dict(defs.pop(name))
+    if defs:
+        root["$defs"] = defs
+    return root
 
 
 @dataclass

@@ -113,11 +113,11 @@ class RerunSink:
         recording_id: str | None = None,
         threaded: bool = True,
         queue_size: int = 2048,
-        batch: int = 64,
+        batch: int = 128,
         trail_s: float = 30.0,
         trail_stride: int = 5,
         rrd_name: str = "run.rrd",
-        flush_s: float = 0.5,
+        flush_s: float = 1.0,
         poll_s: float = 0.1,
         close_timeout_s: float = 5.0,
     ) -> None:
