@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import logging
 import queue
+import shutil
+import sys
 import threading
 import time
 from collections import deque
@@ -52,6 +54,17 @@ log = logging.getLogger("corral.viz")
 _STOP = object()
 #: where ``rerun`` listens by default (``GrpcSink()`` without a URL)
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def _wait_reachable(url: str, timeout_s: float) -> bool:
+    """Poll :func:`_reachable` until it succeeds or ``timeout_s`` passed."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if _reachable(url, 0.2):
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
 
 
 def _reachable(url: str, timeout_s: float = 0.5) -> bool:
@@ -163,11 +176,18 @@ class RerunSink:
         self.live_url: str | None = None
         if viewer == "spawn":
             try:
-                rr.spawn(connect=False)
+                # `rerun` of this venv even when its bin/ is not on PATH
+                exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+                rr.spawn(connect=False, executable_path=exe if Path(exe).exists() else None, recording=self.rec)
+                spawned = True
+            except Exception as exc:
+                log.warning("could not spawn a Rerun viewer (%s); writing %s only", str(exc).splitlines()[0], self.path)
+                spawned = False
+            if spawned and _wait_reachable(DEFAULT_URL, 1.0):  # rr.spawn already waited for the port
                 sinks.append(rr.GrpcSink())
                 self.live_url = DEFAULT_URL
-            except Exception as exc:  # no viewer binary / no display: keep the file
-                log.warning("could not spawn a Rerun viewer (%s); writing %s only", exc, self.path)
+            elif spawned:  # no display, crashed viewer: keep the file
+                log.warning("the spawned Rerun viewer did not come up; writing %s only", self.path)
         elif viewer == "connect":
             if _reachable(url or DEFAULT_URL):
                 sinks.append(rr.GrpcSink(url) if url else rr.GrpcSink())
