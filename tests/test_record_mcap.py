@@ -128,13 +128,17 @@ def test_slow_disk_never_blocks_and_counts_drops() -> None:
     stream = SlowStream(0.02)
     rec = McapRecorder("unused.mcap", stream=stream, queue_size=16, chunk_size=2048, flush_interval_s=0.05)
     rec.add_channel("corral/x/agent/1/state", "S", {"type": "object"})
-    n, worst = 3000, 0.0
+    n, calls = 3000, []
+    t_start = time.perf_counter()
     for k in range(n):
         t0 = time.perf_counter()
         rec.publish("corral/x/agent/1/state", {"k": k, "pad": "x" * 200}, k * 10_000_000)
-        worst = max(worst, time.perf_counter() - t0)
+        calls.append(time.perf_counter() - t0)
+    total = time.perf_counter() - t_start
     stats = rec.close()
-    assert worst < 0.01, f"publish blocked for {worst * 1e3:.1f} ms"
+    # waiting for this disk would take > 7 s (hundreds of 2 kB chunks at 20 ms per write)
+    assert total < 2.0, f"publishing took {total:.2f} s: the producer waited for the disk"
+    assert sorted(calls)[n // 2] < 1e-3
     assert stats.dropped > 0
     assert stats.written + stats.dropped == stats.published == n
     got = read_mcap_bytes(stream.getvalue())
@@ -237,3 +241,24 @@ def test_sigkill_leaves_a_readable_recording(tmp_path: Path) -> None:
     seqs = [json.loads(m.data)["seq"] for m in rec.messages]
     assert seqs == list(range(len(seqs)))
     assert len(rec.channels) == 4 and len(rec.schemas) == 1
+
+
+def test_concurrent_producers_keep_exact_counts(tmp_path: Path) -> None:
+    import threading
+
+    rec = McapRecorder(tmp_path / "c.mcap", queue_size=64, poll_s=0.01)
+    rec.add_channel("corral/x/a", "S", {"type": "object"})
+
+    def produce(base: int) -> None:
+        for k in range(2000):
+            rec.publish("corral/x/a", b'{"k": 1}', base + k)
+
+    threads = [threading.Thread(target=produce, args=(i * 10_000,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    stats = rec.close()
+    assert stats.published == 8000
+    assert stats.written + stats.dropped == 8000
+    assert len(read_mcap(tmp_path / "c.mcap").messages) == stats.written

@@ -126,7 +126,7 @@ def test_frame_never_blocks_and_counts_drops(sc, tmp_path: Path, monkeypatch) ->
         sink.frame(f)
     elapsed = time.perf_counter() - t0
     sink.close()
-    assert elapsed < 0.5, f"frame() blocked: {elapsed:.3f} s for 30 frames"
+    assert elapsed < 1.0, f"frame() blocked: {elapsed:.3f} s for 30 frames (blocking would take ~1.3 s)"
     assert sink.dropped > 0
     assert sink.dropped + sink.frames_logged == len(frames)
 

@@ -121,6 +121,7 @@ class McapRecorder:
         self.stats = RecorderStats()
         self._q: queue.Queue = queue.Queue(maxsize=queue_size)
         self._lock = threading.Lock()
+        self._count_lock = threading.Lock()
         self._pending: list[tuple[str, str, bytes, dict[str, str]]] = []
         self._topics: set[str] = set()
         self._channel_ids: dict[str, int] = {}
@@ -185,16 +186,18 @@ class McapRecorder:
         return self._put(producer, count)
 
     def _put(self, item: Any, count: int) -> bool:
-        self.stats.published += count
-        if self._closed:
-            self.stats.dropped += count
-            return False
-        try:
-            self._q.put_nowait((item, count))
-            return True
-        except queue.Full:
-            self.stats.dropped += count
-            return False
+        # producers may be several threads (Zenoh callbacks): the counters stay exact
+        with self._count_lock:
+            self.stats.published += count
+            if self._closed:
+                self.stats.dropped += count
+                return False
+            try:
+                self._q.put_nowait((item, count))
+                return True
+            except queue.Full:
+                self.stats.dropped += count
+                return False
 
     def close(self, timeout: float = 30.0) -> RecorderStats:
         """Drain the queue, write the summary and close the file.
