@@ -168,11 +168,20 @@ class AgentLoop:
             proc = key.rsplit("/", 1)[-1]
             if data == b"-":
                 if proc == "world":
-                    raise Stop("the world's liveliness token is gone", 1)
+                    self._world_gone()
                 lost = set(proc_ids(proc, self.sc.leader_ids)) & self.inbox.neighbours
                 if lost:
                     log.warning("in-neighbour(s) %s lost (liveliness); no longer waiting for them", sorted(lost))
                     self.inbox.dead |= lost
+
+    def _world_gone(self) -> None:
+        """The world's token vanished: a stop/abort may still be queued behind it (other subscription)."""
+        deadline = time.monotonic() + 1.0
+        while (left := deadline - time.monotonic()) > 0:
+            item = self.node.inbound.get(left)
+            if item is not None and item[0] == "ctl":
+                self.handle(*item)  # raises Stop(0) on stop/abort
+        raise Stop("the world's liveliness token is gone", 1)
 
     def _drain(self, timeout_s: float) -> None:
         """Handle everything queued, waiting up to ``timeout_s`` for the first item."""

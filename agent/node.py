@@ -60,7 +60,7 @@ def run_agent(conf: NodeConf, agent_id: int) -> int:
         print(f"corral agent: {agent_id} is not a follower of {conf.scenario}", file=sys.stderr)
         return 2
     proc = agent_proc(agent_id)
-    node = Node(proc, conf.run_id, conf.bus)
+    node = Node(proc, conf.run_id, conf.bus, report_dir=conf.report_dir)
     loop = AgentLoop(node, sc, agent_id, LoopConf(conf.clock, conf.speed, conf.wait_timeout_s), imp)
     node.declare_alive()
     status, reason, code = "ok", "", 0
@@ -71,7 +71,7 @@ def run_agent(conf: NodeConf, agent_id: int) -> int:
             status, reason, code = ("aborted" if stop.code == 0 else "failed"), stop.reason, stop.code
             (log.info if stop.code == 0 else log.error)("%s: %s", proc, stop.reason)
         try:
-            node.put(node.keys.report(proc), loop.report(status, reason))
+            node.report(loop.report(status, reason))
             if status == "ok":
                 _wait_stop(node, loop, conf.wait_timeout_s)
         except Stop as stop:

@@ -42,8 +42,9 @@ log = logging.getLogger("corral.bus")
 
 #: GIL switch interval of node processes (default 5 ms would delay every callback hand-off)
 SWITCH_INTERVAL_S = float(os.environ.get("CORRAL_SWITCH_INTERVAL_S", "0.0002"))
-#: run subscriber callbacks through zenoh's extra hand-off thread (slower; CORRAL_INDIRECT=1)
-DIRECT = os.environ.get("CORRAL_INDIRECT", "0") == "1"
+#: zenoh's hand-off thread between its rx threads and the Python callbacks (CORRAL_INDIRECT=0: call the
+#: callbacks on the rx threads; not measurably faster here, and a GIL holder waiting on zenoh could deadlock)
+INDIRECT = os.environ.get("CORRAL_INDIRECT", "1") == "1"
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,8 @@ def make_config(conf: BusConf) -> zenoh.Config:
         # keep retrying the world's endpoint while it starts
         cfg.insert_json5("connect/timeout_ms", "-1")
         cfg.insert_json5("connect/exit_on_failure", "false")
+        # the world may start listening a moment after the others: retry fast, not with 1-4 s back-off
+        cfg.insert_json5("connect/retry", '{"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5}')
     for key, value in conf.extra.items():
         cfg.insert_json5(key, json.dumps(value))
     return cfg
@@ -124,8 +127,7 @@ class Inbound:
         def on_sample(sample: zenoh.Sample) -> None:
             put((tag, str(sample.key_expr), sample.payload.to_bytes()))
 
-        # direct callback: called on the zenoh rx thread (no extra hand-off thread per sample)
-        self._subs.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=DIRECT)))
+        self._subs.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=INDIRECT)))
 
     def liveliness(self, key: str, tag: str) -> None:
         """Queue liveliness put/delete events on ``key`` (``payload`` is b"+" or b"-")."""
@@ -202,8 +204,10 @@ class Node:
         Inbound payload size limit of the codec.
     """
 
-    def __init__(self, proc: str, run_id: str, bus: BusConf, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
+    def __init__(self, proc: str, run_id: str, bus: BusConf, max_bytes: int = MAX_PAYLOAD_BYTES,
+                 report_dir: str | None = None) -> None:
         self.proc = proc
+        self.report_dir = report_dir
         self.keys = Keys(run_id)
         self.session = open_session(bus)
         self.codec = Codec(max_bytes)
@@ -213,6 +217,7 @@ class Node:
         self.published: Counter[str] = Counter()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._token: zenoh.LivelinessToken | None = None
+        self.declare(self.keys.report(proc))
 
     def hdr(self, seq: int) -> Header:
         return Header(self.proc, self.incarnation, seq, time.time())
@@ -236,6 +241,17 @@ class Node:
         pub = self._pubs.get(key) or self.declare(key)
         pub.put(encode(msg))
         self.published[type(msg).__name__] += 1
+
+    def report(self, msg: Message) -> None:
+        """Publish the end-of-run report, and write it to ``report_dir/<proc>.msgpack`` when set
+        (the launcher reads the file if the bus copy did not arrive before the process exited)."""
+        data = encode(msg)
+        if self.report_dir:
+            path = os.path.join(self.report_dir, f"{self.proc}.msgpack")
+            with open(path + ".tmp", "wb") as f:
+                f.write(data)
+            os.replace(path + ".tmp", path)
+        self.declare(self.keys.report(self.proc)).put(data)
 
     def ctl(self, what: str, reason: str = "", t0_wall: float = 0.0, value: int = 0, seq: int = 0) -> None:
         self.put(self.keys.ctl(self.proc), CtlMsg(self.hdr(seq), what, reason, t0_wall, value))  # type: ignore[arg-type]
@@ -333,6 +349,7 @@ class NodeConf:
     reorder: float = 0.0
     jitter_ms: float = 0.0
     validate: bool = True
+    report_dir: str | None = None
 
 
 def add_node_arguments(p: argparse.ArgumentParser) -> None:
@@ -351,6 +368,7 @@ def add_node_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reorder", type=float, default=0.0, help="netem: reordering probability")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--report-dir", default=None, help="also write the end-of-run report to DIR/<process>.msgpack")
     p.add_argument("--prevalidated", action="store_true",
                    help="skip the scenario's semantic checks (the launcher already ran them)")
     add_bus_arguments(p)
@@ -361,7 +379,7 @@ def node_conf_from_args(args: argparse.Namespace) -> NodeConf:
         scenario=args.scenario, run_id=args.run_id, bus=bus_conf_from_args(args), clock=args.clock,
         speed=float(args.speed), wait_timeout_s=float(args.wait_timeout), duration_s=args.duration, seed=args.seed,
         filter=args.filter, barrier=args.barrier, loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
-        jitter_ms=args.jitter_ms, validate=not args.prevalidated,
+        jitter_ms=args.jitter_ms, validate=not args.prevalidated, report_dir=args.report_dir,
     )
 
 
@@ -379,6 +397,8 @@ def node_args(conf: NodeConf) -> list[str]:
             out += [flag, repr(value)]
     if not conf.validate:
         out.append("--prevalidated")
+    if conf.report_dir:
+        out += ["--report-dir", conf.report_dir]
     return out
 
 

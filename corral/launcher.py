@@ -196,6 +196,16 @@ def _handle(node: Node, st: _State, tag: str, key: str, data: bytes) -> None:
             st.stopped = True
 
 
+def _read_report_files(folder: Path, st: _State, codec) -> None:  # noqa: ANN001
+    """Reports that did not arrive on the bus, from the files the nodes wrote."""
+    for path in sorted(folder.glob("*.msgpack")):
+        if path.stem not in st.reports:
+            rep = codec.decode(path.read_bytes(), ReportMsg, str(path))
+            if rep is not None:
+                st.reports[rep.proc] = rep
+                log.info("report of %s read from %s", rep.proc, path)
+
+
 def _await_world(node: Node, st: _State, kids: list[Child], name: str, timeout_s: float = 3.0) -> None:
     """Give the world a moment to notice the lost agent (and brake its plant) before aborting."""
     world = next(c for c in kids if c.name == "world")
@@ -238,12 +248,16 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
+    (out / "reports").mkdir(exist_ok=True)
+    for stale in (out / "reports").glob("*.msgpack"):
+        stale.unlink()
     run_id = run_id or f"r{os.getpid()}x{secrets.token_hex(3)}"
     port = port or free_port()
     nconf = NodeConf(scenario=str(scenario_path), run_id=run_id, bus=BusConf(), clock=conf.clock, speed=conf.speed,
                      wait_timeout_s=conf.wait_timeout_s, duration_s=sc.run.duration_s, seed=sc.run.seed,
                      filter=sc.safety.filter, barrier=sc.safety.barrier, loss=conf.loss, duplicate=conf.duplicate,
-                     reorder=conf.reorder, jitter_ms=conf.jitter_ms, validate=False)
+                     reorder=conf.reorder, jitter_ms=conf.jitter_ms, validate=False,
+                     report_dir=str(out / "reports"))
     n = int(round(sc.run.duration_s / sc.run.control_period_s))
     timeout_s = conf.timeout_s or (90.0 + (2.0 * sc.run.duration_s if conf.clock == "lockstep"
                                            else 1.5 * sc.run.duration_s / conf.speed))
@@ -301,6 +315,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
             if c.log_file is not None:
                 c.log_file.close()
     wall = time.monotonic() - t_start
+    _read_report_files(out / "reports", st, node.codec)
     if not failure:
         bad = [c for c in kids if c.rc != 0]
         if bad:

@@ -68,15 +68,30 @@ class Watcher:
                     self.cond.notify_all()
 
         self.sub = self.session.declare_subscriber(self.keys.ctl("world"), on_ctl)
+        self.alive: set[str] = set()
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            with self.cond:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self.alive.add(Keys.last_chunk(str(sample.key_expr)))
+                self.cond.notify_all()
+
+        self.live = self.session.liveliness().declare_subscriber(self.keys.all_alive, on_alive, history=True)
+
+    def wait_linked(self, procs: set[str], timeout_s: float) -> None:
+        """Until this session sees the tokens of ``procs`` (gossip has linked it to them)."""
+        with self.cond:
+            assert self.cond.wait_for(lambda: procs <= self.alive, timeout_s), f"not linked to {procs - self.alive}"
 
     def wait_tick(self, k: int, timeout_s: float) -> None:
         with self.cond:
             assert self.cond.wait_for(lambda: self.tick >= k, timeout_s), f"no progress to tick {k} (at {self.tick})"
 
     def put(self, key: str, payload: bytes) -> None:
-        self.session.put(key, payload)
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def close(self) -> None:
+        self.live.undeclare()
         self.sub.undeclare()
         self.session.close()
 
@@ -160,6 +175,7 @@ def test_garbage_on_agent_keys_is_rejected_and_nothing_stalls(tmp_path) -> None:
     w = Watcher(run_id, port)
     try:
         w.wait_tick(100, 90.0)
+        w.wait_linked({"agent-4", "agent-6", "agent-8", "world"}, 30.0)
         nan_state = encode(StateMsg(Header("evil", 1, 150, time.time()), 3, [math.nan, 0.0], [0.0, 0.0], [0.0, 0.0]))
         garbage = [nan_state, b'{"not": "msgpack of a message"}', os.urandom(10 * 1024 * 1024)]
         for payload in garbage:

@@ -129,7 +129,7 @@ class LeaderLoop:
 def run_leaders(conf: NodeConf, sc: Scenario, ids: list[int]) -> int:
     """Run the leaders ``ids``; returns the exit status."""
     proc = leaders_proc(ids, sc.leader_ids)
-    node = Node(proc, conf.run_id, conf.bus)
+    node = Node(proc, conf.run_id, conf.bus, report_dir=conf.report_dir)
     loop = LeaderLoop(node, sc, ids, conf)
     node.declare_alive()
     status, reason, code = "ok", "", 0
@@ -142,7 +142,7 @@ def run_leaders(conf: NodeConf, sc: Scenario, ids: list[int]) -> int:
                 log.error("%s: %s", proc, stop.reason)
             else:
                 log.info("%s: %s", proc, stop.reason)
-        node.put(node.keys.report(proc), loop.report(proc, status, reason))
+        node.report(loop.report(proc, status, reason))
     finally:
         node.close()
     return code

@@ -95,6 +95,7 @@ class WorldLoop:
         self.alive: set[str] = set()
         self.ready: set[str] = set()
         self.dead: dict[int, int] = {}  # follower id -> tick its token vanished
+        self.braked: set[int] = set()
         self.cmds: dict[int, CmdMsg] = {}
         self.m, self.d = len(self.ids), sc.dof
         self.tau_held = np.zeros((self.m, self.d))
@@ -153,7 +154,6 @@ class WorldLoop:
                       f"braking its plant: tau = clip(-K dq, +-tau_max)"
                 log.error("%s", why)
                 self.events.append(why)
-                self.node.ctl("lost", why, value=fid, seq=self.k)
 
     def _drain(self, timeout_s: float) -> None:
         item = self.node.inbound.get(timeout_s)
@@ -216,6 +216,10 @@ class WorldLoop:
             if fid in self.dead:
                 taus[i] = self._brake(i)
                 self.brake_ticks += 1
+                if fid not in self.braked:  # tell the launcher once the safe behaviour is in force
+                    self.braked.add(fid)
+                    self.node.ctl("lost", f"{agent_proc(fid)} lost at tick {self.dead[fid]}; brake applied from "
+                                  f"tick {k}", value=fid, seq=k)
                 modes.append("brake")
                 if exact:
                     s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
@@ -278,7 +282,7 @@ class WorldLoop:
                     raise Stop(f"world: tick {k}: no command from {names} within {timeout:g} s", 1)
             self.close_tick(k, lp, ob, exact=True)
             self.progress(k + 1)
-            if self.dead:
+            if self.dead and self.brake_ticks:  # the brake has been applied for at least one tick
                 lost = ", ".join(agent_proc(f) for f in sorted(self.dead))
                 raise Stop(f"lockstep run aborted at tick {k}: {lost} lost (liveliness token gone); "
                            f"safe behaviour (brake) applied to its plant", ABORTED_LOST)
@@ -304,6 +308,16 @@ class WorldLoop:
                 lp, ob = self.publish_tick(k)
 
     # -- the end -------------------------------------------------------------------------
+    def linger(self, timeout_s: float = 10.0) -> None:
+        """After ``stop``: stay until the others have left (bounded), so that nobody sees the
+        world's token vanish before the stop."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.alive & self.expect:
+            try:
+                self._drain(0.05)
+            except Stop:
+                pass
+
     def report(self, status: str, reason: str) -> ReportMsg:
         node = self.node
         summary = self.metrics.summary()
@@ -338,7 +352,7 @@ def run_world(conf: NodeConf, expect: list[str], out: Path | None) -> int:
     except ScenarioError as exc:
         print(f"corral world: {exc}", file=sys.stderr)
         return 2
-    node = Node("world", conf.run_id, conf.bus)
+    node = Node("world", conf.run_id, conf.bus, report_dir=conf.report_dir)
     loop = WorldLoop(node, sc, conf, expect, out)
     node.declare_alive()
     status, reason, code = "ok", "", 0
@@ -350,13 +364,14 @@ def run_world(conf: NodeConf, expect: list[str], out: Path | None) -> int:
             else:
                 loop.run_realtime(t_start)
             node.ctl("stop", seq=loop.k)
+            loop.linger()
         except Stop as stop:
             status = "aborted" if stop.code in (0, ABORTED_LOST) else "failed"
             reason, code = stop.reason, stop.code
             (log.warning if stop.code == 0 else log.error)("%s", stop.reason)
             node.ctl("abort", stop.reason, seq=loop.k)
         loop.write_series()
-        node.put(node.keys.report("world"), loop.report(status, reason))
+        node.report(loop.report(status, reason))
     finally:
         node.close()
     return code
