@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.barriers import Geometry, barrier_terms, safety_terms
+from agent.barriers import Geometry, barrier_terms, distance_terms, safety_terms
 from agent.models import Planar2
 
 THETA = np.array([1.1, 0.08, 0.45])
@@ -84,3 +84,52 @@ def test_paper_barrier_loses_control_authority_when_slow() -> None:
     assert norms[-1] / norms[-2] == pytest.approx(0.1, rel=1e-3)
     assert norms[-1] < 1e-2 * norms[0]
     assert all(a > b for a, b in zip(norms, norms[1:]))
+
+
+def test_paper_barrier_far_rows_bind_at_large_torque() -> None:
+    """(39)'s arctan term: an obstacle 51 units beyond its danger radius constrains tau at actuator scale."""
+    model = Planar2()
+    geom = Geometry(radii=np.array([4.0]), con_a=np.zeros((0, 2)), con_b=np.zeros(0))
+    q = np.array([10.0, 0.0])
+    obs = (np.array([[65.0, 0.0]]), np.zeros((1, 2)), np.zeros((1, 2)))
+    binds, ecbf_binds = [], []
+    for v in np.linspace(0.005, 0.2, 40):
+        dq = np.array([v, 0.0])  # slowly approaching the obstacle at x = 65
+        s, sd, al, be = safety_terms(q, dq, *obs, geom)
+        assert s[0] > 2900
+        minv, hh = model.minv_h(q, dq, THETA)
+        bt = barrier_terms("paper", s, sd, al, be, minv, hh, 0.1, 0.1, 30.0, 1.0, 0.25)
+        binds.append(float((bt.u - bt.f)[0] / np.linalg.norm(bt.g[0])))  # |tau| along g where g.tau <= u - f binds
+        ecbf = barrier_terms("ecbf", *distance_terms(q, dq, *obs, geom), minv, hh, 0.1, 0.1, 30.0, 1.0, 0.25)
+        ecbf_binds.append(float((ecbf.u - ecbf.f)[0] / np.linalg.norm(ecbf.g[0])))
+    assert 0 < min(binds) < 70.0, min(binds)  # Section V runs with torques up to 60 in its first seconds
+    # ... and where it binds is an artefact of the arctan slope, not of the geometry: both a slower
+    # and a faster approach are far less constrained than a middle speed (non-monotone in speed)
+    k = int(np.argmin(binds))
+    assert 0 < k < len(binds) - 1
+    assert binds[0] > 10 * binds[k] and binds[-1] > 10 * binds[k]
+    # the ECBF row encodes a braking envelope h'' >= -alpha1 h' - alpha0 h: the faster the approach,
+    # the tighter the row, monotonically
+    assert all(a > b for a, b in zip(ecbf_binds, ecbf_binds[1:]))
+
+
+def test_model_error_depends_on_torque() -> None:
+    """With only the nominal M known, Delta = c.(M^-1 - Mbar^-1) tau + ...: Lemma 3 needs tau-independence."""
+    model = Planar2()
+    q, dq = np.array([20.0, 60.0]), np.array([0.2, -0.1])
+    true, nominal = np.array([1.3, 0.06, 0.3]), np.array([1.0, 0.1, 0.5])
+    minv_t, h_t = model.minv_h(q, dq, true)
+    minv_n, h_n = model.minv_h(q, dq, nominal)
+    c = np.array([0.6, 0.8])
+
+    def delta(tau: np.ndarray) -> float:
+        return float(c @ (minv_t @ (tau - h_t) - minv_n @ (tau - h_n)))
+
+    d0, d1 = delta(np.zeros(2)), delta(np.array([0.0, 5.0]))
+    assert abs(d1 - d0) > 1.0  # a torque step of 5 moves Delta by more than 1 (units of h'')
+    # in some directions the nominal model gets the sign of the acceleration wrong
+    ratios = []
+    for ang in np.linspace(0, np.pi, 50):
+        u = np.array([np.cos(ang), np.sin(ang)])
+        ratios.append(abs(c @ (minv_t - minv_n) @ u) / abs(c @ minv_n @ u + 1e-12))
+    assert max(ratios) > 1.0
