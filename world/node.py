@@ -96,6 +96,7 @@ class WorldLoop:
         self.ready: set[str] = set()
         self.dead: dict[int, int] = {}  # follower id -> tick its token vanished
         self.braked: set[int] = set()
+        self.finished = False
         self.cmds: dict[int, CmdMsg] = {}
         self.m, self.d = len(self.ids), sc.dof
         self.tau_held = np.zeros((self.m, self.d))
@@ -147,6 +148,8 @@ class WorldLoop:
                 self.alive.add(proc)
                 return
             self.alive.discard(proc)
+            if self.finished:  # leaving after stop is normal
+                return
             if proc.startswith("agent-") and int(proc[6:]) in self.index and int(proc[6:]) not in self.dead:
                 fid = int(proc[6:])
                 self.dead[fid] = self.k
@@ -311,6 +314,7 @@ class WorldLoop:
     def linger(self, timeout_s: float = 10.0) -> None:
         """After ``stop``: stay until the others have left (bounded), so that nobody sees the
         world's token vanish before the stop."""
+        self.finished = True
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and self.alive & self.expect:
             try:
