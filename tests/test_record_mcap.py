@@ -262,3 +262,20 @@ def test_concurrent_producers_keep_exact_counts(tmp_path: Path) -> None:
     assert stats.published == 8000
     assert stats.written + stats.dropped == 8000
     assert len(read_mcap(tmp_path / "c.mcap").messages) == stats.written
+
+
+def test_frames_with_the_world_nodes_keys(sc, tmp_path: Path) -> None:
+    """The Zenoh world node's frames carry no theta_hat and no delay: still every message, nothing lost."""
+    frames = synthetic_frames(sc, n=4)
+    for f in frames:
+        del f["theta_hat"], f["delay"]
+    sink = McapFrameSink(sc, tmp_path, "rid")
+    for f in frames:
+        sink.frame(f)
+    sink.close()
+    assert sink.recorder.stats.errors == 0
+    rec = read_mcap(tmp_path / "recording.mcap")
+    assert len(rec.messages) == 1 + 4 * (2 * len(sc.follower) + 3)
+    back = frames_from_recovered(rec, sc)
+    assert len(back) == 4
+    np.testing.assert_allclose(back[2]["q"], frames[2]["q"])

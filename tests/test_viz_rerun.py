@@ -201,3 +201,17 @@ def test_connect_streams_to_a_live_viewer(sc, tmp_path: Path) -> None:
         server.disconnect()
     _, chunks = read_rrd(tmp_path / "run.rrd")
     assert rows(chunks, "/world/followers") == 5
+
+
+def test_frames_with_the_world_nodes_keys(sc, tmp_path: Path) -> None:
+    """The Zenoh world node sends t, q, dq, target, leaders, obstacles, s, err, tau, mode only."""
+    frames = synthetic_frames(sc, n=8)
+    for f in frames:
+        del f["theta_hat"], f["delay"]
+    sink = RerunSink(sc, tmp_path)
+    for f in frames:
+        sink.frame(f)
+    sink.close()
+    assert sink.frames_logged == 8
+    _, chunks = read_rrd(tmp_path / "run.rrd")
+    assert rows(chunks, "/metrics/err") == 8 and rows(chunks, "/metrics/delay") == 0

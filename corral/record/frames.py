@@ -196,27 +196,36 @@ class McapFrameSink:
         self.recorder.submit(lambda: self._expand(snap, pub), self.per_frame)
 
     def _expand(self, f: dict, pub: int) -> list[Msg]:
+        """The messages of one frame; keys other than t and q are optional (the world node sends fewer)."""
         t = float(f["t"])
         ns = int(round(t * 1e9))
         r = f"corral/{self.run}"
-        m = len(self.fids)
-        s = np.asarray(f.get("s", np.zeros((m, 0))), dtype=float).reshape(m, -1)
+        q = np.asarray(f["q"], dtype=float)
+        m, d = q.shape[0], q.shape[1]
+
+        def rows(key: str, width: int) -> np.ndarray:
+            return np.asarray(f[key], dtype=float).reshape(m, -1) if key in f else np.zeros((m, width))
+
+        dq, target, tau = rows("dq", d), rows("target", d), rows("tau", d)
+        s, th = rows("s", 0), rows("theta_hat", 0)
+        err = np.asarray(f["err"], dtype=float).ravel() if "err" in f else np.linalg.norm(q - target, axis=1)
         mode = np.asarray(f.get("mode", np.zeros(m)), dtype=bool).ravel()
-        th = np.asarray(f.get("theta_hat", np.zeros((m, 0))), dtype=float).reshape(m, -1)
         out: list[Msg] = []
-        for i, fid in enumerate(self.fids):
-            st = FollowerState(t=t, id=fid, q=f["q"][i].tolist(), dq=f["dq"][i].tolist(),
-                               target=f["target"][i].tolist(), err=float(f["err"][i]), s=s[i].tolist(),
-                               filter_active=bool(mode[i]), theta_hat=th[i].tolist())
+        for i, fid in enumerate(self.fids[:m]):
+            st = FollowerState(t=t, id=fid, q=q[i].tolist(), dq=dq[i].tolist(), target=target[i].tolist(),
+                               err=float(err[i]), s=s[i].tolist(), filter_active=bool(mode[i]),
+                               theta_hat=th[i].tolist())
             out.append((f"{r}/agent/{fid}/state", st, ns, pub))
-            out.append((f"{r}/agent/{fid}/cmd", FollowerCommand(t=t, id=fid, tau=f["tau"][i].tolist()), ns, pub))
-        out.append((f"{r}/world/leaders", LeaderStates(t=t, ids=self.lids, q=np.asarray(f["leaders"]).tolist()),
+            out.append((f"{r}/agent/{fid}/cmd", FollowerCommand(t=t, id=fid, tau=tau[i].tolist()), ns, pub))
+        leaders = np.asarray(f.get("leaders", np.zeros((0, d))), dtype=float).reshape(-1, d)
+        out.append((f"{r}/world/leaders", LeaderStates(t=t, ids=self.lids[: len(leaders)], q=leaders.tolist()),
                     ns, pub))
-        out.append((f"{r}/world/obstacles", ObstacleStates(t=t, names=self.ob_names,
-                                                           q=np.asarray(f["obstacles"]).tolist(),
-                                                           radius=self.radii), ns, pub))
-        out.append((f"{r}/net/delay", LinkDelays(t=t, names=self.class_names,
-                                                 delay=np.asarray(f["delay"], dtype=float).ravel().tolist()), ns, pub))
+        obst = np.asarray(f.get("obstacles", np.zeros((0, d))), dtype=float).reshape(-1, d)
+        out.append((f"{r}/world/obstacles", ObstacleStates(t=t, names=self.ob_names[: len(obst)], q=obst.tolist(),
+                                                           radius=self.radii[: len(obst)]), ns, pub))
+        delay = np.asarray(f.get("delay", []), dtype=float).ravel()
+        out.append((f"{r}/net/delay", LinkDelays(t=t, names=self.class_names[: len(delay)], delay=delay.tolist()),
+                    ns, pub))
         return out
 
     def close(self) -> None:
