@@ -226,3 +226,30 @@ def test_killed_agent_is_named_braked_and_everyone_else_exits(tmp_path, capfd) -
             assert p["rc"] == 0, (name, p)
             assert p["status"] in ("ok", "aborted")
     assert_no_orphans(summary)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_lockstep_digest_beyond_one_path_block(tmp_path, monkeypatch) -> None:
+    """25 s > 2048 ticks: the reference must not keep views into PathSet's reused table."""
+    import world.core as core
+
+    summary = run(tmp_path, 25.0)
+    assert summary is not None
+    at_tick = core.PathSet.at_tick
+    monkeypatch.setattr(core.PathSet, "at_tick", lambda self, k: tuple(a.copy() for a in at_tick(self, k)))
+    ref = run_inproc(scenario(25.0)).summary
+    assert summary["digest"] == ref["digest"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_lockstep_with_netem_impairments_equals_inproc(tmp_path) -> None:
+    """Loss, duplication, reordering and jitter are seeded: still bit-exact."""
+    from netem.link import Impairments
+
+    summary = run(tmp_path, 3.0, loss=0.05, duplicate=0.05, reorder=0.05, jitter_ms=20.0)
+    assert summary is not None
+    ref = run_inproc(scenario(3.0), imp=Impairments(loss=0.05, duplicate=0.05, reorder=0.05, jitter_s=0.02)).summary
+    assert summary["digest"] == ref["digest"]
+    assert summary["messages"]["dropped"] > 0 and summary["messages"]["duplicated"] > 0
