@@ -128,3 +128,43 @@ def test_recorder_node_process(tmp_path: Path) -> None:
     assert out.complete
     assert out.counts()["corral/rn/world/tick"] == 30
     assert out.counts()["corral/rn/meta/scenario"] == 1
+
+
+@pytest.mark.slow
+def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
+    """The launcher's multi-process run, recorded by the node: the replayed frames equal the world's series."""
+    import shutil
+    import subprocess
+    import sys
+
+    launcher = pytest.importorskip("corral.launcher")
+    from corral.record.frames import scenario_from_recovered
+
+    sc = load_scenario(ROOT / "scenarios" / "paper.toml")
+    sc = msgspec.structs.replace(sc, run=msgspec.structs.replace(sc.run, duration_s=2.0))
+    shutil.copyfile(ROOT / "scenarios" / "paper.toml", tmp_path / "scenario.toml")
+    port = free_port()
+    rec = subprocess.Popen([sys.executable, "-m", "corral.record.bus_recorder", "--run", "rz", "--out", str(tmp_path),
+                            "--connect", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"], cwd=ROOT)
+    try:
+        time.sleep(2.0)
+        summary = launcher.launch(sc, launcher.LaunchConf(log_level="WARNING"), str(ROOT / "scenarios" / "paper.toml"),
+                                  tmp_path, quiet=True, run_id="rz", port=port)
+        assert summary is not None
+        assert rec.wait(timeout=60) == 0  # stops by itself after the world's stop
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+    out = read_mcap(tmp_path / "recording.mcap")
+    assert out.complete
+    counts = out.counts()
+    for fid in sc.follower_ids:
+        assert counts[f"corral/rz/agent/{fid}/cmd"] == 200
+    sc2, _ = scenario_from_recovered(out)
+    frames = frames_from_bus(out, sc2)
+    ts = np.load(tmp_path / "timeseries.npz")
+    assert len(frames) == len(ts["t"])
+    for k, f in enumerate(frames):
+        np.testing.assert_array_equal(f["q"], ts["q"][k])
+        np.testing.assert_array_equal(f["s"], ts["s"][k])
+        np.testing.assert_allclose(f["err"], ts["err"][k], rtol=0, atol=1e-12)

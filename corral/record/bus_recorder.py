@@ -94,6 +94,7 @@ class BusRecorder:
         self.stop_seen = threading.Event()
         self.received = 0
         self.skipped = 0
+        self.other_kind = 0
         if scenario is not None:
             from corral.viz.rerun_sink import barrier_labels, recording_id_for
 
@@ -125,8 +126,11 @@ class BusRecorder:
         """Decode on the writer thread; re-encode as JSON with sim-time / send-time stamps."""
         from wire.messages import CtlMsg, TickMsg
 
-        msg = self.codec.decode(data, expect=typ, where=key)
+        msg = self.codec.decode(data, where=key)
         if msg is None:
+            return []
+        if not isinstance(msg, typ):  # e.g. the handshake's ctl probes on the cmd keys: not part of the record
+            self.other_kind += 1
             return []
         log_ns = int(round((msg.t_s if isinstance(msg, TickMsg) else msg.hdr.seq * self.dt) * 1e9))
         if isinstance(msg, CtlMsg) and msg.what in ("stop", "abort"):
@@ -143,6 +147,7 @@ class BusRecorder:
         stats = self.recorder.close().as_dict()
         stats.update(self.codec.counts())
         stats["skipped_keys"] = self.skipped
+        stats["skipped_other_kind"] = self.other_kind
         return stats
 
 
