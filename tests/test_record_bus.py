@@ -168,3 +168,49 @@ def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
         np.testing.assert_array_equal(f["q"], ts["q"][k])
         np.testing.assert_array_equal(f["s"], ts["s"][k])
         np.testing.assert_allclose(f["err"], ts["err"][k], rtol=0, atol=1e-12)
+
+
+def test_replay_bus_republishes_the_recording(tmp_path: Path) -> None:
+    """corral replay --bus: every recorded wire message comes back on its key, decodable by the codec."""
+    import threading
+
+    from corral.replay_cli import main as replay_main
+    from wire.codec import Codec
+
+    sc = load_scenario(ROOT / "scenarios" / "paper.toml")
+    port = free_port()
+    a = open_session(BusConf(listen=(f"tcp/127.0.0.1:{port}",)))
+    b = open_session(BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+    msgs = _messages(sc, 5)
+    try:
+        rec = BusRecorder(a, "rb", tmp_path, sc.run.control_period_s, sc)
+        time.sleep(0.5)
+        for key, msg in msgs:
+            b.put(key, encode(msg))
+        deadline = time.time() + 10
+        while rec.received < len(msgs) and time.time() < deadline:
+            time.sleep(0.05)
+        rec.close()
+    finally:
+        b.close()
+    got: list[tuple[str, object]] = []
+    lock = threading.Lock()
+    codec = Codec()
+
+    def on_sample(sample) -> None:
+        with lock:
+            got.append((str(sample.key_expr), codec.decode(sample.payload.to_bytes())))
+
+    sub = a.declare_subscriber("corral/rb/**", on_sample)
+    try:
+        time.sleep(0.3)
+        assert replay_main([str(tmp_path / "recording.mcap"), "--bus", "--speed", "50",
+                            "--connect", f"tcp/127.0.0.1:{port}"]) == 0
+        deadline = time.time() + 10
+        while len(got) < len(msgs) and time.time() < deadline:
+            time.sleep(0.05)
+    finally:
+        sub.undeclare()
+        a.close()
+    assert len(got) == len(msgs)
+    assert sorted((k, encode(m)) for k, m in got) == sorted((k, encode(m)) for k, m in msgs)
