@@ -90,3 +90,15 @@ def test_bad_arguments_exit_2(tmp_path: Path) -> None:
     r = subprocess.run(CLI + ["world", str(tmp_path / "missing.toml"), "--run-id", "x"], capture_output=True,
                        timeout=60)
     assert r.returncode == 2 and b"cannot read" in r.stderr
+
+
+def test_zenoh_arguments_fit_the_run_parser() -> None:
+    from corral.launcher import _conf_from_args, add_zenoh_arguments
+    from corral.run_cli import build_parser
+
+    p = build_parser()
+    add_zenoh_arguments(p)
+    args = p.parse_args([str(PAPER), "--transport", "zenoh", "--clock", "realtime", "--speed", "10", "--loss", "0.1"])
+    conf = _conf_from_args(args)
+    assert (conf.clock, conf.speed, conf.loss) == ("realtime", 10.0, 0.1)
+    assert _conf_from_args(p.parse_args([str(PAPER)])).clock == "lockstep"
