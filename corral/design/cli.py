@@ -40,13 +40,21 @@ def replace_gains(text: str, sigma: float, lam: float) -> str:
         for i in range(start + 1, end):
             mt = pat.match(lines[i])
             if mt:
-                lines[i] = f"{mt.group(1)}{val!r}{mt.group(3)}{mt.group(4)}"
+                lines[i] = f"{mt.group(1)}{val:.10g}{mt.group(3)}{mt.group(4)}"
                 done.add(key)
                 break
     missing = {"sigma", "lambda"} - done
     if missing:
         raise ValueError(f"[control] has no {', '.join(sorted(missing))} line")
     return "".join(lines)
+
+
+def _floor4(x: float | None) -> float | None:
+    """Round a recommended gain down to 4 significant digits (smaller k keeps the certificate)."""
+    if x is None or x <= 0:
+        return x
+    q = 10.0 ** (math.floor(math.log10(x)) - 3)
+    return math.floor(x / q) * q if math.floor(x / q) * q > 0 else x
 
 
 def _fmt(x: Any, nd: int = 4) -> str:
@@ -61,6 +69,7 @@ def _fmt(x: Any, nd: int = 4) -> str:
 
 def _print_human(r: dict[str, Any], written: str | None) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     con = Console()
@@ -77,7 +86,7 @@ def _print_human(r: dict[str, Any], written: str | None) -> None:
         t.add_column("feasible")
         t.add_column("reason", overflow="fold")
         for name, v in r["paper_conditions"].items():
-            t.add_row(name, _fmt(v["feasible"]), v["reason"])
+            t.add_row(escape(name), _fmt(v["feasible"]), escape(v["reason"]))
         con.print(t)
     cert = r["certificate"]
     g, rec = r["gains"], r["recommended"]
@@ -136,7 +145,7 @@ def main(argv: list[str]) -> int:
     written = None
     if args.write:
         g, rec = r["gains"], r["recommended"]
-        s, l = (g["sigma"], g["lambda"]) if g["certified"] else (rec["sigma"], rec["lambda"])
+        s, l = (g["sigma"], g["lambda"]) if g["certified"] else (_floor4(rec["sigma"]), _floor4(rec["lambda"]))
         if s is None:
             print(f"{args.scenario}: control: no certified gains to write", file=sys.stderr)
             return 2

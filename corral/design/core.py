@@ -113,7 +113,7 @@ def design(
     safety_factor: float = 2.0,
     rate_independent: bool = False,
     run_paper: bool = True,
-    rtol: float = 5e-3,
+    rtol: float = 1e-2,
     solver: str = "CLARABEL",
 ) -> dict[str, Any]:
     """Certify a scenario's gains and recommend gains; a JSON-ready dict.
@@ -163,7 +163,7 @@ def design(
     rec: dict[str, Any]
     if phi > 0.0 and math.isfinite(c_star) and c_star > 0.0:
         k = c_star / (safety_factor * phi)
-        nu, n2, s2 = max_decay(Ls, k * phi, g_used, rtol=2e-2, solver=solver)
+        nu, n2, s2 = max_decay(Ls, k * phi, g_used, rtol=5e-2, solver=solver)
         solve_s += s2
         n_solves += n2
         rec = {
