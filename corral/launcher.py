@@ -39,7 +39,7 @@ from wire.scenario import Scenario
 from .bus import BusConf, Node, NodeConf, free_port, node_args
 from .metrics import digest_of
 
-__all__ = ["LaunchConf", "add_zenoh_arguments", "run_zenoh_cli", "launch", "Child"]
+__all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "run_zenoh_cli", "launch", "Child", "build_summary"]
 
 log = logging.getLogger("corral.launcher")
 
@@ -77,7 +77,7 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay [0, jitter] ms")
 
 
-def _conf_from_args(args: argparse.Namespace) -> LaunchConf:
+def conf_from_args(args: argparse.Namespace) -> LaunchConf:
     env = os.environ
     return LaunchConf(
         clock=getattr(args, "clock", None) or env.get("CORRAL_CLOCK", "lockstep"),
@@ -396,5 +396,5 @@ def _write_delays(out: Path, reports: dict[str, ReportMsg]) -> None:
 
 def run_zenoh_cli(sc: Scenario, args: argparse.Namespace) -> dict | None:
     """Entry point for ``corral run --transport zenoh`` (see :func:`add_zenoh_arguments`)."""
-    return launch(sc, _conf_from_args(args), args.scenario, Path(args.out), quiet=bool(getattr(args, "quiet", False)))
+    return launch(sc, conf_from_args(args), args.scenario, Path(args.out), quiet=bool(getattr(args, "quiet", False)))
 

@@ -93,12 +93,12 @@ def test_bad_arguments_exit_2(tmp_path: Path) -> None:
 
 
 def test_zenoh_arguments_fit_the_run_parser() -> None:
-    from corral.launcher import _conf_from_args, add_zenoh_arguments
+    from corral.launcher import conf_from_args, add_zenoh_arguments
     from corral.run_cli import build_parser
 
     p = build_parser()
     add_zenoh_arguments(p)
     args = p.parse_args([str(PAPER), "--transport", "zenoh", "--clock", "realtime", "--speed", "10", "--loss", "0.1"])
-    conf = _conf_from_args(args)
+    conf = conf_from_args(args)
     assert (conf.clock, conf.speed, conf.loss) == ("realtime", 10.0, 0.1)
-    assert _conf_from_args(p.parse_args([str(PAPER)])).clock == "lockstep"
+    assert conf_from_args(p.parse_args([str(PAPER)])).clock == "lockstep"
