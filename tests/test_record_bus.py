@@ -11,7 +11,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 from corral.bus import BusConf, free_port, open_session  # noqa: E402
-from corral.record.bus_recorder import BusRecorder, frames_from_bus, wire_type_for_key  # noqa: E402
+from corral.record.bus_recorder import BusRecorder, frames_from_bus, recorder_command, wire_type_for_key  # noqa: E402
 from corral.record.recover import read_mcap  # noqa: E402
 from wire.codec import encode, header  # noqa: E402
 from wire.messages import CmdMsg, CtlMsg, StateMsg, TickMsg  # noqa: E402
@@ -98,14 +98,12 @@ def test_recorder_node_process(tmp_path: Path) -> None:
     import shutil
     import signal
     import subprocess
-    import sys
 
     sc = load_scenario(ROOT / "scenarios" / "paper.toml")
     shutil.copyfile(ROOT / "scenarios" / "paper.toml", tmp_path / "scenario.toml")
     port = free_port()
     a = open_session(BusConf(listen=(f"tcp/127.0.0.1:{port}",)))
-    proc = subprocess.Popen([sys.executable, "-m", "corral.record.bus_recorder", "--run", "rn", "--out", str(tmp_path),
-                             "--connect", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"], cwd=ROOT)
+    proc = subprocess.Popen(recorder_command("rn", tmp_path, f"tcp/127.0.0.1:{port}", "WARNING"), cwd=ROOT)
     try:
         deadline, alive = time.time() + 30, False
         while not alive and time.time() < deadline:
@@ -135,7 +133,6 @@ def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
     """The launcher's multi-process run, recorded by the node: the replayed frames equal the world's series."""
     import shutil
     import subprocess
-    import sys
 
     launcher = pytest.importorskip("corral.launcher")
     from corral.record.frames import scenario_from_recovered
@@ -144,8 +141,7 @@ def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
     sc = msgspec.structs.replace(sc, run=msgspec.structs.replace(sc.run, duration_s=2.0))
     shutil.copyfile(ROOT / "scenarios" / "paper.toml", tmp_path / "scenario.toml")
     port = free_port()
-    rec = subprocess.Popen([sys.executable, "-m", "corral.record.bus_recorder", "--run", "rz", "--out", str(tmp_path),
-                            "--connect", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"], cwd=ROOT)
+    rec = subprocess.Popen(recorder_command("rz", tmp_path, f"tcp/127.0.0.1:{port}", "WARNING"), cwd=ROOT)
     try:
         time.sleep(2.0)
         summary = launcher.launch(sc, launcher.LaunchConf(log_level="WARNING"), str(ROOT / "scenarios" / "paper.toml"),

@@ -38,7 +38,7 @@ from wire.scenario import Scenario
 from .mcap_recorder import McapRecorder, Msg, json_schema
 from .recover import Recovered
 
-__all__ = ["BusRecorder", "wire_type_for_key", "frames_from_bus", "main", "WIRE_SCHEMA_PREFIX"]
+__all__ = ["BusRecorder", "wire_type_for_key", "frames_from_bus", "recorder_command", "main", "WIRE_SCHEMA_PREFIX"]
 
 log = logging.getLogger("corral.record.bus")
 
@@ -201,6 +201,29 @@ def frames_from_bus(rec: Recovered, sc: Scenario, every: int = 10) -> list[dict]
             f["s"] = np.zeros((m, 0))
         frames.append(f)
     return frames
+
+
+def recorder_command(run_id: str, out: Path | str, connect: str, log_level: str = "INFO") -> list[str]:
+    """The argv a launcher runs to record ``corral/<run_id>/**`` into ``out/recording.mcap``.
+
+    Parameters
+    ----------
+    run_id : str
+    out : Path or str
+        Run directory (its ``scenario.toml`` is stored in the recording).
+    connect : str
+        Zenoh endpoint of the world, e.g. ``tcp/127.0.0.1:7447``.
+    log_level : str
+
+    Returns
+    -------
+    list of str
+        Start it before the nodes, wait for the liveliness token
+        ``corral/<run_id>/alive/recorder``; it exits by itself about 1 s after the
+        world's ``ctl`` stop (or on SIGTERM).
+    """
+    return [sys.executable, "-m", "corral.record.bus_recorder", "--run", run_id, "--out", str(out),
+            "--connect", connect, "--log-level", log_level]
 
 
 def build_parser() -> argparse.ArgumentParser:
