@@ -36,11 +36,15 @@ class NeighbourInbox:
     codec : Codec
         Rejections of wrong-sized messages are counted here (reason ``shape``).
     speed : float
-        Realtime clock speed (for the wall-clock delay record).
+        Realtime clock speed.
+    wall_clock : bool
+        Release by wall clock (realtime) instead of by due tick (lockstep).
     """
 
-    def __init__(self, links: list[Link], dt: float, dof: int, codec: Codec, speed: float = 1.0) -> None:
-        self.line: DelayLine[NeighborState] = DelayLine({ln.src: ln for ln in links}, dt, speed)
+    def __init__(self, links: list[Link], dt: float, dof: int, codec: Codec, speed: float = 1.0,
+                 wall_clock: bool = False) -> None:
+        self.line: DelayLine[NeighborState] = DelayLine({ln.src: ln for ln in links}, dt, speed,
+                                                        wall_clock=wall_clock)
         self.dof = dof
         self.codec = codec
         self.neighbours = frozenset(ln.src for ln in links)

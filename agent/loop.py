@@ -120,7 +120,7 @@ class AgentLoop:
         links = build_links(sc, imp)
         self.out_degree = sum(1 for _, ln in links if ln.src == agent_id)
         self.inbox = NeighbourInbox([ln for _, ln in links if ln.dst == agent_id], self.dt, self.dof, node.codec,
-                                    conf.speed)
+                                    conf.speed, wall_clock=conf.clock == "realtime")
         self.leaders = frozenset(sc.leader_ids)
         self.heard: set[int] = set()
         self.tick: TickMsg | None = None

@@ -7,8 +7,9 @@ scenario's delay class T_a(s dt), plus the optional seeded loss, duplication,
 reordering and jitter of :class:`netem.link.Impairments`).  Because the due
 ticks are a pure function of (seed, link, seq), the same messages are released
 at the same ticks as in the in-process run, whatever the arrival order -- the
-lockstep clock relies on it.  With the realtime clock ticks are wall-clock
-instants, so the same line releases by wall clock.
+lockstep clock relies on it.  With the realtime clock the same line releases by
+wall clock: at ``t_send + (due - s) dt / speed``, the same delay counted from the
+moment the message was actually sent.
 
 The controller never sees this module: the agent loop hands it the released
 messages exactly as the in-process runner's :class:`netem.link.Inbox` does.
@@ -22,6 +23,7 @@ speed (simulated seconds; only meaningful with the realtime clock).
 
 from __future__ import annotations
 
+import heapq
 import logging
 from dataclasses import dataclass
 from typing import Generic, TypeVar
@@ -72,12 +74,19 @@ class DelayLine(Generic[T]):
         Clock speed (simulated seconds per wall second) for ``wall_delay_s``.
     record_max : int
         How many delay records to keep (the statistics cover every message).
+    wall_clock : bool
+        Release at the wall time ``t_send + (due - s) dt / speed`` (realtime clock: the
+        delay counts from the actual send time) instead of at the due tick (lockstep).
     """
 
-    def __init__(self, links: dict[int, Link], dt: float, speed: float = 1.0, record_max: int = 20000) -> None:
+    def __init__(self, links: dict[int, Link], dt: float, speed: float = 1.0, record_max: int = 20000,
+                 wall_clock: bool = False) -> None:
         self.links = links
         self.dt = dt
         self.speed = speed
+        self.wall_clock = wall_clock
+        self._wall: list[tuple[float, int, tuple[int, int, int, float, float, T]]] = []
+        self._n = 0
         self.inbox: Inbox[tuple[int, int, int, float, float, T]] = Inbox()
         self.watermark = {src: -1 for src in links}  # every seq <= watermark has arrived
         self._above: dict[int, set[int]] = {src: set() for src in links}
@@ -107,8 +116,23 @@ class DelayLine(Generic[T]):
         if len(dues) > 1:
             self.duplicated += len(dues) - 1
         for due in dues:
-            self.inbox.push(due, (src, seq, due, configured, t_send_wall, item))
+            entry = (src, seq, due, configured, t_send_wall, item)
+            if self.wall_clock:
+                heapq.heappush(self._wall, (t_send_wall + (due - seq) * self.dt / self.speed, self._n, entry))
+                self._n += 1
+            else:
+                self.inbox.push(due, entry)
         return True
+
+    def _pop_wall(self, now_wall: float) -> list[tuple[int, int, int, float, float, T]]:
+        out = []
+        heap, period = self._wall, self.dt / self.speed
+        while heap and heap[0][0] <= now_wall:
+            release, _, entry = heapq.heappop(heap)
+            if now_wall - release > period:  # released more than a period after its time
+                self.late += 1
+            out.append(entry)
+        return out
 
     def _advance_watermark(self, src: int, seq: int) -> None:
         wm = self.watermark[src]
@@ -139,7 +163,8 @@ class DelayLine(Generic[T]):
         """Messages due by ``tick`` (in due order), recording the delay of each."""
         out: list[T] = []
         dt, speed, st = self.dt, self.speed, self.stats
-        for src, seq, due, configured, t_send, item in self.inbox.pop_due(tick):
+        entries = self._pop_wall(now_wall) if self.wall_clock else self.inbox.pop_due(tick)
+        for src, seq, due, configured, t_send, item in entries:
             tick_delay = (tick - seq) * dt
             wall_delay = (now_wall - t_send) * speed
             te, we = tick_delay - configured, wall_delay - configured
@@ -149,7 +174,7 @@ class DelayLine(Generic[T]):
             st.wall_err_min_s = min(st.wall_err_min_s, we)
             st.wall_err_max_s = max(st.wall_err_max_s, we)
             st.wall_err_sum_s += we
-            if tick > due:  # released after its due tick (realtime: arrived late or a tick was skipped)
+            if tick > due and not self.wall_clock:  # released after its due tick
                 self.late += 1
             if len(self.records) < self.record_max:
                 self.records.append([float(src), float(seq), configured, tick_delay, wall_delay])
@@ -165,5 +190,5 @@ class DelayLine(Generic[T]):
             "duplicated": self.duplicated,
             "unknown_sender": self.unknown,
             "late": self.late,
-            "pending": len(self.inbox),
+            "pending": len(self.inbox) + len(self._wall),
         }

@@ -85,3 +85,18 @@ def test_wall_clock_delay_record(paper) -> None:
     _, _, configured, tick_delay, wall_delay = line.records[0]
     assert math.isclose(wall_delay, tick_delay, rel_tol=1e-9)
     assert line.late == 0
+
+
+def test_wall_clock_release_counts_from_the_actual_send_time(paper) -> None:
+    dt, speed = paper.run.control_period_s, 10.0
+    links = {ln.src: ln for _, ln in build_links(paper) if ln.dst == 1}
+    line: DelayLine[int] = DelayLine(links, dt, speed=speed, wall_clock=True)
+    src = next(iter(links))
+    due = links[src].due_ticks(5)[0]
+    t_send = 1000.0 + 0.123  # sent late: the release follows the actual send time
+    line.push(src, 5, 5, t_send)
+    release = t_send + (due - 5) * dt / speed
+    assert line.pop_due(10**6, release - 1e-6) == []  # the tick does not matter, the wall clock does
+    assert line.pop_due(0, release) == [5]
+    _, _, configured, _, wall_delay = line.records[0]
+    assert 0.0 <= wall_delay - configured < dt + 1e-9
