@@ -9,6 +9,8 @@
    process's CPU time (logging threads included) are reported too.
 2. MCAP throughput: FollowerState-sized JSON messages through :class:`McapRecorder`
    (producer rate, and end-to-end rate until the file is closed).
+3. Bus recorder: msgpack ``CmdMsg`` samples through the recorder's callback
+   (cost per callback) and decode + JSON + write (end-to-end rate).
 
 Usage::
 
@@ -121,6 +123,56 @@ def bench_mcap(n: int) -> dict:
             "file_MB": size / 1e6, "compression_ratio": stats.bytes / max(size, 1), "dropped": stats.dropped}
 
 
+class _FakeSession:
+    """Just enough of a zenoh.Session for :class:`BusRecorder` (the bench feeds samples by hand)."""
+
+    class _Handle:
+        def undeclare(self) -> None:
+            pass
+
+    def declare_subscriber(self, key, cb):  # noqa: ANN001, ANN201
+        return self._Handle()
+
+    def liveliness(self):  # noqa: ANN201
+        return self
+
+    def declare_token(self, key):  # noqa: ANN001, ANN201
+        return self._Handle()
+
+
+class _Sample:
+    def __init__(self, key: str, data: bytes) -> None:
+        self.key_expr = key
+
+        class _P:
+            def to_bytes(self_inner) -> bytes:  # noqa: N805
+                return data
+
+        self.payload = _P()
+
+
+def bench_bus(n: int) -> dict:
+    """Bus recorder: msgpack CmdMsg samples -> decode + JSON + MCAP (callback cost and end-to-end rate)."""
+    from corral.record.bus_recorder import BusRecorder
+    from wire.codec import encode, header
+    from wire.messages import CmdMsg
+
+    samples = [_Sample(f"corral/b/agent/{i}/cmd", encode(CmdMsg(hdr=header(f"agent-{i}", 0, k, time.time()),
+                                                                  agent_id=i, tau=[1.5, -2.25], mode="nominal",
+                                                                  s=[100.0] * 8, step_ns=90_000, qp_ns=0, stale=0)))
+               for k in range(100) for i in range(1, 11)]
+    with tempfile.TemporaryDirectory() as d:
+        rec = BusRecorder(_FakeSession(), "b", Path(d), 0.01, None, queue_size=1 << 20)
+        t0 = time.perf_counter()
+        for k in range(n):
+            rec._on_sample(samples[k % len(samples)])
+        t1 = time.perf_counter()
+        stats = rec.close()
+        t2 = time.perf_counter()
+    return {"messages": n, "callback_us": (t1 - t0) / n * 1e6, "end_to_end_msgs_per_s": stats["written"] / (t2 - t0),
+            "dropped": stats["dropped"], "rejected": sum(v for k, v in stats.items() if k.startswith("rejected_"))}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run (default 5)")
@@ -148,8 +200,14 @@ def main(argv: list[str] | None = None) -> int:
         t2.add_column(k, justify="right")
     t2.add_row(*[f"{v:,.1f}" if isinstance(v, float) else f"{v:,}" for v in m.values()])
     console.print(t2)
+    b = bench_bus(min(args.messages, 100_000))
+    t3 = Table(title="bus recorder (Zenoh callback -> codec decode -> JSON -> MCAP), CmdMsg samples")
+    for k in b:
+        t3.add_column(k, justify="right")
+    t3.add_row(*[f"{v:,.1f}" if isinstance(v, float) else f"{v:,}" for v in b.values()])
+    console.print(t3)
     if args.json:
-        Path(args.json).write_text(json.dumps({"sinks": rows, "mcap": m}, indent=2))
+        Path(args.json).write_text(json.dumps({"sinks": rows, "mcap": m, "bus": b}, indent=2))
     return 0
 
 
