@@ -49,6 +49,21 @@ def replace_gains(text: str, sigma: float, lam: float) -> str:
     return "".join(lines)
 
 
+def _clean(x: Any) -> Any:
+    """JSON-safe copy: numpy scalars to float, non-finite floats to None."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, bool) or x is None or isinstance(x, (int, str)):
+        return x
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    return f if math.isfinite(f) else None
+
+
 def _floor4(x: float | None) -> float | None:
     """Round a recommended gain down to 4 significant digits (smaller k keeps the certificate)."""
     if x is None or x <= 0:
@@ -158,7 +173,7 @@ def main(argv: list[str]) -> int:
         written = args.write
         r["written"] = {"path": args.write, "sigma": s, "lambda": l}
     if args.json:
-        print(json.dumps(r, allow_nan=True, default=float))
+        print(json.dumps(_clean(r), allow_nan=False))
     else:
         _print_human(r, written)
     return 0
