@@ -128,6 +128,7 @@ class AgentLoop:
         self.state_key = node.keys.agent_state(agent_id)
         self.cmd_key = node.keys.agent_cmd(agent_id)
         self.tick_path = False  # the world's ping arrived on the tick key
+        self.state_keys = {nid: node.keys.state_of(nid, self.leaders) for nid in self.inbox.neighbours}
         for key in (self.state_key, self.cmd_key, node.keys.ctl(node.proc)):
             node.declare(key)
         self._subscribe()
@@ -139,7 +140,7 @@ class AgentLoop:
         inb.subscribe(keys.ctl("launcher"), "ctl")
         inb.subscribe(keys.tick, "tick")
         for nid in sorted(self.inbox.neighbours):
-            inb.subscribe(keys.state_of(nid, self.leaders), "state")
+            inb.subscribe(self.state_keys[nid], "state")
         inb.liveliness(keys.all_alive, "alive")
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
@@ -148,7 +149,10 @@ class AgentLoop:
         if tag == "state":
             msg = codec.decode(data, (StateMsg, CtlMsg), key)
             if isinstance(msg, StateMsg):
-                self.inbox.take(msg, key)
+                if key != self.state_keys.get(msg.agent_id):  # a state must come on its sender's own key
+                    codec.reject("kind", key)
+                else:
+                    self.inbox.take(msg, key)
             elif isinstance(msg, CtlMsg) and msg.what == "probe":
                 self.heard.add(msg.value)
         elif tag == "tick":
