@@ -78,6 +78,16 @@ def test_rrd_holds_entities_timeline_and_blueprint(sc, tmp_path: Path) -> None:
     recs = reader.recordings()
     assert [(r.application_id, r.recording_id) for r in recs] == [(APPLICATION_ID, recording_id_for(tmp_path))]
     assert reader.blueprints(), "the default blueprint is stored in run.rrd"
+    origins = set()
+    for c in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        rb = c.to_record_batch()
+        if "ViewBlueprint:space_origin" in rb.schema.names:
+            origins.update(o for row in rb.column("ViewBlueprint:space_origin").to_pylist() for o in row)
+    expected_views = {"/world", "/metrics/err", "/metrics/s_min", "/metrics/qp", "/metrics/delay", "/metrics/tau_norm",
+                      "/events"}
+    expected_views |= {"/metrics/s/" + "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in n)
+                       for n in barrier_labels(sc)}
+    assert origins == expected_views
     n = len(frames)
     for ent in ("/world/followers", "/world/targets", "/world/leaders", "/world/hull", "/metrics/err",
                 "/metrics/s_min", "/metrics/qp/active", "/metrics/qp/active_count", "/metrics/qp/fallbacks",
