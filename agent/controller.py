@@ -20,7 +20,7 @@ import numpy as np
 from .barriers import Geometry, barrier_terms, distance_terms, safety_terms
 from .models import ELModel
 from .qp import SafetyQP
-from .uncertainty import DisturbanceObserver, GPResidual, input_sensitivity, parameter_grid, worst_case_bound
+from .uncertainty import DisturbanceObserver, GPResidual, input_sensitivity, parameter_grid, robust_rows
 
 __all__ = ["Gains", "SafetyParams", "FollowerSpec", "NeighborState", "ObstacleState", "StepOutput", "FollowerController"]
 
@@ -124,9 +124,10 @@ class FollowerController:
         sp = spec.safety
         self.uses_qp = sp.filter in ("ob-cbf", "n-cbf", "r-cbf", "gp-cbf") and nb > 0
         self.input_robust = sp.filter == "ob-cbf" and sp.input_robust
-        self.qp = SafetyQP(d, nb, spec.gains.tau_max, sp.slack_penalty, self.input_robust) if self.uses_qp else None
-        self.observer = DisturbanceObserver(nb, sp.k1, sp.eps0, sp.l_delta) if sp.filter == "ob-cbf" else None
         self.grid = parameter_grid(spec.theta_bounds) if sp.filter == "r-cbf" or self.input_robust else None
+        rows = nb * len(self.grid) if sp.filter == "r-cbf" and self.grid is not None else nb
+        self.qp = SafetyQP(d, rows, spec.gains.tau_max, sp.slack_penalty, self.input_robust) if self.uses_qp else None
+        self.observer = DisturbanceObserver(nb, sp.k1, sp.eps0, sp.l_delta) if sp.filter == "ob-cbf" else None
         self.gp = (
             GPResidual(d, sp.gp_window, sp.gp_lengthscale, sp.gp_noise, sp.gp_beta) if sp.filter == "gp-cbf" else None
         )
@@ -208,12 +209,17 @@ class FollowerController:
         elif sp.filter == "n-cbf":
             margin = np.zeros(self.nb)
         elif sp.filter == "r-cbf":
-            margin = worst_case_bound(spec.model, q, dq, bt.c, minv, h, self.grid, g.tau_max)
+            G_rob, h_rob = robust_rows(spec.model, q, dq, bt.c, bt.f, bt.u, minv, h, self.grid)
+            assert self.qp is not None
+            res = self.qp.solve(tau_bar, G_rob, h_rob, -g.K * dq, lo=lo, hi=hi)
+            return res.tau, res.mode, res.solve_ns, s
         else:  # gp-cbf
             assert self.gp is not None
             self.gp.observe(q, dq, spec.dt, spec.model, self.theta_nom)
-            mean, std = self.gp.predict(np.concatenate([q, dq, self.tau_prev]))
-            margin = bt.c @ mean + sp.gp_beta * np.sqrt(np.einsum("ij,ij->i", bt.c, bt.c)) * std
+            mean, std, jac = self.gp.predict(np.concatenate([q, dq, self.tau_prev]), self.d)
+            # Delta(tau) ~ c.(mean + J (tau - tau_prev)): the J part moves into the row's gradient
+            bt.g = bt.g + bt.c @ jac
+            margin = bt.c @ (mean - jac @ self.tau_prev) + sp.gp_beta * np.sqrt(np.einsum("ij,ij->i", bt.c, bt.c)) * std
         h_rows = bt.u - bt.f - margin
         brake = -g.K * dq
         assert self.qp is not None

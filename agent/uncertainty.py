@@ -5,8 +5,9 @@ becomes ``g . tau <= u - f - Delta_hat - N``.
 
 * :class:`DisturbanceObserver` -- OB-CBF, the observer (53) with the quantified
   bound N(t) = eps0 e^{-k1 t} + l/k1 of Lemma 3 (54)-(55).
-* :func:`worst_case_bound` -- R-CBF (ref. [45]): Delta_hat = 0, N = sup |Delta|
-  over the known parameter box and the torque box.
+* :func:`robust_rows` -- R-CBF (ref. [45]): the condition for every parameter
+  vector of a grid over the known box (:func:`worst_case_bound` is the cruder
+  bound of |Delta| over the parameter and torque boxes, kept for comparison).
 * :class:`GPResidual` -- GP-CBF (ref. [47]): a Gaussian process on the
   acceleration residual ddq - ddq_nominal(q, dq, tau); Delta_hat = c . mu,
   N = beta |c| sigma.  Exact GP on a sliding window: O(n^3) per step.
@@ -21,7 +22,7 @@ import numpy as np
 
 from .models import ELModel
 
-__all__ = ["DisturbanceObserver", "worst_case_bound", "input_sensitivity", "parameter_grid", "GPResidual"]
+__all__ = ["DisturbanceObserver", "worst_case_bound", "robust_rows", "input_sensitivity", "parameter_grid", "GPResidual"]
 
 
 class DisturbanceObserver:
@@ -77,6 +78,32 @@ def worst_case_bound(
     return (np.abs(dm).sum(axis=2) * tau_max + np.abs(drift @ c.T)).max(axis=0)
 
 
+def robust_rows(
+    model: ELModel,
+    q: np.ndarray,
+    dq: np.ndarray,
+    c: np.ndarray,
+    f_nom: np.ndarray,
+    u: np.ndarray,
+    minv_nom: np.ndarray,
+    h_nom: np.ndarray,
+    grid: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """R-CBF rows: the barrier condition for every parameter vector of the grid.
+
+    psi' under parameters theta is f_theta + c M_theta^{-1} tau with
+    f_theta = f_nom - c (M_theta^{-1} h_theta - Mbar^{-1} hbar); requiring psi' <= u for
+    all grid points gives (G * nb) rows ``g_theta . tau <= u - f_theta``.  This is the
+    worst case over the parameter box (ref. [45]) with the torque dependence of the
+    model error kept exact instead of bounded over the whole torque box.
+    """
+    minv, h = model.minv_h_many(q, dq, grid)
+    g = np.einsum("kd,gde->gke", c, minv)  # (G, nb, d)
+    acc0 = np.einsum("gde,ge->gd", minv, h) - minv_nom @ h_nom  # (G, d)
+    f = f_nom[None, :] - acc0 @ c.T  # (G, nb)
+    return g.reshape(-1, c.shape[1]), (u[None, :] - f).reshape(-1)
+
+
 def input_sensitivity(model: ELModel, q: np.ndarray, dq: np.ndarray, c: np.ndarray, minv_nom: np.ndarray, grid: np.ndarray) -> np.ndarray:
     """W (nb, d): |dDelta_k / dtau_j| <= W_kj over the parameter grid.
 
@@ -121,25 +148,37 @@ class GPResidual:
     def remember(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, acc_nom: np.ndarray) -> None:
         self._prev = (q.copy(), dq.copy(), tau.copy(), acc_nom.copy())
 
-    def predict(self, z: np.ndarray) -> tuple[np.ndarray, float]:
-        """Posterior mean (d,) and standard deviation (shared by the outputs) at z."""
+    def predict(self, z: np.ndarray, n_tau: int) -> tuple[np.ndarray, float, np.ndarray]:
+        """Posterior mean (d,), standard deviation and the Jacobian d mean / d tau (d, n_tau) at z.
+
+        Inputs are standardised over the window and outputs normalised by their
+        spread, so the kernel has unit signal variance; ``tau`` is the last
+        ``n_tau`` entries of z.  The Jacobian lets the QP use the GP's prediction
+        of the model error *at the new torque* (linearised about z), instead of
+        the error at the last torque.
+        """
+        d = self.dof
         if len(self.Z) < 2:
-            return np.zeros(self.dof), 1.0e3
+            return np.zeros(d), 1.0e3, np.zeros((d, n_tau))
         Z = np.array(self.Z)
         R = np.array(self.R)
         mu_z = Z.mean(axis=0)
         sd_z = Z.std(axis=0) + 1e-6
         Zs = (Z - mu_z) / sd_z
         zs = (z - mu_z) / sd_z
+        r_mean = R.mean(axis=0)
+        r_sd = R.std(axis=0) + 1e-9
         d2 = ((Zs[:, None, :] - Zs[None, :, :]) ** 2).sum(-1)
         K = np.exp(-0.5 * d2 / self.ell2)
         K[np.diag_indices_from(K)] += self.noise
         L = np.linalg.cholesky(K)  # the O(n^3) step
-        r_mean = R.mean(axis=0)
-        alpha = np.linalg.solve(L.T, np.linalg.solve(L, R - r_mean))
-        k = np.exp(-0.5 * ((Zs - zs) ** 2).sum(-1) / self.ell2)
-        mean = r_mean + k @ alpha
+        alpha = np.linalg.solve(L.T, np.linalg.solve(L, (R - r_mean) / r_sd))  # (n, d)
+        diff = zs - Zs  # (n, p)
+        k = np.exp(-0.5 * (diff**2).sum(-1) / self.ell2)
+        mean = r_mean + r_sd * (k @ alpha)
         v = np.linalg.solve(L, k)
         var = max(1.0 - float(v @ v), 0.0)
-        scale = float(np.abs(R - r_mean).max()) + 1e-9
-        return mean, math.sqrt(var) * scale
+        # d k_i / d z = -k_i (zs - Zs_i) / ell^2 / sd_z
+        dk = -(k[:, None] * diff[:, -n_tau:]) / self.ell2 / sd_z[-n_tau:]  # (n, n_tau)
+        jac = r_sd[:, None] * (alpha.T @ dk)  # (d, n_tau)
+        return mean, math.sqrt(var) * float(r_sd.max()), jac

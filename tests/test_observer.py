@@ -71,6 +71,22 @@ def test_gp_learns_a_constant_residual() -> None:
         dq_next = dq + 0.01 * (acc_nom + true_resid)
         gp.observe(q, dq_next, 0.01, Planar2(), np.ones(3))
         dq = dq_next
-    mean, std = gp.predict(np.concatenate([rng.normal(size=2), dq, rng.normal(size=2)]))
+    mean, std, jac = gp.predict(np.concatenate([rng.normal(size=2), dq, rng.normal(size=2)]), 2)
     np.testing.assert_allclose(mean, true_resid, atol=1e-2)
     assert std < 0.5
+    assert np.abs(jac).max() < 0.05  # a constant residual does not depend on the torque
+
+
+def test_gp_jacobian_matches_finite_differences() -> None:
+    gp = GPResidual(2, window=30, lengthscale=1.5, noise=1e-2, beta=2.0)
+    rng = np.random.default_rng(5)
+    gp.Z = [rng.normal(size=6) for _ in range(30)]
+    gp.R = [np.array([np.sin(z[4]) + 0.3 * z[5], z[4] * z[5]]) for z in gp.Z]
+    z = rng.normal(size=6) * 0.5
+    _, _, jac = gp.predict(z, 2)
+    h = 1e-6
+    for j in range(2):
+        e = np.zeros(6)
+        e[4 + j] = h
+        fd = (gp.predict(z + e, 2)[0] - gp.predict(z - e, 2)[0]) / (2 * h)
+        np.testing.assert_allclose(jac[:, j], fd, rtol=1e-5, atol=1e-7)

@@ -10,6 +10,7 @@ one line naming the file and the key, e.g.::
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import tomllib
@@ -171,6 +172,14 @@ class Scenario(_Base, kw_only=True):
 _LOC = re.compile(r" - at `\$(.*)`$")
 
 
+def _min_inertia_det(kind: str, theta: tuple[float, ...]) -> float:
+    """Smallest det M over configurations (planar2: a3 (a1 - a3) - a2^2 cos^2 q2; pointmass: m^2)."""
+    if kind == "planar2":
+        a1, a2, a3 = theta
+        return a3 * (a1 - a3) - a2 * a2 if a3 > 0 else -1.0
+    return theta[0] ** 2 if theta[0] > 0 else -1.0
+
+
 def _loc_from_msgspec(message: str) -> tuple[str, str]:
     match = _LOC.search(message)
     if not match:
@@ -222,6 +231,14 @@ def _validate(sc: Scenario, source: str) -> None:
         for i, pair in enumerate(sc.model.param_bounds):
             if len(pair) != 2 or not all(math.isfinite(x) for x in pair) or pair[0] > pair[1]:
                 raise _fail(source, f"model.param_bounds[{i}]", "must be [lo, hi] with lo <= hi")
+        corners = itertools.product(*sc.model.param_bounds)
+        bad = next((c for c in corners if _min_inertia_det(sc.model.kind, c) <= 0.0), None)
+        if bad is not None:
+            raise _fail(source, "model.param_bounds", f"the box contains {list(bad)}, whose inertia is not positive definite (Property 2)")
+        for key in ("true_params", "nominal_params"):
+            vals = getattr(sc.model, key)
+            if not all(lo <= v <= hi for v, (lo, hi) in zip(vals, sc.model.param_bounds)):
+                raise _fail(source, "model.param_bounds", f"does not contain model.{key} {vals}")
     c = sc.control
     for key in ("sigma", "lam", "K", "Xi", "tau_max"):
         _finite(source, f"control.{'lambda' if key == 'lam' else key}", getattr(c, key), positive=True)
