@@ -25,6 +25,10 @@ def apply_overrides(sc: Scenario, args: argparse.Namespace) -> Scenario:
         run = msgspec.structs.replace(run, duration_s=float(args.duration))
     if args.seed is not None:
         run = msgspec.structs.replace(run, seed=int(args.seed))
+    if getattr(args, "control_period", None) is not None:
+        if not args.control_period > 0 or args.control_period > run.duration_s:
+            raise ScenarioError(f"--control-period: must be in (0, duration], got {args.control_period}")
+        run = msgspec.structs.replace(run, control_period_s=float(args.control_period))
     if args.filter is not None:
         safety = msgspec.structs.replace(safety, filter=args.filter)
     if args.barrier is not None:
@@ -75,11 +79,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--barrier", choices=["paper", "ecbf"])
     p.add_argument("--duration", type=float, help="override run.duration_s")
     p.add_argument("--seed", type=int, help="override run.seed")
+    p.add_argument("--control-period", type=float, help="override run.control_period_s (seconds)")
     p.add_argument("--viewer", choices=["spawn", "connect", "none"], default="none",
                    help="live Rerun viewer: spawn one, connect to URL, or none (DIR/run.rrd is always written)")
     p.add_argument("--viewer-url", default=None, help="Rerun gRPC URL for --viewer connect")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     p.add_argument("--log-level", default="WARNING")
+    try:
+        from .launcher import add_zenoh_arguments
+    except ImportError:  # pragma: no cover - the transport is part of this package
+        return p
+    add_zenoh_arguments(p)
     return p
 
 
