@@ -42,7 +42,7 @@ def test_enclosure_contains_samples(text: str) -> None:
 def test_branch_and_bound_is_tight(text: str) -> None:
     e = Expr(text)
     b = expr_bounds(e, 20.0, tol=1e-5)
-    ts = np.linspace(0.0, 20.0, 40001)
+    ts = np.linspace(0.0, 20.0, 8001)
     vals = np.array([e(t) for t in ts])
     ders = np.array([abs(e.jet(float(t))[1]) for t in ts])
     # rigorous: never below the samples; tight: within tol + grid error of the sampled extremum

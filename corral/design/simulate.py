@@ -126,4 +126,6 @@ def simulate_delayed(
 ) -> SimResult:
     """Simulate the reduced system x' = -k sum_a L_a x(t - T_a(t)) (returned as ``v_norm``)."""
     zero = np.zeros_like(np.asarray(x0, dtype=float))
-    return simulate_error_system(L_classes, 0.0, k, delays, dt, zero, np.asarray(x0, dtype=float), None, stride)
+    res = simulate_error_system(L_classes, 0.0, k, delays, dt, zero, np.asarray(x0, dtype=float), None, stride)
+    # the e-channel integrates x here and carries no information: report x only
+    return SimResult(t=res.t, e_norm=np.zeros_like(res.v_norm), v_norm=res.v_norm)
