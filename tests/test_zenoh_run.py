@@ -253,3 +253,26 @@ def test_lockstep_with_netem_impairments_equals_inproc(tmp_path) -> None:
     ref = run_inproc(scenario(3.0), imp=Impairments(loss=0.05, duplicate=0.05, reorder=0.05, jitter_s=0.02)).summary
     assert summary["digest"] == ref["digest"]
     assert summary["messages"]["dropped"] > 0 and summary["messages"]["duplicated"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_killed_agent_realtime_world_brakes_until_stopped(tmp_path, capfd) -> None:
+    run_id, port = "killrt", free_port()
+    th, box = in_thread(run, tmp_path, 60.0, run_id=run_id, port=port, clock="realtime", speed=1.0)
+    w = Watcher(run_id, port)
+    try:
+        w.wait_tick(200, 90.0)
+        victim = next(p for p in psutil.process_iter(["cmdline"])
+                      if run_id in (p.info["cmdline"] or []) and "agent" in p.info["cmdline"]
+                      and p.info["cmdline"][p.info["cmdline"].index("--id") + 1] == "3")
+        victim.kill()
+    finally:
+        th.join(120)
+        w.close()
+    assert box["summary"] is None
+    assert "agent-3" in capfd.readouterr().err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert "SIGKILL" in summary["failure"] and summary["safe_behaviour"]["brake_ticks"] >= 1
+    assert all(p["rc"] == 0 for n, p in summary["processes"].items() if n != "agent-3"), summary["processes"]
+    assert_no_orphans(summary)
