@@ -131,6 +131,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--rate-independent", action="store_true", help="certify for arbitrarily fast-varying delays")
     ap.add_argument("--no-paper", action="store_true", help="skip the paper's printed conditions")
     ap.add_argument("--solver", default="CLARABEL", choices=["CLARABEL", "SCS"])
+    ap.add_argument("--rtol", type=float, default=1e-2, help="relative tolerance of the bisection on k*phi")
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:
@@ -140,6 +141,9 @@ def main(argv: list[str]) -> int:
         if v is not None and not (math.isfinite(v) and v > 0):
             print(f"corral design: --{'lambda' if name == 'lam' else name} must be > 0", file=sys.stderr)
             return 2
+    if not (math.isfinite(args.rtol) and 0 < args.rtol < 1):
+        print("corral design: --rtol must be in (0, 1)", file=sys.stderr)
+        return 2
     if not (math.isfinite(args.safety_factor) and args.safety_factor >= 1.0):
         print("corral design: --safety-factor must be >= 1", file=sys.stderr)
         return 2
@@ -156,7 +160,7 @@ def main(argv: list[str]) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         r = design(sc, args.sigma, args.lam, args.safety_factor, args.rate_independent, not args.no_paper,
-                   solver=args.solver)
+                   rtol=args.rtol, solver=args.solver)
     written = None
     if args.write:
         g, rec = r["gains"], r["recommended"]

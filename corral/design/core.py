@@ -163,7 +163,7 @@ def design(
     rec: dict[str, Any]
     if phi > 0.0 and math.isfinite(c_star) and c_star > 0.0:
         k = c_star / (safety_factor * phi)
-        nu, n2, s2 = max_decay(Ls, k * phi, g_used, rtol=5e-2, solver=solver)
+        nu, n2, s2 = max_decay(Ls, k * phi, g_used, rtol=max(5e-2, rtol), solver=solver)
         solve_s += s2
         n_solves += n2
         rec = {
