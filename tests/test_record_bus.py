@@ -85,7 +85,7 @@ def test_bus_recorder_writes_every_key(tmp_path: Path) -> None:
     assert msgspec.json.decode(tick[3].data, type=TickMsg).q[0][0] == 13.0
     # frames for replay: every 10th tick
     frames = frames_from_bus(out, sc, every=10)
-    assert [round(f["t"], 6) for f in frames] == [0.0, 0.1]
+    assert [round(f["t"], 6) for f in frames] == [0.0, round(10 * sc.run.control_period_s, 6)]
     f = frames[1]
     assert f["mode"][0] and not f["mode"][1:].any()
     np.testing.assert_allclose(f["s"], 10.0)
@@ -155,7 +155,7 @@ def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
     assert out.complete
     counts = out.counts()
     for fid in sc.follower_ids:
-        assert counts[f"corral/rz/agent/{fid}/cmd"] == 200
+        assert counts[f"corral/rz/agent/{fid}/cmd"] == summary["steps"] == round(2.0 / sc.run.control_period_s)
     sc2, _ = scenario_from_recovered(out)
     frames = frames_from_bus(out, sc2)
     ts = np.load(tmp_path / "timeseries.npz")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -158,8 +159,11 @@ def test_corral_run_saves_run_rrd(tmp_path: Path) -> None:
                     "--transport", "inproc", "--quiet"], check=True, cwd=ROOT, timeout=120)
     reader, chunks = read_rrd(out / "run.rrd")
     assert reader.recordings()[0].recording_id == recording_id_for(out)
-    assert rows(chunks, "/world/followers") == 20  # 2 s, a frame every 0.1 s
-    assert rows(chunks, "/metrics/err") == 20
+    steps = json.loads((out / "summary.json").read_text())["steps"]
+    frames = len(range(0, steps, 10))  # a frame every 10 control ticks
+    assert frames >= 10
+    assert rows(chunks, "/world/followers") == frames
+    assert rows(chunks, "/metrics/err") == frames
     assert (out / "recording.mcap").exists()
 
 

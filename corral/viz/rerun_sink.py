@@ -108,8 +108,10 @@ class RerunSink:
         The logging thread wakes this often and logs every queued frame (no wake-up per frame).
     close_timeout_s : float
         :meth:`close` waits at most this long for an unreachable viewer.
+    frame_period_s : float or None
+        Simulated time between frames (default: 10 control periods).
     trail_s : float
-        Length of the follower trails in simulated seconds (frames assumed 0.1 s apart).
+        Length of the follower trails in simulated seconds.
     trail_stride : int
         A trail point (and a trail update) every this many frames.
     rrd_name : str
@@ -133,6 +135,7 @@ class RerunSink:
         flush_s: float = 1.0,
         poll_s: float = 0.1,
         close_timeout_s: float = 5.0,
+        frame_period_s: float | None = None,
     ) -> None:
         import rerun as rr
 
@@ -150,7 +153,10 @@ class RerunSink:
         self.colors = np.array([follower_color(f) for f in self.fids], dtype=np.uint8)
         self.batch = max(1, int(batch))
         self.trail_stride = max(1, int(trail_stride))
-        self.trails: list[deque] = [deque(maxlen=max(2, int(trail_s / 0.1 / self.trail_stride) + 1)) for _ in self.fids]
+        #: recorded frames come every 10 control ticks (in-process runner and world node alike)
+        self.frame_period_s = float(frame_period_s or 10 * sc.run.control_period_s)
+        n_trail = int(trail_s / self.frame_period_s / self.trail_stride) + 1
+        self.trails: list[deque] = [deque(maxlen=max(2, n_trail)) for _ in self.fids]
         self.frames_in = 0
         self.frames_logged = 0
         self.dropped = 0
