@@ -128,3 +128,20 @@ def test_paper_window_a_end_to_end(tmp_path: Path) -> None:
 
     assert replay_main([str(dirs["ob-cbf"] / "recording.mcap")]) == 0
     assert (dirs["ob-cbf"] / "recording.rrd").stat().st_size > 100_000
+
+
+def test_an_older_scenario_copy_still_gives_the_geometry(runs, tmp_path: Path) -> None:
+    """A run's scenario.toml that today's checks reject (written by an older corral) is read for the figures."""
+    import shutil
+
+    from corral.report.load import load_run
+    from wire.scenario import ScenarioError, load_scenario
+
+    d = tmp_path / "old"
+    shutil.copytree(runs["ob-cbf"], d)
+    toml = d / "scenario.toml"
+    toml.write_text(toml.read_text().replace("duration_s = 900.0", "duration_s = 0.001"))
+    with pytest.raises(ScenarioError):
+        load_scenario(toml)
+    run = load_run(d)
+    assert run.scenario is not None and len(run.scenario.obstacle) == 6 and len(run.scenario.constraint) == 2

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import logging
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from wire.scenario import Scenario, ScenarioError, load_scenario
@@ -109,10 +111,19 @@ def load_run(path: Path | str, need_series: bool = True) -> RunData:
             series = {k: data[k] for k in data.files}
     elif need_series:
         raise RunDirError(f"{path}: no timeseries.npz")
-    scenario = None
-    if (path / "scenario.toml").is_file():
-        try:
-            scenario = load_scenario(path / "scenario.toml")
-        except ScenarioError as exc:
-            log.warning("%s: scenario.toml unusable (%s); figures without obstacle radii / constraints", path, exc)
+    scenario = _scenario_of(path / "scenario.toml") if (path / "scenario.toml").is_file() else None
     return RunData(path, summary, series, scenario)
+
+
+def _scenario_of(toml: Path) -> Scenario | None:
+    """The run's scenario; a copy that today's checks reject (an older run) is still read for its geometry."""
+    try:
+        return load_scenario(toml)
+    except ScenarioError as exc:
+        try:
+            sc = msgspec.convert(tomllib.loads(toml.read_text()), Scenario, strict=False)
+            log.info("%s fails today's checks (%s); using it for the figures anyway", toml, exc)
+            return sc
+        except (msgspec.ValidationError, tomllib.TOMLDecodeError) as exc2:
+            log.warning("%s unusable (%s); figures without obstacle radii / constraints", toml, exc2)
+            return None
