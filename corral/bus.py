@@ -321,7 +321,8 @@ class NodeConf:
     Attributes
     ----------
     scenario : str
-        Scenario TOML path; ``duration_s``/``seed``/``filter``/``barrier`` override it.
+        Scenario TOML path (``duration_s``/``seed``/``filter``/``barrier`` override it), or the
+        ``.json`` the launcher writes: the exact resolved scenario every node of a run shares.
     run_id : str
         Key prefix chunk of the run (``corral/<run_id>/...``).
     clock : str
@@ -409,7 +410,15 @@ def load_node_scenario(conf: NodeConf):  # -> tuple[Scenario, Impairments]
     from wire.scenario import Scenario, ScenarioError, load_scenario
 
     ns = argparse.Namespace(duration=conf.duration_s, seed=conf.seed, filter=conf.filter, barrier=conf.barrier)
-    if conf.validate:
+    if conf.scenario.endswith(".json"):  # a scenario resolved (overrides applied, validated) by the launcher
+        import msgspec
+
+        try:
+            with open(conf.scenario, "rb") as f:
+                sc = msgspec.json.decode(f.read(), type=Scenario)
+        except (OSError, msgspec.DecodeError) as exc:
+            raise ScenarioError(f"{conf.scenario}: {exc}") from None
+    elif conf.validate:
         sc = load_scenario(conf.scenario)
     else:  # decoded and typed, but the (slow) semantic checks were done once by the launcher
         import tomllib

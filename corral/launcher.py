@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+import msgspec
 import numpy as np
 
 from wire.keys import agent_proc
@@ -253,9 +254,12 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         stale.unlink()
     run_id = run_id or f"r{os.getpid()}x{secrets.token_hex(3)}"
     port = port or free_port()
-    nconf = NodeConf(scenario=str(scenario_path), run_id=run_id, bus=BusConf(), clock=conf.clock, speed=conf.speed,
-                     wait_timeout_s=conf.wait_timeout_s, duration_s=sc.run.duration_s, seed=sc.run.seed,
-                     filter=sc.safety.filter, barrier=sc.safety.barrier, loss=conf.loss, duplicate=conf.duplicate,
+    # every node reads the exact scenario this process resolved (overrides applied): no re-reading of a
+    # TOML file that may have changed since, no override that a node could miss
+    resolved = out / "scenario.resolved.json"
+    resolved.write_bytes(msgspec.json.encode(sc))
+    nconf = NodeConf(scenario=str(resolved), run_id=run_id, bus=BusConf(), clock=conf.clock, speed=conf.speed,
+                     wait_timeout_s=conf.wait_timeout_s, loss=conf.loss, duplicate=conf.duplicate,
                      reorder=conf.reorder, jitter_ms=conf.jitter_ms, validate=False,
                      report_dir=str(out / "reports"))
     n = int(round(sc.run.duration_s / sc.run.control_period_s))

@@ -97,7 +97,8 @@ def test_zenoh_arguments_fit_the_run_parser() -> None:
     from corral.run_cli import build_parser
 
     p = build_parser()
-    add_zenoh_arguments(p)
+    if not any(a.dest == "clock" for a in p._actions):  # run_cli adds them itself once wired
+        add_zenoh_arguments(p)
     args = p.parse_args([str(PAPER), "--transport", "zenoh", "--clock", "realtime", "--speed", "10", "--loss", "0.1"])
     conf = conf_from_args(args)
     assert (conf.clock, conf.speed, conf.loss) == ("realtime", 10.0, 0.1)
