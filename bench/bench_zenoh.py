@@ -3,7 +3,7 @@
 1. lockstep: wall time of the paper scenario over Zenoh (every node a process)
    against ``corral run --transport inproc`` for the same duration and seed, the
    ratio, the digests, and the world's per-tick time (min / median / p99);
-2. realtime at 100 Hz (``--speed 1``): all 14 agents (10 followers, 4 leaders),
+2. realtime at 100 Hz (``--speed 1``, control period 0.01 s): all 14 agents (10 followers, 4 leaders),
    deadline misses and loop jitter (min / median / p99 over the processes).
 
 Usage::
@@ -41,9 +41,9 @@ from wire.scenario import load_scenario  # noqa: E402
 FULL_S = 900.0
 
 
-def _scenario(path: Path, duration_s: float):
+def _scenario(path: Path, duration_s: float, control_period_s: float | None = None):
     return apply_overrides(load_scenario(path), argparse.Namespace(duration=duration_s, seed=None, filter=None,
-                                                                   barrier=None))
+                                                                   barrier=None, control_period=control_period_s))
 
 
 def _q(values: list[float]) -> tuple[float, float, float]:
@@ -51,8 +51,9 @@ def _q(values: list[float]) -> tuple[float, float, float]:
     return float(a.min()), float(np.median(a)), float(np.percentile(a, 99))
 
 
-def bench_lockstep(path: Path, duration_s: float, reps: int, out: Path, console: Console) -> dict:
-    sc = _scenario(path, duration_s)
+def bench_lockstep(path: Path, duration_s: float, reps: int, out: Path, console: Console,
+                   control_period_s: float | None = None) -> dict:
+    sc = _scenario(path, duration_s, control_period_s)
     n = int(round(duration_s / sc.run.control_period_s))
     rows = []
     for r in range(reps):
@@ -86,14 +87,15 @@ def bench_lockstep(path: Path, duration_s: float, reps: int, out: Path, console:
     return {"rows": rows, "extrapolated": extrap}
 
 
-def bench_realtime(path: Path, duration_s: float, speed: float, out: Path, console: Console) -> dict:
-    sc = _scenario(path, duration_s)
+def bench_realtime(path: Path, duration_s: float, speed: float, out: Path, console: Console,
+                   control_period_s: float | None = None) -> dict:
+    sc = _scenario(path, duration_s, control_period_s)
     summary = launch(sc, LaunchConf(clock="realtime", speed=speed), str(path), out / "realtime", quiet=True)
     if summary is None:
         raise SystemExit("zenoh realtime run failed; see " + str(out / "realtime" / "logs"))
     procs = summary["processes"]
     agents = {k: v for k, v in procs.items() if k.startswith(("agent-", "leader"))}
-    t = Table(title=f"realtime x{speed:g} ({100 * speed:g} Hz control loops), {duration_s:g} s simulated, "
+    t = Table(title=f"realtime x{speed:g} ({speed / sc.run.control_period_s:g} Hz loops), {duration_s:g} s simulated, "
                     f"{len(sc.follower)} followers + {len(sc.leader)} leaders (+ world)")
     for col in ("group", "deadline misses", "ticks", "jitter p99 us min / median / max", "jitter p50 us median"):
         t.add_column(col, justify="right")
@@ -126,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reps", type=int, default=1)
     p.add_argument("--realtime-duration", type=float, default=30.0)
     p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--control-period", type=float, default=None, help="override run.control_period_s (lockstep)")
+    p.add_argument("--realtime-control-period", type=float, default=0.01,
+                   help="control period of the realtime run (default 0.01 s: 100 Hz)")
     p.add_argument("--skip-lockstep", action="store_true")
     p.add_argument("--skip-realtime", action="store_true")
     p.add_argument("--out", default=None, help="directory for the run directories (default: a temp dir)")
@@ -142,9 +147,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"every figure), runs in {out}")
     res: dict = {}
     if not args.skip_lockstep:
-        res["lockstep"] = bench_lockstep(Path(args.scenario), args.duration, args.reps, out, console)
+        res["lockstep"] = bench_lockstep(Path(args.scenario), args.duration, args.reps, out, console,
+                                         args.control_period)
     if not args.skip_realtime:
-        res["realtime"] = bench_realtime(Path(args.scenario), args.realtime_duration, args.speed, out, console)
+        res["realtime"] = bench_realtime(Path(args.scenario), args.realtime_duration, args.speed, out, console,
+                                         args.realtime_control_period)
     if args.profile:
         import pstats
 
