@@ -120,7 +120,7 @@ def test_lockstep_digest_equals_inproc(lockstep_2s) -> None:
     summary, out = lockstep_2s
     ref = run_inproc(scenario(2.0)).summary
     assert summary["digest"] == ref["digest"]
-    assert summary["steps"] == ref["steps"] == 200
+    assert summary["steps"] == ref["steps"] == round(2.0 / scenario(2.0).run.control_period_s)
     assert summary["min_s"] == ref["min_s"]
     assert summary["containment_error"] == ref["containment_error"]
     assert summary["qp"]["modes"] == ref["qp"]["modes"]
@@ -147,13 +147,13 @@ def test_measured_delays_match_schedule(lockstep_2s) -> None:
     summary, out = lockstep_2s
     data = np.load(out / "delays.npz")
     rows = data["delays"]
-    dt = 0.01
-    assert len(rows) > 1000
+    dt = scenario(2.0).run.control_period_s
+    assert len(rows) > 500
     want = np.array([(due_tick(int(seq), conf, dt) - seq) * dt for _, _, seq, conf, _, _ in rows])
     assert np.array_equal(rows[:, 4], want)  # released exactly at the due tick of the schedule
     err = rows[:, 4] - rows[:, 3]  # experienced - configured T(t), simulated seconds
     assert err.min() >= -1e-12
-    assert err[rows[:, 3] >= dt].max() < dt + 1e-12  # quantisation to the 10 ms control grid, at most
+    assert err[rows[:, 3] >= dt].max() < dt + 1e-12  # quantisation to the control grid, at most one period
     assert summary["delays"]["tick_err_max_s"] <= dt + 1e-12
 
 
@@ -161,7 +161,7 @@ def test_measured_delays_match_schedule(lockstep_2s) -> None:
 def test_realtime_speed_10_keeps_s_positive(tmp_path) -> None:
     summary = run(tmp_path, 3.0, clock="realtime", speed=10.0)
     assert summary is not None
-    assert summary["clock"] == "realtime" and summary["steps"] == 300
+    assert summary["clock"] == "realtime" and summary["steps"] == round(3.0 / scenario(3.0).run.control_period_s)
     assert summary["violations"] == 0, summary["violating_pairs"]
     assert summary["min_s"]["overall"] > 0
     assert summary["deadline_misses"] >= 0 and summary["loop_jitter_us"]["p99_max"] is not None
@@ -231,14 +231,15 @@ def test_killed_agent_is_named_braked_and_everyone_else_exits(tmp_path, capfd) -
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_lockstep_digest_beyond_one_path_block(tmp_path, monkeypatch) -> None:
-    """25 s > 2048 ticks: the reference must not keep views into PathSet's reused table."""
+    """More than one 2048-tick path block: the reference must not keep views into PathSet's reused table."""
     import world.core as core
 
-    summary = run(tmp_path, 25.0)
+    duration_s = round(1.1 * core.PathSet.BLOCK * scenario(1.0).run.control_period_s, 2)
+    summary = run(tmp_path, duration_s)
     assert summary is not None
     at_tick = core.PathSet.at_tick
     monkeypatch.setattr(core.PathSet, "at_tick", lambda self, k: tuple(a.copy() for a in at_tick(self, k)))
-    ref = run_inproc(scenario(25.0)).summary
+    ref = run_inproc(scenario(duration_s)).summary
     assert summary["digest"] == ref["digest"]
 
 
