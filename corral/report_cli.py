@@ -4,7 +4,8 @@ Writes ``DIR/figures/``::
 
     fig2_paths.png       Fig. 2  paths, leaders' hull snapshots, obstacles, constraints
     fig3_errors.png      Fig. 3  containment error per follower
-    fig4_cbf_vs_apf.png  Fig. 4  CBF vs APF snapshots (with --apf DIR_APF)
+    fig4_cbf_vs_apf.png  Fig. 4  CBF vs APF over the windows (a)-(c) (with --apf DIR_APF)
+    fig4_instants.png    Fig. 4  CBF vs APF at the instants (d)-(o) (with --apf DIR_APF)
     fig5_barriers.png    Fig. 5  s_k per barrier over time
     fig6_tracking.png    Fig. 6  tracking error of each filter variant (DIR and --compare DIRS)
 
@@ -42,7 +43,8 @@ def write_report(run_dir: Path, apf_dir: Path | None = None, compare: list[Path]
     dict
         Figure name -> written path (and ``report`` -> report.md).
     """
-    from corral.report.figures import fig_barriers, fig_errors, fig_paths, fig_snapshots, fig_tracking, save
+    from corral.report.figures import (fig_barriers, fig_errors, fig_instants, fig_paths, fig_snapshots,
+                                       fig_tracking, save)
     from corral.report.load import load_run
     from corral.report.summary import markdown_report, row_of
 
@@ -61,6 +63,8 @@ def write_report(run_dir: Path, apf_dir: Path | None = None, compare: list[Path]
             log.warning("%s was run with filter %s, not apf", apf_dir, apf.filter)
         out["fig4_cbf_vs_apf"] = save(fig_snapshots(run, apf), figdir / "fig4_cbf_vs_apf.png", dpi)
         captions["Fig. 4 - snapshots, CBF vs APF"] = "figures/fig4_cbf_vs_apf.png"
+        out["fig4_instants"] = save(fig_instants(run, apf), figdir / "fig4_instants.png", dpi)
+        captions["Fig. 4 (d)-(o) - CBF vs APF at single instants"] = "figures/fig4_instants.png"
         extra.append(row_of(apf))
     if run.series["s"].size:
         out["fig5_barriers"] = save(fig_barriers(run), figdir / "fig5_barriers.png", dpi)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from corral.compare_cli import main as compare_main
-from corral.report.figures import snapshot_windows
+from corral.report.figures import snapshot_instants, snapshot_windows
 from corral.report_cli import main as report_main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +55,7 @@ def assert_not_blank(png: Path) -> None:
 def test_report_writes_paper_figures(runs, capsys) -> None:
     d = runs["ob-cbf"]
     assert report_main([str(d), "--apf", str(runs["apf"]), "--compare", str(runs["r-cbf"]), "--dpi", "70"]) == 0
-    for name in ("fig2_paths", "fig3_errors", "fig4_cbf_vs_apf", "fig5_barriers", "fig6_tracking"):
+    for name in ("fig2_paths", "fig3_errors", "fig4_cbf_vs_apf", "fig4_instants", "fig5_barriers", "fig6_tracking"):
         assert_not_blank(d / "figures" / f"{name}.png")
     md = (d / "report.md").read_text()
     summary = json.loads((d / "summary.json").read_text())
@@ -74,6 +74,7 @@ def test_report_without_apf_skips_fig4(runs, tmp_path: Path) -> None:
     shutil.copytree(runs["apf"], d)
     assert report_main([str(d), "--dpi", "70"]) == 0
     assert not (d / "figures" / "fig4_cbf_vs_apf.png").exists()
+    assert not (d / "figures" / "fig4_instants.png").exists()
     assert_not_blank(d / "figures" / "fig6_tracking.png")
 
 
@@ -108,6 +109,9 @@ def test_snapshot_windows() -> None:
     assert snapshot_windows(200.0) == [(10.0, 106.0)]
     w = snapshot_windows(6.0)
     assert len(w) == 3 and w[0][0] == 0.0 and w[-1][1] == 6.0
+    assert snapshot_instants(900.0)[:4] == [170.0, 180.0, 190.0, 215.0] and len(snapshot_instants(900.0)) == 12
+    assert snapshot_instants(200.0) == [170.0, 180.0, 190.0]
+    assert snapshot_instants(8.0) == [2.0, 4.0, 6.0, 8.0]
 
 
 @pytest.mark.slow

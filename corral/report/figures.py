@@ -23,12 +23,15 @@ from corral.viz.geometry import circle, clip_halfplane_boundary, convex_hull, fo
 
 from .load import RunData  # noqa: E402
 
-__all__ = ["fig_paths", "fig_errors", "fig_barriers", "fig_snapshots", "fig_tracking", "save", "PAPER_WINDOWS"]
+__all__ = ["fig_paths", "fig_errors", "fig_barriers", "fig_snapshots", "fig_instants", "fig_tracking", "save",
+           "PAPER_WINDOWS", "PAPER_INSTANTS", "snapshot_windows", "snapshot_instants"]
 
 log = logging.getLogger("corral.report")
 
 #: the snapshot windows (a)-(c) of Fig. 4
 PAPER_WINDOWS: tuple[tuple[float, float], ...] = ((10.0, 106.0), (297.0, 439.0), (551.0, 691.0))
+#: the snapshot instants (d)-(o) of Fig. 4
+PAPER_INSTANTS: tuple[float, ...] = (170.0, 180.0, 190.0, 215.0, 475.0, 490.0, 510.0, 525.0, 777.0, 790.0, 810.0, 820.0)
 
 
 def _rgb(fid: int) -> tuple[float, float, float]:
@@ -232,6 +235,55 @@ def fig_snapshots(cbf: RunData, apf: RunData, windows: Sequence[tuple[float, flo
     fig.suptitle("Snapshots during obstacle avoidance: CBF (left) vs APF (right)")
     fig.tight_layout()
     return fig
+
+
+def snapshot_instants(duration: float, instants: Sequence[float] = PAPER_INSTANTS, n: int = 4) -> list[float]:
+    """The paper's instants (d)-(o) within ``duration``; else ``n`` evenly spaced instants of the run."""
+    fit = [t for t in instants if t <= duration + 1e-9]
+    if fit:
+        return fit
+    return [float(t) for t in np.linspace(duration / n, duration, n)]
+
+
+def fig_instants(cbf: RunData, apf: RunData, instants: Sequence[float] | None = None, tail_s: float = 20.0) -> Any:
+    """Fig. 4 (d)-(o)-like: CBF and APF followers at single instants, with the last ``tail_s`` of their paths.
+
+    Parameters
+    ----------
+    cbf, apf : RunData
+    instants : list of float or None
+        Default: :func:`snapshot_instants` of the shorter run.
+    tail_s : float
+        Length of the path drawn behind every follower.
+    """
+    dur = min(float(cbf.series["t"][-1]), float(apf.series["t"][-1]))
+    ts = list(instants) if instants else snapshot_instants(dur)
+    ncol = min(4, len(ts))
+    nrow = int(np.ceil(len(ts) / ncol))
+    fig, axes = plt.subplots(2 * nrow, ncol, figsize=(3.4 * ncol, 3.3 * 2 * nrow), squeeze=False)
+    for n, t0 in enumerate(ts):
+        r, c = divmod(n, ncol)
+        for row, run in ((2 * r, cbf), (2 * r + 1, apf)):
+            ax = axes[row][c]
+            t = run.series["t"]
+            k = int(np.argmin(np.abs(t - t0)))
+            sel = np.nonzero((t >= t[k] - tail_s) & (t <= t[k]))[0]
+            _draw_world(ax, run, sel, [k], k, _bounds(run, sel))
+            ax.set_title(f"({chr(100 + n)}) {FILTER_LABEL(run)} t = {t[k]:.0f} s", fontsize=8)
+            ax.tick_params(labelsize=6)
+            ax.set_xlabel("")
+            ax.set_ylabel("")
+    for k in range(len(ts), nrow * ncol):
+        r, c = divmod(k, ncol)
+        axes[2 * r][c].axis("off")
+        axes[2 * r + 1][c].axis("off")
+    fig.suptitle("Snapshots at single instants: CBF (upper row of each pair) vs APF (lower)")
+    fig.tight_layout()
+    return fig
+
+
+def FILTER_LABEL(run: RunData) -> str:  # noqa: N802 - short label for small panels
+    return run.label.split(" ")[0]
 
 
 def fig_tracking(runs: Sequence[RunData], reduce: str = "mean") -> Any:
