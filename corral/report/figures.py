@@ -269,7 +269,7 @@ def fig_instants(cbf: RunData, apf: RunData, instants: Sequence[float] | None = 
             k = int(np.argmin(np.abs(t - t0)))
             sel = np.nonzero((t >= t[k] - tail_s) & (t <= t[k]))[0]
             _draw_world(ax, run, sel, [k], k, _bounds(run, sel))
-            ax.set_title(f"({chr(100 + n)}) {FILTER_LABEL(run)} t = {t[k]:.0f} s", fontsize=8)
+            ax.set_title(f"({chr(100 + n)}) {_short_label(run)} t = {t[k]:.0f} s", fontsize=8)
             ax.tick_params(labelsize=6)
             ax.set_xlabel("")
             ax.set_ylabel("")
@@ -282,7 +282,8 @@ def fig_instants(cbf: RunData, apf: RunData, instants: Sequence[float] | None = 
     return fig
 
 
-def FILTER_LABEL(run: RunData) -> str:  # noqa: N802 - short label for small panels
+def _short_label(run: RunData) -> str:
+    """``OB-CBF`` of ``OB-CBF (ecbf)``: small panels have no room for the barrier."""
     return run.label.split(" ")[0]
 
 
