@@ -93,3 +93,17 @@ def test_cli_writes_summary_with_contract_keys(tmp_path: Path) -> None:
     assert s["steps"] == 200 and s["filter"] == "n-cbf"
     assert isinstance(s["wall_s"], float) and len(s["digest"]) == 32 and "tau_max" in s
     assert (out / "scenario.toml").exists() and (out / "timeseries.npz").exists()
+
+
+@pytest.mark.parametrize("filt", ["r-cbf", pytest.param("gp-cbf", marks=pytest.mark.slow)])
+def test_baseline_cbfs_keep_the_crossing_safe(filt: str) -> None:
+    summary = run_inproc(crossing(filter=filt)).summary
+    assert summary["violations"] == 0, summary["violating_pairs"]
+    assert summary["qp"]["fallbacks"] == 0
+    assert summary["containment_error"]["max"] < 20.0  # it still tracks: no runaway
+
+
+def test_nominal_cbf_violates_the_half_plane() -> None:
+    """N-CBF trusts the nominal model; with the true inertia it crosses x <= 14 (cf. Fig. 5)."""
+    summary = run_inproc(crossing(filter="n-cbf")).summary
+    assert summary["violations"] >= 1

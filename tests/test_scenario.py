@@ -88,3 +88,14 @@ def test_cli_bad_scenario_exits_2_one_line(tmp_path: Path, paper_text: str) -> N
     assert f"{bad}: obstacle[0].radius: Expected `float`, got `str`" in lines[0]
     # nothing already recorded is lost
     assert (out / "summary.json").read_text() == "{\"kept\": true}"
+
+
+def test_parameter_box_must_keep_inertia_positive_definite(paper_text: str) -> None:
+    text = _mutate(paper_text, "param_bounds = [[0.9, 1.5], [0.0, 0.2], [0.2, 0.6]]",
+                   "param_bounds = [[0.5, 2.0], [0.0, 0.3], [0.15, 1.0]]")
+    with pytest.raises(ScenarioError, match=r"model\.param_bounds: the box contains .* not positive definite"):
+        loads_scenario(text, "bad.toml")
+    text = _mutate(paper_text, "param_bounds = [[0.9, 1.5], [0.0, 0.2], [0.2, 0.6]]",
+                   "param_bounds = [[0.9, 1.2], [0.0, 0.2], [0.2, 0.6]]")
+    with pytest.raises(ScenarioError, match=r"model\.param_bounds: does not contain model\.true_params"):
+        loads_scenario(text, "bad.toml")
