@@ -80,7 +80,7 @@ class Swarm:
         self.names = barrier_names(sc)
         self.metrics = Metrics(list(self.ids), self.names, self.dt)
         self.record_every = record_every
-        self.rec: dict[str, list] = {k: [] for k in ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mode", "theta_hat", "delay")}
+        self.rec: dict[str, list] = {k: [] for k in ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mode", "theta_hat", "delay", "fallback")}
         self.on_frame = on_frame
         self.k = 0
         self.delays_seen: list[tuple[int, float]] = []
@@ -127,6 +127,7 @@ class Swarm:
             r["err"].append(err)
             r["tau"].append(taus.copy())
             r["mode"].append([m in ("qp", "slack", "brake") for m in modes])
+            r["fallback"].append([m == "brake" for m in modes])
             r["theta_hat"].append(np.array([c.theta_hat for c in self.controllers]))
             r["delay"].append([class_delay[ci] for ci in sorted(class_delay)])
             if self.on_frame is not None:
