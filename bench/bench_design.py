@@ -20,7 +20,8 @@ import warnings
 
 import numpy as np
 
-from corral.design.lmi import _CACHE, certify, factor_classes, lmi_size, max_product
+from corral.design.lmi import _CACHE, certify, factor_classes, lmi_size
+from corral.design.search import max_product
 
 
 def random_classes(m: int, n_leaders: int, X: int, extra: int, seed: int) -> list[np.ndarray]:
@@ -94,6 +95,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--gamma", type=float, default=0.3)
     ap.add_argument("--no-bisection", action="store_true")
+    ap.add_argument("--bisect-max", type=int, default=20, help="bisection for c* only up to this many followers")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     if args.conservatism:
@@ -103,8 +105,8 @@ def main() -> None:
     from rich.table import Table
 
     t = Table(title=f"corral design certificate: {args.classes} delay classes, gamma = {args.gamma}, Clarabel")
-    for col in ("m", "classes", "LMI order", "vars", "unreduced order/vars", "first solve [s]",
-                "re-solve min/med [s]", "c*", "bisection [s] (solves)"):
+    for col in ("m", "classes", "LMI order", "vars", "unreduced order/vars", "first solve wall/cpu [s]",
+                "re-solve wall min/med, cpu min [s]", "c*", "bisection [s] (solves)"):
         t.add_column(col, justify="right")
     for m in args.sizes:
         Ls = random_classes(m, 4, args.classes, extra=m, seed=m)
@@ -117,26 +119,27 @@ def main() -> None:
         full = lmi_size(m, [m] * len(Ls))
         _CACHE.clear()
         print(f"m={m}: {len(Ls)} classes, ranks {ranks}", flush=True)
-        t0 = time.perf_counter()
+        t0, p0 = time.perf_counter(), time.process_time()
         first = certify(Ls, c_ref, args.gamma)
-        t_first = time.perf_counter() - t0
-        times = []
+        t_first, p_first = time.perf_counter() - t0, time.process_time() - p0
+        times, cpus = [], []
         for r in range(args.repeats):
-            t0 = time.perf_counter()
+            t0, p0 = time.perf_counter(), time.process_time()
             certify(Ls, c_ref * (0.9 + 0.05 * r), args.gamma)
             times.append(time.perf_counter() - t0)
-        if args.no_bisection:
+            cpus.append(time.process_time() - p0)
+        if args.no_bisection or m > args.bisect_max:
             c_star, bis, n = float("nan"), float("nan"), 0
         else:
             t0 = time.perf_counter()
             c_star, n, _ = max_product(Ls, args.gamma, rtol=1e-2)
             bis = time.perf_counter() - t0
-        print(f"m={m}: order {size['lmi_dim']}, first {t_first:.2f} s, re-solve {min(times):.2f} s, "
+        print(f"m={m}: order {size['lmi_dim']}, first {t_first:.2f} s, re-solve {min(times):.2f} s (cpu {min(cpus):.2f} s), "
               f"c* {c_star:.4f} in {bis:.1f} s", flush=True)
         t.add_row(
             str(m), str(len(Ls)), str(size["lmi_dim"]), str(size["n_vars"]), f"{full['lmi_dim']}/{full['n_vars']}",
-            f"{t_first:.2f}" + ("" if first.feasible else " (infeasible)"),
-            f"{min(times):.2f} / {statistics.median(times):.2f}", f"{c_star:.4f}", f"{bis:.1f} ({n})",
+            f"{t_first:.2f} / {p_first:.2f}" + ("" if first.feasible else " (infeasible)"),
+            f"{min(times):.2f} / {statistics.median(times):.2f} / {min(cpus):.2f}", f"{c_star:.4f}", f"{bis:.1f} ({n})",
         )
     Console().print(t)
 

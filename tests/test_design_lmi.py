@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from corral.design.lmi import build_problem, certify, factor_classes, lk_matrix, max_product, verify
+from corral.design.lmi import build_problem, certify, factor_classes, lk_matrix, verify
+from corral.design.search import max_product
 from corral.design.spectral import lambert_rightmost
 
 SCALAR = [np.array([[1.0]])]

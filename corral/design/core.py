@@ -28,7 +28,8 @@ from wire.scenario import Scenario
 
 from . import paper
 from .delays import DelayBounds, delay_bounds
-from .lmi import certify, factor_classes, lmi_size, max_decay, max_product
+from .lmi import certify, factor_classes, lmi_size
+from .search import max_decay, max_product
 from .simulate import delay_grid, simulate_error_system
 
 __all__ = ["design", "leader_residual", "paper_conditions"]
