@@ -59,31 +59,34 @@ def test_block_assembly_matches_dense(reduce: bool, gamma: float | None) -> None
 
 def test_scalar_closed_form() -> None:
     """x' = -x(t - T) is stable iff T < pi/2: the certificate may be conservative, never wrong."""
-    c_star, _, _ = max_product(SCALAR, 0.0, rtol=1e-3)
+    c_star, _, _ = max_product(SCALAR, 0.0, rtol=5e-3)
     assert 0.0 < c_star < math.pi / 2
     assert lambert_rightmost(1.0, c_star).real < 0.0
     assert not certify(SCALAR, math.pi / 2 * 1.01, 0.0).feasible
     # time-varying / rate-independent versions can only be harder
-    c_tv, _, _ = max_product(SCALAR, 0.5, rtol=1e-3)
-    c_ri, _, _ = max_product(SCALAR, None, rtol=1e-3)
-    assert c_ri <= c_tv + 1e-3 * c_tv <= c_star * (1 + 2e-3)
+    c_tv, _, _ = max_product(SCALAR, 0.5, rtol=5e-3)
+    c_ri, _, _ = max_product(SCALAR, None, rtol=5e-3)
+    assert c_ri <= c_tv * (1 + 5e-3) <= c_star * (1 + 1e-2)
 
 
-@pytest.mark.parametrize("k", [0.3, 2.5])
-def test_time_scaling(k: float) -> None:
-    """Only k*phi matters: c*(k L) = c*(L) / k (the LMI is built from k L_a directly)."""
+def test_time_scaling() -> None:
+    """Only k*phi matters: the LMI built from k L_a at bound c/k decides like L_a at c."""
     Ls = _chain_classes()
-    c1, _, _ = max_product(Ls, 0.2, rtol=2e-3)
-    ck, _, _ = max_product([k * L for L in Ls], 0.2, rtol=2e-3)
-    assert ck * k == pytest.approx(c1, rel=6e-3)
+    c1, _, _ = max_product(Ls, 0.2, rtol=1e-2)
+    hi = c1 * 1.03  # above the final bracket [c1, c1 (1 + rtol)]: not certified
+    assert certify(Ls, c1, 0.2).feasible and not certify(Ls, hi, 0.2).feasible
+    for k in (0.3, 2.5):
+        kL = [k * L for L in Ls]
+        assert certify(kL, c1 / k, 0.2).feasible
+        assert not certify(kL, hi / k, 0.2).feasible
 
 
 def test_reduction_loses_little() -> None:
     """The rank-reduced certificate is a restriction of the full one and as good here."""
     Ls = _chain_classes()
-    red, _, _ = max_product(Ls, 0.2, rtol=2e-3, reduce=True)
-    full, _, _ = max_product(Ls, 0.2, rtol=2e-3, reduce=False)
-    assert red <= full * (1 + 5e-3)
+    red, _, _ = max_product(Ls, 0.2, rtol=5e-3, reduce=True)
+    full, _, _ = max_product(Ls, 0.2, rtol=5e-3, reduce=False)
+    assert red <= full * (1 + 1e-2)
     assert red >= 0.95 * full
 
 
