@@ -125,3 +125,15 @@ def test_largest_certified_product_is_below_every_boundary(paper) -> None:
     delays = delay_grid(scheds, 60.0, 0.005)
     x0 = np.random.default_rng(5).standard_normal((g.m, 1))
     assert simulate_delayed(g.L1_classes, c_star / b.phi, delays, 0.005, x0).growth(0.1) < 1e-2
+
+
+def test_paper_gains_cannot_be_certified_from_phi_gamma(paper) -> None:
+    """Constant delays T_a = phi satisfy 0 <= T_a <= phi, |T_a'| <= gamma; if lambda = 0.86 is unstable for
+    them (spectrum), no (phi, gamma)-based certificate may accept it, and ours does not."""
+    sc, g, b, _, _ = paper
+    lam = sc.control.lam
+    A = [-lam * L for L in g.L1_classes]
+    unstable = rightmost_root(A, [b.phi] * len(A), N=20).real > 0
+    assert unstable == (lam * b.phi > _uniform_boundary(g.L1))
+    if unstable:
+        assert not certify(g.L1_classes, lam * b.phi, b.gamma).feasible
