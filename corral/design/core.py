@@ -43,8 +43,8 @@ def leader_residual(
     Returns
     -------
     dict
-        ``sup_H`` (max |H(t)|), ``residual`` (max |e_i(t)| over followers and
-        the last 20 % of the run) and ``t_end``.
+        ``sup_H`` (max |H(t)|), ``residual`` (max of |e(t)|, all followers and
+        axes stacked, over the last 20 % of the run) and ``t_end``.
     """
     n_steps = int(round(t_end / dt))
     ts = np.arange(n_steps + 1) * dt
@@ -58,7 +58,6 @@ def leader_residual(
     delays = delay_grid(scheds, t_end, dt)
     m, d = graph.m, qdd.shape[2]
     res = simulate_error_system(graph.L1_classes, sigma, lam, delays, dt, np.zeros((m, d)), np.zeros((m, d)), H, 1)
-    # per-follower error needs the trajectory; the total norm bounds it from above and below by sqrt(m)
     tail = res.tail()
     return {"sup_H": float(np.sqrt((H**2).sum(axis=2)).max()), "residual": tail, "t_end": t_end}
 
