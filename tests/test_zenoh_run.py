@@ -171,27 +171,35 @@ def test_realtime_speed_10_keeps_s_positive(tmp_path) -> None:
 @pytest.mark.timeout(180)
 def test_garbage_on_agent_keys_is_rejected_and_nothing_stalls(tmp_path) -> None:
     run_id, port = "garbage", free_port()
-    th, box = in_thread(run, tmp_path, 3.0, run_id=run_id, port=port)
+    duration_s = 10.0
+    n = round(duration_s / scenario(duration_s).run.control_period_s)
+    th, box = in_thread(run, tmp_path, duration_s, run_id=run_id, port=port)
     w = Watcher(run_id, port)
     try:
-        w.wait_tick(100, 90.0)
-        w.wait_linked({"agent-4", "agent-6", "agent-8", "world"}, 30.0)
+        w.wait_linked({"agent-4", "agent-6", "agent-8", "world"}, 60.0)
         nan_state = encode(StateMsg(Header("evil", 1, 150, time.time()), 3, [math.nan, 0.0], [0.0, 0.0], [0.0, 0.0]))
         garbage = [nan_state, b'{"not": "msgpack of a message"}', os.urandom(10 * 1024 * 1024)]
-        for payload in garbage:
-            w.put(w.keys.agent_state(3), payload)  # received by agents 4, 6 and 8
-            w.put(w.keys.agent_cmd(3), payload)  # received by the world
+        for k in range(100, n - 100, 100):  # a few rounds: the mesh links of this session form while it runs
+            w.wait_tick(k, 90.0)
+            for payload in garbage:
+                w.put(w.keys.agent_state(3), payload)  # received by agents 4, 6 and 8
+                w.put(w.keys.agent_cmd(3), payload)  # received by the world
     finally:
         th.join(150)
         w.close()
     summary = box.get("summary")
     assert summary is not None, "the run failed or stalled"
-    ref = run_inproc(scenario(3.0)).summary
+    ref = run_inproc(scenario(duration_s)).summary
     assert summary["digest"] == ref["digest"]  # nothing reached a controller
-    by = summary["messages"]["rejected_by_reason"]
-    assert summary["messages"]["rejected"] == 12, by
-    # the NaN state is 'nonfinite' for the agents, 'kind' (a state on a command key) for the world
-    assert by["nonfinite"] == 3 and by["kind"] == 1 and by["oversize"] == 4 and by["schema"] + by["malformed"] == 4
+    procs = summary["processes"]
+    for name in ("agent-4", "agent-6", "agent-8"):
+        c = procs[name]["counters"]
+        assert c["rejected_nonfinite"] >= 1 and c["rejected_oversize"] >= 1, (name, c)
+        assert c["rejected_schema"] + c["rejected_malformed"] >= 1, (name, c)
+    c = procs["world"]["counters"]  # a state on a command key is the wrong kind there
+    assert c["rejected_kind"] >= 1 and c["rejected_oversize"] >= 1 and c["rejected_schema"] + c["rejected_malformed"] >= 1
+    assert summary["messages"]["rejected"] == sum(p["counters"].get("rejected", 0) for p in procs.values()) >= 12
+    assert procs["agent-1"]["counters"]["rejected"] == 0  # not subscribed to agent 3
     assert_no_orphans(summary)
 
 
