@@ -94,6 +94,7 @@ def main() -> None:
     ap.add_argument("--classes", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--gamma", type=float, default=0.3)
+    ap.add_argument("--solver", default="CLARABEL", choices=["CLARABEL", "SCS"])
     ap.add_argument("--no-bisection", action="store_true")
     ap.add_argument("--bisect-max", type=int, default=20, help="bisection for c* only up to this many followers")
     args = ap.parse_args()
@@ -104,7 +105,7 @@ def main() -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"corral design certificate: {args.classes} delay classes, gamma = {args.gamma}, Clarabel")
+    t = Table(title=f"corral design certificate: {args.classes} delay classes, gamma = {args.gamma}, {args.solver}")
     for col in ("m", "classes", "LMI order", "vars", "unreduced order/vars", "first solve wall/cpu [s]",
                 "re-solve wall min/med, cpu min [s]", "c*", "bisection [s] (solves)"):
         t.add_column(col, justify="right")
@@ -120,19 +121,19 @@ def main() -> None:
         _CACHE.clear()
         print(f"m={m}: {len(Ls)} classes, ranks {ranks}", flush=True)
         t0, p0 = time.perf_counter(), time.process_time()
-        first = certify(Ls, c_ref, args.gamma)
+        first = certify(Ls, c_ref, args.gamma, solver=args.solver)
         t_first, p_first = time.perf_counter() - t0, time.process_time() - p0
         times, cpus = [], []
         for r in range(args.repeats):
             t0, p0 = time.perf_counter(), time.process_time()
-            certify(Ls, c_ref * (0.9 + 0.05 * r), args.gamma)
+            certify(Ls, c_ref * (0.9 + 0.05 * r), args.gamma, solver=args.solver)
             times.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - p0)
         if args.no_bisection or m > args.bisect_max:
             c_star, bis, n = float("nan"), float("nan"), 0
         else:
             t0 = time.perf_counter()
-            c_star, n, _ = max_product(Ls, args.gamma, rtol=1e-2)
+            c_star, n, _ = max_product(Ls, args.gamma, rtol=1e-2, solver=args.solver)
             bis = time.perf_counter() - t0
         print(f"m={m}: order {size['lmi_dim']}, first {t_first:.2f} s, re-solve {min(times):.2f} s (cpu {min(cpus):.2f} s), "
               f"c* {c_star:.4f} in {bis:.1f} s", flush=True)
