@@ -130,7 +130,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--safety-factor", type=float, default=2.0, help="recommended max_phi = factor * phi (default 2)")
     ap.add_argument("--rate-independent", action="store_true", help="certify for arbitrarily fast-varying delays")
     ap.add_argument("--no-paper", action="store_true", help="skip the paper's printed conditions")
-    ap.add_argument("--solver", default="CLARABEL", choices=["CLARABEL", "SCS"])
+    ap.add_argument("--solver", default="auto", choices=["auto", "CLARABEL", "SCS"],
+                    help="auto: Clarabel up to LMI order 60, SCS above")
     ap.add_argument("--rtol", type=float, default=1e-2, help="relative tolerance of the bisection on k*phi")
     try:
         args = ap.parse_args(argv)

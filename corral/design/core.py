@@ -28,7 +28,7 @@ from wire.scenario import Scenario
 
 from . import paper
 from .delays import DelayBounds, delay_bounds
-from .lmi import certify, factor_classes, lmi_size
+from .lmi import certify, factor_classes, lmi_size, pick_solver
 from .search import max_decay, max_product
 from .simulate import delay_grid, simulate_error_system
 
@@ -114,7 +114,7 @@ def design(
     rate_independent: bool = False,
     run_paper: bool = True,
     rtol: float = 1e-2,
-    solver: str = "CLARABEL",
+    solver: str = "auto",
 ) -> dict[str, Any]:
     """Certify a scenario's gains and recommend gains; a JSON-ready dict.
 
@@ -134,7 +134,8 @@ def design(
     rtol : float
         Relative tolerance of the bisection on c = k*phi.
     solver : str
-        cvxpy solver for the certificate.
+        cvxpy solver for the certificate ("auto": Clarabel up to LMI order
+        60, SCS above, see :func:`corral.design.lmi.pick_solver`).
     """
     t_start = time.perf_counter()
     sigma = float(sc.control.sigma if sigma is None else sigma)
@@ -145,10 +146,13 @@ def design(
     g_used: float | None = None if (rate_independent or gamma >= 1.0) else gamma
     Ls = [L for L in graph.L1_classes if np.any(L != 0)]
     ranks = [U.shape[1] for U, _ in factor_classes(Ls)]
-    c_star, n1, s1 = max_product(Ls, g_used, 0.0, rtol=rtol, solver=solver)
+    solver = pick_solver(solver, lmi_size(graph.m, ranks)["lmi_dim"])
     kmax = max(sigma, lam)
     c_own = kmax * phi
-    direct = certify(Ls, c_own, g_used, 0.0, solver)
+    t0 = time.perf_counter()
+    direct = certify(Ls, c_own, g_used, 0.0, solver)  # includes the one-off cvxpy compilation
+    certify_s = time.perf_counter() - t0
+    c_star, n1, s1 = max_product(Ls, g_used, 0.0, rtol=rtol, solver=solver)
     certified = bool(direct.feasible or c_own <= c_star)
     gains = {
         "sigma": sigma,
@@ -156,7 +160,8 @@ def design(
         "certified": certified,
         "max_phi": c_star / kmax if math.isfinite(c_star) else math.inf,
         "k_phi": c_own,
-        "direct_solve": {"feasible": direct.feasible, "status": direct.status, "margin": direct.min_margin},
+        "direct_solve": {"feasible": direct.feasible, "status": direct.status, "margin": direct.min_margin,
+                         "solve_s": certify_s},
     }
     solve_s = s1 + direct.solve_s
     n_solves = n1 + 1

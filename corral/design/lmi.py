@@ -24,7 +24,7 @@ from typing import Sequence
 import cvxpy as cp
 import numpy as np
 
-__all__ = ["Certificate", "factor_classes", "lmi_size", "certify", "verify", "lk_matrix", "build_problem"]
+__all__ = ["Certificate", "pick_solver", "factor_classes", "lmi_size", "certify", "verify", "lk_matrix", "build_problem"]
 
 #: strictness margin of every matrix inequality (relative to the normalisation P >= I)
 MARGIN = 1e-4
@@ -68,6 +68,18 @@ class Certificate:
     min_margin: float
     solve_s: float
     matrices: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+
+def pick_solver(solver: str, lmi_dim: int) -> str:
+    """Resolve ``"auto"``: Clarabel (interior point, robust near the boundary) up to order 60, SCS above.
+
+    Clarabel's KKT system carries a dense block of size ~order^2/2 per PSD
+    cone, so its cost grows like order^6; SCS needs one eigendecomposition of
+    the order-n matrix per iteration.  Either way :func:`verify` decides.
+    """
+    if solver.upper() != "AUTO":
+        return solver.upper()
+    return "CLARABEL" if lmi_dim <= 60 else "SCS"
 
 
 def _nonzero_classes(L_classes: Sequence[np.ndarray]) -> list[np.ndarray]:
