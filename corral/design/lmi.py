@@ -2,14 +2,15 @@
 
 The certificate is the reciprocally convex (Jensen) LMI of Park, Ko and Jeong
 (Automatica 47(1), 2011) written for several delays with a common bound, in
-its exponential form (weights e^{2 alpha (s - t)}, Fridman 2014, Sec. 4.1).
-Because of time scaling only the *normalised* problem with k = 1 is ever
+its exponential form (weights e^{2 alpha (s - t)} as in E. Fridman,
+*Introduction to Time-Delay Systems*, Birkhauser 2014), and restricted to the
+row spaces of the class Laplacians (order 2 m + sum_a rank L_a).  Because of time scaling only the *normalised* problem with k = 1 is ever
 solved::
 
     y' = -sum_a L_a y(s - rho_a(s)),  0 <= rho_a <= c = k*phi,
     |rho_a'| <= gamma,  decay rate nu = alpha / k,
 
-see ``docs/design.md`` for the derivation.  Every matrix is m x m: the
+see ``docs/design.md`` for the derivation.  Every matrix is at most m x m: the
 ``kron I_d`` factor of the swarm drops out (block-diagonal Lyapunov matrices
 ``P kron I_d`` certify the d decoupled copies).
 """
