@@ -62,6 +62,8 @@ class LaunchConf:
     reorder: float = 0.0
     jitter_ms: float = 0.0
     log_level: str = "INFO"
+    viewer: str = "none"
+    viewer_url: str | None = None
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -88,6 +90,7 @@ def conf_from_args(args: argparse.Namespace) -> LaunchConf:
         loss=float(getattr(args, "loss", 0.0) or 0.0), duplicate=float(getattr(args, "duplicate", 0.0) or 0.0),
         reorder=float(getattr(args, "reorder", 0.0) or 0.0), jitter_ms=float(getattr(args, "jitter_ms", 0.0) or 0.0),
         log_level=env.get("CORRAL_NODE_LOG_LEVEL", "INFO"),
+        viewer=getattr(args, "viewer", None) or "none", viewer_url=getattr(args, "viewer_url", None),
     )
 
 
@@ -162,12 +165,13 @@ class _State:
     stopped: bool = False
 
 
-def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str) -> list[Child]:
+def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, viewer: list[str]) -> list[Child]:
     py = [sys.executable, "-m", "corral.cli"]
     base = node_args(nconf) + ["--log-level", level]
     world_ep = f"tcp/127.0.0.1:{port}"
     logs = out / "logs"
-    kids = [Child("world", py + ["world"] + base + ["--listen", world_ep, "--out", str(out)], logs / "world.log")]
+    kids = [Child("world", py + ["world"] + base + ["--listen", world_ep, "--out", str(out)] + viewer,
+                  logs / "world.log")]
     peer = ["--listen", "tcp/127.0.0.1:0", "--connect", world_ep]
     kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + peer, logs / "leaders.log"))
     for f in sc.follower:
@@ -268,7 +272,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     node = Node("launcher", run_id, BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)), max_bytes=64 << 20)
     node.inbound.subscribe(node.keys.all_reports, "report")
     node.inbound.subscribe(node.keys.ctl("world"), "ctl")
-    kids = _children(sc, nconf, port, out, conf.log_level)
+    viewer = ["--viewer", conf.viewer] + (["--viewer-url", conf.viewer_url] if conf.viewer_url else [])
+    kids = _children(sc, nconf, port, out, conf.log_level, viewer)
     st = _State()
     failure = ""
     t_start = time.monotonic()

@@ -48,7 +48,7 @@ from agent.graph import build_graph
 from agent.setup import geometry_of
 from corral.bus import Node, NodeConf, Stop, add_node_arguments, install_signal_handlers, load_node_scenario, \
     node_conf_from_args, profiled, setup_logging
-from corral.inproc import barrier_names
+from corral.inproc import barrier_names, build_links
 from corral.metrics import Metrics, percentiles
 from wire.keys import agent_proc
 from wire.messages import CmdMsg, CtlMsg, ReportMsg, TickMsg
@@ -80,8 +80,11 @@ def _clean(x: object) -> object:
 class WorldLoop:
     """The world process's state and loops."""
 
-    def __init__(self, node: Node, sc: Scenario, conf: NodeConf, expect: list[str], out: Path | None) -> None:
+    def __init__(self, node: Node, sc: Scenario, conf: NodeConf, expect: list[str], out: Path | None,
+                 sink: object | None = None) -> None:
         self.node, self.sc, self.conf, self.out = node, sc, conf, out
+        self.sink = sink  # the run's Rerun/MCAP sink (corral.viz), fed every recorded tick
+        self.schedules = {ci: ln.schedule for ci, ln in build_links(sc)}
         self.world = World(sc)
         self.dt = sc.run.control_period_s
         self.n = int(round(sc.run.duration_s / self.dt))
@@ -255,6 +258,10 @@ class WorldLoop:
                              ("leaders", lp.copy()), ("obstacles", ob[0].copy()), ("s", s_all), ("err", err),
                              ("tau", taus.copy()), ("mode", [x in ("qp", "slack", "brake") for x in modes])):
                 self.rec[key].append(val)
+            if self.sink is not None:
+                frame = {key: val[-1] for key, val in self.rec.items()}
+                frame["delay"] = [self.schedules[ci](k * self.dt) for ci in sorted(self.schedules)]
+                self.sink.frame(frame)  # type: ignore[attr-defined]
         w.advance(taus)
 
     def progress(self, k: int) -> None:
@@ -349,15 +356,34 @@ class WorldLoop:
         np.savez_compressed(self.out / "timeseries.npz", **{k: np.asarray(v) for k, v in self.rec.items()})
 
 
-def run_world(conf: NodeConf, expect: list[str], out: Path | None) -> int:
-    """Run the world until the end of the scenario; returns the exit status."""
+def _open_sink(sc: Scenario, out: Path | None, viewer: str, viewer_url: str | None) -> object | None:
+    """The same observability sink as the in-process run (DIR/run.rrd, recording.mcap), if available."""
+    if out is None or viewer == "off":
+        return None
+    try:
+        from corral.run_cli import open_viewer_sink
+
+        return open_viewer_sink(sc, argparse.Namespace(out=str(out), viewer=viewer, viewer_url=viewer_url))
+    except Exception as exc:  # the sink is an extra: never fail the run for it
+        log.warning("no viewer/recording sink: %s", exc)
+        return None
+
+
+def run_world(conf: NodeConf, expect: list[str], out: Path | None, viewer: str = "none",
+              viewer_url: str | None = None) -> int:
+    """Run the world until the end of the scenario; returns the exit status.
+
+    ``viewer`` is ``none`` (record DIR/run.rrd and recording.mcap only), ``spawn``,
+    ``connect`` (to ``viewer_url``) or ``off`` (no sink at all).
+    """
     try:
         sc, _ = load_node_scenario(conf)
     except ScenarioError as exc:
         print(f"corral world: {exc}", file=sys.stderr)
         return 2
     node = Node("world", conf.run_id, conf.bus, report_dir=conf.report_dir)
-    loop = WorldLoop(node, sc, conf, expect, out)
+    sink = _open_sink(sc, out, viewer, viewer_url)
+    loop = WorldLoop(node, sc, conf, expect, out, sink)
     node.declare_alive()
     status, reason, code = "ok", "", 0
     try:
@@ -377,6 +403,11 @@ def run_world(conf: NodeConf, expect: list[str], out: Path | None) -> int:
         loop.write_series()
         node.report(loop.report(status, reason))
     finally:
+        if sink is not None:
+            try:
+                sink.close()  # type: ignore[attr-defined]
+            except Exception as exc:
+                log.warning("closing the sink: %s", exc)
         node.close()
     return code
 
@@ -385,7 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="corral world", description="Run the world node (plants, obstacles, clock).")
     p.add_argument("--expect", default="", help="comma-separated process names to wait for before tick 0 "
                    "(default: agent-<id> for every follower and 'leaders')")
-    p.add_argument("--out", default=None, help="run directory for timeseries.npz")
+    p.add_argument("--out", default=None, help="run directory for timeseries.npz, run.rrd and recording.mcap")
+    p.add_argument("--viewer", choices=["spawn", "connect", "none", "off"], default="none",
+                   help="live Rerun viewer (none: only record; off: no recording sink)")
+    p.add_argument("--viewer-url", default=None)
     p.add_argument("--leaders", default=None, help="run the leader node instead, hosting these comma-separated ids "
                    "(or 'all')")
     add_node_arguments(p)
@@ -409,7 +443,8 @@ def main(argv: list[str] | None = None) -> int:
             expect = [x for x in args.expect.split(",") if x]
         else:
             expect = [agent_proc(f.id) for f in load_node_scenario(conf)[0].follower] + ["leaders"]
-        return profiled("world", lambda: run_world(conf, expect, Path(args.out) if args.out else None))
+        return profiled("world", lambda: run_world(conf, expect, Path(args.out) if args.out else None, args.viewer,
+                                                   args.viewer_url))
     except ScenarioError as exc:
         print(f"corral world: {exc}", file=sys.stderr)
         return 2
