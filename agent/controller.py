@@ -135,6 +135,7 @@ class FollowerController:
         self.lo_tau = -spec.gains.tau_max * np.ones(d)
         self.hi_tau = spec.gains.tau_max * np.ones(d)
         self.nb = nb
+        self.con_norms = np.sqrt((spec.geometry.con_a**2).sum(axis=1))
         self._sign = np.array([n in spec.leader_ids for n in spec.neighbors])
 
     # -- the control law ------------------------------------------------------------
@@ -190,18 +191,22 @@ class FollowerController:
     def _filter(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState) -> tuple[np.ndarray, str, int, np.ndarray]:
         spec, sp, g = self.spec, self.spec.safety, self.spec.gains
         geom = spec.geometry
-        s, sd, alpha, beta = safety_terms(q, dq, ob.p, ob.v, ob.a, geom)
         lo, hi = self.lo_tau, self.hi_tau  # the actuator box
+        if sp.barrier == "ecbf" and sp.filter not in ("none", "apf") and self.nb:
+            # the ECBF works on the clearances h; the paper's s_k follow from them exactly:
+            # s = h (h + 2r) for obstacles, s = h |a| for half-planes
+            hval, sd, alpha, beta = distance_terms(q, dq, ob.p, ob.v, ob.a, geom)
+            no = geom.n_obstacles
+            s = np.concatenate([hval[:no] * (hval[:no] + 2.0 * geom.radii), hval[no:] * self.con_norms])
+        else:
+            s, sd, alpha, beta = safety_terms(q, dq, ob.p, ob.v, ob.a, geom)
+            hval = s
         if sp.filter == "none" or self.nb == 0:
             return np.minimum(np.maximum(tau_bar, lo), hi), "none", 0, s
         if sp.filter == "apf":
             return np.minimum(np.maximum(tau_bar + self._apf(q, ob), lo), hi), "apf", 0, s
         minv, h = spec.model.minv_h(q, dq, self.theta_nom)
-        if sp.barrier == "ecbf":
-            s_, sd, alpha, beta = distance_terms(q, dq, ob.p, ob.v, ob.a, geom)
-        else:
-            s_ = s
-        bt = barrier_terms(sp.barrier, s_, sd, alpha, beta, minv, h, sp.xi, sp.delta, sp.iota, sp.alpha1, sp.alpha0)
+        bt = barrier_terms(sp.barrier, hval, sd, alpha, beta, minv, h, sp.xi, sp.delta, sp.iota, sp.alpha1, sp.alpha0)
         if sp.filter == "ob-cbf":
             assert self.observer is not None
             delta_hat, n_t = self.observer.estimate(bt.psi, t)

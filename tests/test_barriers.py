@@ -133,3 +133,30 @@ def test_model_error_depends_on_torque() -> None:
         u = np.array([np.cos(ang), np.sin(ang)])
         ratios.append(abs(c @ (minv_t - minv_n) @ u) / abs(c @ minv_n @ u + 1e-12))
     assert max(ratios) > 1.0
+
+
+def test_clearances_define_the_same_safe_sets() -> None:
+    """s = h (h + 2 r) for obstacles and s = h |a| for half-planes, so s > 0 <=> h > 0."""
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        q, dq = rng.normal(scale=10, size=2), rng.normal(size=2)
+        obs = obstacles(float(rng.uniform(0, 5)))
+        s, *_ = safety_terms(q, dq, *obs, GEOM)
+        h, *_ = distance_terms(q, dq, *obs, GEOM)
+        no = GEOM.n_obstacles
+        np.testing.assert_allclose(h[:no] * (h[:no] + 2 * GEOM.radii), s[:no], rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(h[no:] * np.linalg.norm(GEOM.con_a, axis=1), s[no:], rtol=1e-12, atol=1e-12)
+        assert np.array_equal(h > 0, s > 0)
+
+
+@pytest.mark.parametrize("t", [0.4, 1.7])
+def test_distance_terms_derivatives(t: float) -> None:
+    def h_of(tt: float) -> np.ndarray:
+        q, dq, _ = traj(tt)
+        return distance_terms(q, dq, *obstacles(tt), GEOM)[0]
+
+    q, dq, ddq = traj(t)
+    h, hd, alpha, beta = distance_terms(q, dq, *obstacles(t), GEOM)
+    eps = 1e-4
+    np.testing.assert_allclose(hd, (h_of(t + eps) - h_of(t - eps)) / (2 * eps), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(alpha + beta @ ddq, (h_of(t + eps) - 2 * h + h_of(t - eps)) / eps**2, rtol=1e-4, atol=1e-4)
