@@ -19,6 +19,7 @@ of the processes is a constant, reported separately).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -51,14 +52,30 @@ def _q(values: list[float]) -> tuple[float, float, float]:
     return float(a.min()), float(np.median(a)), float(np.percentile(a, 99))
 
 
+@contextlib.contextmanager
+def _copying_paths(enabled: bool):  # noqa: ANN202
+    """The in-process reference with PathSet.at_tick returning copies (see docs/transport.md: the
+    runner keeps views into a table reused every 2048 ticks); costs nothing measurable."""
+    import world.core as core
+
+    orig = core.PathSet.at_tick
+    if enabled:
+        core.PathSet.at_tick = lambda self, k: tuple(a.copy() for a in orig(self, k))  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        core.PathSet.at_tick = orig  # type: ignore[method-assign]
+
+
 def bench_lockstep(path: Path, duration_s: float, reps: int, out: Path, console: Console,
-                   control_period_s: float | None = None) -> dict:
+                   control_period_s: float | None = None, fix_reference: bool = True) -> dict:
     sc = _scenario(path, duration_s, control_period_s)
     n = int(round(duration_s / sc.run.control_period_s))
     rows = []
     for r in range(reps):
         t0 = time.perf_counter()
-        ref = run_inproc(sc).summary
+        with _copying_paths(fix_reference):
+            ref = run_inproc(sc).summary
         inproc_s = time.perf_counter() - t0
         summary = launch(sc, LaunchConf(), str(path), out / f"lockstep{r}", quiet=True)
         if summary is None:
@@ -132,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--realtime-control-period", type=float, default=0.01,
                    help="control period of the realtime run (default 0.01 s: 100 Hz)")
     p.add_argument("--skip-lockstep", action="store_true")
+    p.add_argument("--raw-reference", action="store_true",
+                   help="compare with the in-process run as it is (without the PathSet copy fix)")
     p.add_argument("--skip-realtime", action="store_true")
     p.add_argument("--out", default=None, help="directory for the run directories (default: a temp dir)")
     p.add_argument("--profile", default="", help="comma-separated process names to run under cProfile")
@@ -148,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     res: dict = {}
     if not args.skip_lockstep:
         res["lockstep"] = bench_lockstep(Path(args.scenario), args.duration, args.reps, out, console,
-                                         args.control_period)
+                                         args.control_period, fix_reference=not args.raw_reference)
     if not args.skip_realtime:
         res["realtime"] = bench_realtime(Path(args.scenario), args.realtime_duration, args.speed, out, console,
                                          args.realtime_control_period)
