@@ -78,8 +78,8 @@ def test_certified_implies_spectral_stability(paper) -> None:
 
 def test_simulator_against_closed_form() -> None:
     """x' = -k x(t - T), constant T: decays for kT < pi/2, grows for kT > pi/2."""
-    dt = 0.002
-    delays = np.full((int(round(60 / dt)) + 1, 1), 1.0)
+    dt = 0.005
+    delays = np.full((int(round(40 / dt)) + 1, 1), 1.0)
     L = [np.array([[1.0]])]
     assert simulate_delayed(L, 1.3, delays, dt, np.ones((1, 1))).growth() < 0.2
     assert simulate_delayed(L, 1.8, delays, dt, np.ones((1, 1))).growth() > 5.0
