@@ -211,7 +211,7 @@ def _read_report_files(folder: Path, st: _State, codec) -> None:  # noqa: ANN001
                 log.info("report of %s read from %s", rep.proc, path)
 
 
-def _await_world(node: Node, st: _State, kids: list[Child], name: str, timeout_s: float = 3.0) -> None:
+def _await_world(node: Node, st: _State, kids: list[Child], name: str, timeout_s: float = 10.0) -> None:
     """Give the world a moment to notice the lost agent (and brake its plant) before aborting."""
     world = next(c for c in kids if c.name == "world")
     deadline = time.monotonic() + timeout_s

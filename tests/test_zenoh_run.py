@@ -222,16 +222,17 @@ def test_killed_agent_is_named_braked_and_everyone_else_exits(tmp_path, capfd) -
     err = capfd.readouterr().err
     assert "agent-3" in err and "SIGKILL" in err
     summary = json.loads((tmp_path / "summary.json").read_text())
+    context = {n: (p["rc"], p["status"], p["reason"]) for n, p in summary["processes"].items()}
     assert summary["status"] == "failed" and "agent-3" in summary["failure"] and "SIGKILL" in summary["failure"]
-    assert summary["safe_behaviour"]["lost"] == {"3": pytest.approx(summary["steps"], abs=2)}
-    assert summary["safe_behaviour"]["brake_ticks"] >= 1
+    assert summary["safe_behaviour"]["lost"] == {"3": pytest.approx(summary["steps"], abs=2)}, context
+    assert summary["safe_behaviour"]["brake_ticks"] >= 1, context
     procs = summary["processes"]
     assert procs["agent-3"]["rc"] == -9
     for name, p in procs.items():
         if name == "world":
-            assert p["rc"] == 3 and "agent-3 lost" in p["reason"]
+            assert p["rc"] == 3 and "agent-3 lost" in p["reason"], context
         elif name != "agent-3":
-            assert p["rc"] == 0, (name, p)
+            assert p["rc"] == 0, (name, context)
             assert p["status"] in ("ok", "aborted")
     assert_no_orphans(summary)
 

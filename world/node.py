@@ -403,12 +403,17 @@ def run_world(conf: NodeConf, expect: list[str], out: Path | None, viewer: str =
         loop.write_series()
         node.report(loop.report(status, reason))
     finally:
-        if sink is not None:
-            try:
+        try:
+            if sink is not None:
                 sink.close()  # type: ignore[attr-defined]
-            except Exception as exc:
-                log.warning("closing the sink: %s", exc)
-        node.close()
+        except Stop:  # a signal during clean-up keeps the run's exit status
+            pass
+        except Exception as exc:
+            log.warning("closing the sink: %s", exc)
+        try:
+            node.close()
+        except Stop:
+            pass
     return code
 
 
