@@ -58,3 +58,15 @@ def test_paths_are_tabulated_exactly() -> None:
         p, v, a = w.obstacles.at_tick(k)
         p2, v2, a2 = w.obstacles.state(k * w.dt)
         np.testing.assert_allclose(np.stack([p, v, a]), np.stack([p2, v2, a2]), rtol=1e-12, atol=1e-12)
+
+
+def test_tabulated_paths_survive_a_block_refill() -> None:
+    """Values handed out before a block boundary must not change when the next block is tabulated
+    (messages in flight hold them: an aliasing bug here corrupted delayed leader states every 41 s)."""
+    w = _world(2)
+    k = w.leaders.BLOCK - 3
+    p, v, a = w.leaders.at_tick(k)
+    kept = (p.copy(), v.copy(), a.copy())
+    w.leaders.at_tick(k + 10)  # crosses into the next block
+    for held, ref in zip((p, v, a), kept):
+        np.testing.assert_array_equal(held, ref)

@@ -47,7 +47,8 @@ class PathSet:
         block, row = divmod(k, self.BLOCK)
         if block != self._block:
             self._fill(block)
-        out = self._table[row]
+        # copies: callers keep these (e.g. in messages still in flight) past the next refill
+        out = self._table[row].copy()
         return out[0], out[1], out[2]
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
