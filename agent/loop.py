@@ -139,8 +139,8 @@ class AgentLoop:
         inb.subscribe(keys.ctl("world"), "ctl")
         inb.subscribe(keys.ctl("launcher"), "ctl")
         inb.subscribe(keys.tick, "tick")
-        for nid in sorted(self.inbox.neighbours):
-            inb.subscribe(self.state_keys[nid], "state")
+        for nid in sorted(self.inbox.neighbours):  # normally there before they are needed: no wake-up each
+            inb.subscribe(self.state_keys[nid], "state", wake=False)
         inb.liveliness(keys.all_alive, "alive")
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
@@ -226,12 +226,20 @@ class AgentLoop:
 
     def _wait_neighbours(self, k: int) -> None:
         t0 = time.monotonic()
-        while not self.inbox.complete_through(k):
-            self._drain(0.05)
-            if time.monotonic() - t0 > self.conf.wait_timeout_s:
-                names = ", ".join(f"{m} (have seq {self.inbox.line.watermark[m]})" for m in self.inbox.missing(k))
-                raise Stop(f"agent {self.id}: tick {k}: no state from in-neighbour(s) {names} "
-                           f"within {self.conf.wait_timeout_s:g} s", 1)
+        inb = self.node.inbound
+        self._drain(0)  # the neighbours' states that arrived quietly
+        if self.inbox.complete_through(k):
+            return
+        inb.want_quiet = True
+        try:
+            while not self.inbox.complete_through(k):
+                self._drain(0.05)
+                if time.monotonic() - t0 > self.conf.wait_timeout_s:
+                    names = ", ".join(f"{m} (have seq {self.inbox.line.watermark[m]})" for m in self.inbox.missing(k))
+                    raise Stop(f"agent {self.id}: tick {k}: no state from in-neighbour(s) {names} "
+                               f"within {self.conf.wait_timeout_s:g} s", 1)
+        finally:
+            inb.want_quiet = False
         self.c.waits_s += time.monotonic() - t0
 
     # -- clocks ------------------------------------------------------------------------------

@@ -56,7 +56,7 @@ def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and "Ctrl-C" in summary["failure"]
     # the children stopped on the launcher's abort by themselves (no signal needed)
-    assert all(p["rc"] == 0 for p in summary["processes"].values()), summary["processes"]
+    assert all(p["rc"] == 0 for p in summary["processes"].values()), {n: (p["rc"], p["reason"]) for n, p in summary["processes"].items()}
     assert not _run_procs(summary["run_id"])
 
 

@@ -67,6 +67,12 @@ class LeaderLoop:
             if msg is not None and msg.what in ("stop", "abort"):
                 raise Stop(f"{msg.what} from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
         elif tag == "alive" and data == b"-":
+            # a stop/abort may still be queued behind the token's disappearance (another subscription)
+            deadline = time.monotonic() + 1.0
+            while (left := deadline - time.monotonic()) > 0:
+                item = self.node.inbound.get(left)
+                if item is not None and item[0] == "ctl":
+                    self.handle(*item)  # raises Stop(0) on stop/abort
             raise Stop("the world's liveliness token is gone", 1)
 
     def _drain(self, timeout_s: float) -> None:
