@@ -102,3 +102,17 @@ def test_verify_rejects_wrong_certificates() -> None:
     bad = dict(cert.matrices)
     bad["P"] = -bad["P"]
     assert not verify(Ls, 0.2, 0.2, 0.0, bad)[0]
+
+
+def test_pick_solver() -> None:
+    from corral.design.lmi import pick_solver
+
+    assert pick_solver("auto", 40) == "CLARABEL"
+    assert pick_solver("auto", 75) == "SCS"
+    assert pick_solver("scs", 10) == "SCS"
+
+
+def test_scs_agrees_with_clarabel_away_from_the_boundary() -> None:
+    Ls = _chain_classes()
+    for c in (0.1, 0.25):
+        assert certify(Ls, c, 0.2, solver="SCS").feasible == certify(Ls, c, 0.2, solver="CLARABEL").feasible
