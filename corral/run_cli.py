@@ -74,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="corral run", description="Run a scenario and write DIR/summary.json.")
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", default="runs/latest", help="run directory (default: runs/latest)")
-    p.add_argument("--transport", choices=["inproc", "zenoh"], default="inproc")
+    p.add_argument("--transport", choices=["inproc", "zenoh"], default="zenoh",
+                   help="zenoh: every node its own process on 127.0.0.1 (default); inproc: one process")
     p.add_argument("--filter", choices=["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"])
     p.add_argument("--barrier", choices=["paper", "ecbf"])
     p.add_argument("--duration", type=float, help="override run.duration_s")

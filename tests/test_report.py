@@ -123,7 +123,7 @@ def test_paper_window_a_end_to_end(tmp_path: Path) -> None:
     dirs = {}
     for filt in ("ob-cbf", "apf"):
         dirs[filt] = tmp_path / filt
-        subprocess.run([sys.executable, "-m", "corral.cli", "run", str(SCENARIO), "--duration", "110", "--filter",
+        subprocess.run([sys.executable, "-m", "corral.cli", "run", str(SCENARIO), "--duration", "110", "--transport", "inproc", "--filter",
                         filt, "--out", str(dirs[filt]), "--quiet"], check=True, cwd=ROOT, timeout=1800)
     assert report_main([str(dirs["ob-cbf"]), "--apf", str(dirs["apf"])]) == 0
     for name in ("fig2_paths", "fig3_errors", "fig4_cbf_vs_apf", "fig4_instants", "fig5_barriers", "fig6_tracking"):
