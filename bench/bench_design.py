@@ -142,7 +142,7 @@ def main() -> None:
             f"{t_first:.2f} / {p_first:.2f}" + ("" if first.feasible else " (infeasible)"),
             f"{min(times):.2f} / {statistics.median(times):.2f} / {min(cpus):.2f}", f"{c_star:.4f}", f"{bis:.1f} ({n})",
         )
-    Console().print(t)
+    Console(width=200).print(t)
 
 
 if __name__ == "__main__":
