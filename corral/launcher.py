@@ -4,7 +4,11 @@ The launcher starts the world (which listens on a free loopback port it picks),
 one ``leaders`` process and one process per follower (which listen on ephemeral
 loopback ports and connect to the world; gossip links them into a full mesh),
 then joins the bus itself to follow the progress and collect each process's
-report.  Logs go to ``DIR/logs/<process>.log``; the run directory gets the same
+report.  A bus recorder (:mod:`corral.record.bus_recorder`) records every message
+of the run into ``DIR/recording.mcap``; the world waits for its liveliness token
+before tick 0 (and writes only ``run.rrd`` itself).  The recorder is supervised but
+non-fatal once the run has started: if it dies, the run goes on and the launcher
+warns (``summary["recorder"]``).  Logs go to ``DIR/logs/<process>.log``; the run directory gets the same
 ``summary.json`` as the in-process run plus ``messages`` {sent, delivered,
 dropped, rejected}, ``deadline_misses`` and per-process details, and
 ``delays.npz`` (every recorded per-message delay).
@@ -38,6 +42,7 @@ from wire.messages import CtlMsg, ReportMsg
 from wire.scenario import Scenario
 
 from .bus import BusConf, Node, NodeConf, free_port, node_args
+from .record.bus_recorder import recorder_command
 from .metrics import digest_of
 
 __all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "run_zenoh_cli", "launch", "Child", "build_summary"]
@@ -46,6 +51,8 @@ log = logging.getLogger("corral.launcher")
 
 GRACE_S = 5.0  # after abort: time for children to report and exit before SIGTERM
 TERM_S = 3.0  # after SIGTERM, before SIGKILL
+RECORDER = "recorder"  # the bus recorder's process name (and liveliness token corral/<run>/alive/recorder)
+RECORDER_WAIT_S = 10.0  # after the others exited: time for the recorder to finish recording.mcap by itself
 AGENT_NICE = int(os.environ.get("CORRAL_AGENT_NICE", "5"))  # realtime: agents yield the CPU to the world
 
 
@@ -163,6 +170,7 @@ class _State:
     world_abort: str = ""
     lost: list[str] = field(default_factory=list)
     stopped: bool = False
+    started: bool = False
 
 
 def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, viewer: list[str]) -> list[Child]:
@@ -170,8 +178,11 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, v
     base = node_args(nconf) + ["--log-level", level]
     world_ep = f"tcp/127.0.0.1:{port}"
     logs = out / "logs"
-    kids = [Child("world", py + ["world"] + base + ["--listen", world_ep, "--out", str(out)] + viewer,
-                  logs / "world.log")]
+    # the world waits for the recorder's liveliness token before tick 0, so recording.mcap misses nothing
+    kids = [Child("world", py + ["world"] + base + ["--listen", world_ep, "--out", str(out), "--expect-alive", RECORDER,
+                                                    "--no-mcap"] + viewer, logs / "world.log")]
+    kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, world_ep, level)
+                      + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)], logs / f"{RECORDER}.log"))
     peer = ["--listen", "tcp/127.0.0.1:0", "--connect", world_ep]
     kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + peer, logs / "leaders.log"))
     for f in sc.follower:
@@ -199,6 +210,8 @@ def _handle(node: Node, st: _State, tag: str, key: str, data: bytes) -> None:
             st.lost.append(msg.reason)
         elif msg.what == "stop":
             st.stopped = True
+        elif msg.what == "start":
+            st.started = True
 
 
 def _read_report_files(folder: Path, st: _State, codec) -> None:  # noqa: ANN001
@@ -290,14 +303,16 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                     _handle(node, st, *item)
                     item = node.inbound.get(0)
                 bar.update(task, completed=st.progress[0], total=st.progress[1])
-                crashed = [c for c in kids if c.poll() not in (None, 0) and not (c.name == "world" and st.world_abort)]
+                # the recorder is fatal only before tick 0 (the world would wait for it); later, a warning
+                crashed = [c for c in kids if c.poll() not in (None, 0) and not (c.name == "world" and st.world_abort)
+                           and not (c.name == RECORDER and st.started)]
                 if crashed:
                     first = min(crashed, key=lambda c: c.ended_at)
                     failure = f"{first.name} (pid {first.proc.pid if first.proc else '?'}) {first.cause()}"
                     if first.name.startswith("agent-"):
                         _await_world(node, st, kids, first.name)
                     break
-                if all(c.poll() is not None for c in kids):
+                if all(c.poll() is not None for c in kids if c.name != RECORDER):
                     break
                 if st.world_abort:
                     failure = f"run aborted by {st.world_abort}"
@@ -308,13 +323,20 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     except KeyboardInterrupt:
         failure = "interrupted (Ctrl-C)"
     try:
+        rec = next(c for c in kids if c.name == RECORDER)
+        if not failure:  # it leaves ~1 s after the world's stop: let it finish recording.mcap by itself
+            deadline = time.monotonic() + RECORDER_WAIT_S
+            while time.monotonic() < deadline and rec.poll() is None:
+                item = node.inbound.get(0.05)
+                if item is not None:
+                    _handle(node, st, *item)
         if failure:
             _shutdown(node, kids, st, failure)
         else:
             _shutdown(node, kids, st, "")  # all exited: returns at once
         # reports published just before a child exited may still be in flight
         deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline and len(st.reports) < len(kids):
+        while time.monotonic() < deadline and len(st.reports) < len(kids) - 1:  # the recorder does not report
             item = node.inbound.get(0.05)
             if item is not None:
                 _handle(node, st, *item)
@@ -325,15 +347,23 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                 c.log_file.close()
     wall = time.monotonic() - t_start
     _read_report_files(out / "reports", st, node.codec)
+    rec_warning = None
+    if rec.rc != 0:
+        rec_warning = f"bus recorder {rec.cause()}: {out / 'recording.mcap'} may be incomplete " \
+                      f"(log: {rec.log_path})"
+        log.warning("%s", rec_warning)  # non-fatal: the run's status stays that of the nodes
+    nodes = [c for c in kids if c.name != RECORDER]
     if not failure:
-        bad = [c for c in kids if c.rc != 0]
+        bad = [c for c in nodes if c.rc != 0]
         if bad:
             failure = "; ".join(f"{c.name} {c.cause()}" for c in bad)
         elif "world" not in st.reports or st.reports["world"].status != "ok":
             failure = "no successful report from the world"
-    summary = build_summary(sc, conf, st.reports, [(c.name, c.rc, c.cause()) for c in kids], wall, n, failure, st.lost)
-    for c in kids:
+    summary = build_summary(sc, conf, st.reports, [(c.name, c.rc, c.cause()) for c in nodes], wall, n, failure, st.lost)
+    for c in nodes:
         summary["processes"][c.name]["pid"] = c.proc.pid if c.proc else None
+    summary["recorder"] = {"rc": rec.rc, "exit": rec.cause(), "pid": rec.proc.pid if rec.proc else None,
+                           "path": str(out / "recording.mcap"), "warning": rec_warning}
     summary["run_id"] = run_id
     write_run(out, summary, {}, Path(scenario_path))
     _write_delays(out, st.reports)

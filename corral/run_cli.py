@@ -61,13 +61,16 @@ def run_inproc_cli(sc: Scenario, args: argparse.Namespace) -> dict:
     return result.summary
 
 
-def open_viewer_sink(sc: Scenario, args: argparse.Namespace):  # -> object with frame(dict), close()
-    """The Rerun sink for this run (always saves DIR/run.rrd; --viewer spawn|connect URL|none)."""
+def open_viewer_sink(sc: Scenario, args: argparse.Namespace, mcap: bool = True):  # -> object with frame(dict), close()
+    """The Rerun sink for this run (always saves DIR/run.rrd; --viewer spawn|connect URL|none).
+
+    ``mcap=False``: no DIR/recording.mcap from the frames (a bus recorder writes it).
+    """
     try:
         from .viz import open_sink
     except ImportError:
         return None
-    return open_sink(sc, Path(args.out), args.viewer, args.viewer_url)
+    return open_sink(sc, Path(args.out), args.viewer, args.viewer_url, mcap=mcap)
 
 
 def build_parser() -> argparse.ArgumentParser:

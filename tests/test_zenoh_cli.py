@@ -46,7 +46,7 @@ def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     world_log = out / "logs" / "world.log"
     _wait_for(lambda: world_log.exists() and "start:" in world_log.read_text(), 60, "the world's start")
     children = [p for p in psutil.Process(launcher.pid).children(recursive=True)]
-    assert len(children) == 12
+    assert len(children) == 13  # world, leaders, 10 agents, bus recorder
     launcher.send_signal(signal.SIGINT)  # what Ctrl-C in the terminal does to the launcher
     _, err = launcher.communicate(timeout=60)
     assert launcher.returncode == 1
@@ -57,6 +57,7 @@ def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     assert summary["status"] == "failed" and "Ctrl-C" in summary["failure"]
     # the children stopped on the launcher's abort by themselves (no signal needed)
     assert all(p["rc"] == 0 for p in summary["processes"].values()), {n: (p["rc"], p["reason"]) for n, p in summary["processes"].items()}
+    assert summary["recorder"]["rc"] == 0, summary["recorder"]
     assert not _run_procs(summary["run_id"])
 
 

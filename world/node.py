@@ -29,7 +29,8 @@ applies the same brake until a fresh command arrives.  Counted as ``watchdog_tic
 
 Before tick 0 the world pings until every expected process (``--expect``) has a
 liveliness token and answered ``ready`` (followers answer only once they have
-heard every in-neighbour), then publishes ``start`` with the shared start time.
+heard every in-neighbour), and every ``--expect-alive`` process (the bus recorder)
+has a liveliness token, then publishes ``start`` with the shared start time.
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ class WorldLoop:
     """The world process's state and loops."""
 
     def __init__(self, node: Node, sc: Scenario, conf: NodeConf, expect: list[str], out: Path | None,
-                 sink: object | None = None) -> None:
+                 sink: object | None = None, expect_alive: list[str] = ()) -> None:
         self.node, self.sc, self.conf, self.out = node, sc, conf, out
         self.sink = sink  # the run's Rerun/MCAP sink (corral.viz), fed every recorded tick
         self.schedules = {ci: ln.schedule for ci, ln in build_links(sc)}
@@ -95,6 +96,7 @@ class WorldLoop:
         self.geom = geometry_of(sc)
         self.metrics = Metrics(list(self.ids), self.names, self.dt)
         self.expect = set(expect)
+        self.expect_alive = set(expect_alive)  # only a liveliness token (no ``ready``): e.g. the bus recorder
         self.alive: set[str] = set()
         self.ready: set[str] = set()
         self.dead: dict[int, int] = {}  # follower id -> tick its token vanished
@@ -173,7 +175,7 @@ class WorldLoop:
         timeout = self.conf.wait_timeout_s * 3
         t0 = time.monotonic()
         next_ping = 0.0
-        while not (self.expect <= self.alive and self.expect <= self.ready):
+        while not (self.expect <= self.alive and self.expect <= self.ready and self.expect_alive <= self.alive):
             now = time.monotonic()
             if now >= next_ping:  # on the tick key too: followers answer once that path works
                 self.node.ctl("ping")
@@ -181,7 +183,7 @@ class WorldLoop:
                 next_ping = now + 0.02
             self._drain(max(next_ping - now, 0.001))
             if time.monotonic() - t0 > timeout:
-                missing = sorted((self.expect - self.alive) | (self.expect - self.ready))
+                missing = sorted((self.expect - self.alive) | (self.expect - self.ready) | (self.expect_alive - self.alive))
                 raise Stop(f"world: not ready within {timeout:g} s: {', '.join(missing)}", 1)
         lead_s = 0.0 if self.conf.clock == "lockstep" else 0.2
         t_start = time.time() + lead_s
@@ -356,25 +358,29 @@ class WorldLoop:
         np.savez_compressed(self.out / "timeseries.npz", **{k: np.asarray(v) for k, v in self.rec.items()})
 
 
-def _open_sink(sc: Scenario, out: Path | None, viewer: str, viewer_url: str | None) -> object | None:
-    """The same observability sink as the in-process run (DIR/run.rrd, recording.mcap), if available."""
+def _open_sink(sc: Scenario, out: Path | None, viewer: str, viewer_url: str | None, mcap: bool = True) -> object | None:
+    """The same observability sink as the in-process run (DIR/run.rrd, recording.mcap), if available.
+
+    ``mcap=False`` when a bus recorder writes DIR/recording.mcap (one writer per file)."""
     if out is None or viewer == "off":
         return None
     try:
         from corral.run_cli import open_viewer_sink
 
-        return open_viewer_sink(sc, argparse.Namespace(out=str(out), viewer=viewer, viewer_url=viewer_url))
+        return open_viewer_sink(sc, argparse.Namespace(out=str(out), viewer=viewer, viewer_url=viewer_url), mcap=mcap)
     except Exception as exc:  # the sink is an extra: never fail the run for it
         log.warning("no viewer/recording sink: %s", exc)
         return None
 
 
 def run_world(conf: NodeConf, expect: list[str], out: Path | None, viewer: str = "none",
-              viewer_url: str | None = None) -> int:
+              viewer_url: str | None = None, expect_alive: list[str] = (), mcap: bool = True) -> int:
     """Run the world until the end of the scenario; returns the exit status.
 
     ``viewer`` is ``none`` (record DIR/run.rrd and recording.mcap only), ``spawn``,
-    ``connect`` (to ``viewer_url``) or ``off`` (no sink at all).
+    ``connect`` (to ``viewer_url``) or ``off`` (no sink at all).  ``expect_alive``: processes
+    whose liveliness token tick 0 waits for (no ``ready``); ``mcap=False``: the sink writes no
+    recording.mcap (the bus recorder does).
     """
     try:
         sc, _ = load_node_scenario(conf)
@@ -382,8 +388,8 @@ def run_world(conf: NodeConf, expect: list[str], out: Path | None, viewer: str =
         print(f"corral world: {exc}", file=sys.stderr)
         return 2
     node = Node("world", conf.run_id, conf.bus, report_dir=conf.report_dir)
-    sink = _open_sink(sc, out, viewer, viewer_url)
-    loop = WorldLoop(node, sc, conf, expect, out, sink)
+    sink = _open_sink(sc, out, viewer, viewer_url, mcap=mcap)
+    loop = WorldLoop(node, sc, conf, expect, out, sink, expect_alive=expect_alive)
     node.declare_alive()
     status, reason, code = "ok", "", 0
     try:
@@ -421,6 +427,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="corral world", description="Run the world node (plants, obstacles, clock).")
     p.add_argument("--expect", default="", help="comma-separated process names to wait for before tick 0 "
                    "(default: agent-<id> for every follower and 'leaders')")
+    p.add_argument("--expect-alive", default="", help="comma-separated process names whose liveliness token "
+                   "tick 0 also waits for, without a 'ready' (e.g. 'recorder', the bus recorder)")
+    p.add_argument("--no-mcap", action="store_true",
+                   help="do not write OUT/recording.mcap from the frames (a bus recorder writes it)")
     p.add_argument("--out", default=None, help="run directory for timeseries.npz, run.rrd and recording.mcap")
     p.add_argument("--viewer", choices=["spawn", "connect", "none", "off"], default="none",
                    help="live Rerun viewer (none: only record; off: no recording sink)")
@@ -448,8 +458,9 @@ def main(argv: list[str] | None = None) -> int:
             expect = [x for x in args.expect.split(",") if x]
         else:
             expect = [agent_proc(f.id) for f in load_node_scenario(conf)[0].follower] + ["leaders"]
+        expect_alive = [x for x in args.expect_alive.split(",") if x]
         return profiled("world", lambda: run_world(conf, expect, Path(args.out) if args.out else None, args.viewer,
-                                                   args.viewer_url))
+                                                   args.viewer_url, expect_alive, mcap=not args.no_mcap))
     except ScenarioError as exc:
         print(f"corral world: {exc}", file=sys.stderr)
         return 2

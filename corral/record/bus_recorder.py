@@ -232,7 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m corral.record.bus_recorder", description=__doc__.split("\n")[0])
     p.add_argument("--run", required=True, help="run id (the <run> of corral/<run>/**)")
     p.add_argument("--out", required=True, help="run directory (recording.mcap is written there)")
-    p.add_argument("--scenario", help="scenario TOML stored in the recording (default: OUT/scenario.toml)")
+    p.add_argument("--scenario", help="scenario (TOML, or the launcher's resolved JSON) stored in the recording "
+                   "(default: OUT/scenario.toml)")
     p.add_argument("--dt", type=float, help="control period (default: the scenario's)")
     p.add_argument("--max-s", type=float, default=None, help="stop after this many wall seconds")
     p.add_argument("--log-level", default="INFO")
@@ -251,7 +252,13 @@ def main(argv: list[str] | None = None) -> int:
     path = Path(args.scenario) if args.scenario else out / "scenario.toml"
     if path.is_file():
         try:
-            sc = load_scenario(path)
+            if path.suffix == ".json":  # scenario.resolved.json of the launcher (overrides applied)
+                try:
+                    sc = msgspec.json.decode(path.read_bytes(), type=Scenario)
+                except msgspec.DecodeError as exc:
+                    raise ScenarioError(f"{path}: {exc}") from None
+            else:
+                sc = load_scenario(path)
         except ScenarioError as exc:
             log.warning("scenario %s unusable: %s", path, exc)
     dt = args.dt or (sc.run.control_period_s if sc is not None else None)
