@@ -94,7 +94,7 @@ def main() -> None:
     ap.add_argument("--barrier", default="ecbf")
     ap.add_argument("--filters", default="none,n-cbf,ob-cbf,r-cbf,gp-cbf,apf")
     args = ap.parse_args()
-    console = Console()
+    console = Console(width=200)
     sc = load_scenario(args.scenario)
     table = Table(title=f"control step per follower, {args.duration:g} s of {args.scenario} ({args.barrier})")
     for col in ("filter", "step min us", "step p50 us", "step p99 us", "x none (p50)", "QP calls", "QP p50 us", "QP p99 us", "paper ms/step", "run wall s"):
