@@ -7,6 +7,8 @@ gains and the safe-set geometry.  The true parameters stay with the world.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from wire.scenario import Scenario
@@ -48,26 +50,9 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
     thetas = nominal_parameters(sc)
     c, s = sc.control, sc.safety
     gains = Gains(sigma=c.sigma, lam=c.lam, K=c.K, Xi=c.Xi, tau_max=c.tau_max)
-    safety = SafetyParams(
-        filter=s.filter,
-        barrier=s.barrier,
-        xi=s.xi,
-        delta=s.delta,
-        iota=s.iota,
-        k1=s.k1,
-        alpha1=s.ecbf_alpha[0],
-        alpha0=s.ecbf_alpha[1],
-        l_delta=s.l_delta,
-        eps0=s.eps0,
-        slack_penalty=s.slack_penalty,
-        apf_gain=s.apf_gain,
-        apf_range=s.apf_range,
-        gp_window=s.gp_window,
-        gp_lengthscale=s.gp_lengthscale,
-        gp_beta=s.gp_beta,
-        gp_noise=s.gp_noise,
-        input_robust=s.input_robust,
-    )
+    # every field of SafetyParams is the [safety] key of the same name, except the ECBF pair
+    shared = {f.name: getattr(s, f.name) for f in dataclasses.fields(SafetyParams) if f.name not in ("alpha1", "alpha0")}
+    safety = SafetyParams(**shared, alpha1=s.ecbf_alpha[0], alpha0=s.ecbf_alpha[1])
     geom = geometry_of(sc)
     leaders = frozenset(sc.leader_ids)
     inn: dict[int, list[int]] = {f.id: [] for f in sc.follower}
