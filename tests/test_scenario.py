@@ -21,8 +21,17 @@ def test_paper_scenario_loads(paper_path: Path) -> None:
 
 
 def _mutate(text: str, old: str, new: str) -> str:
-    assert old in text, old
-    return text.replace(old, new, 1)
+    """Replace the first occurrence of ``old`` outside a comment line.
+
+    Comments in paper.toml quote keys (``# lambda = 0.86 ...``); mutating the
+    comment instead of the key would make the test pass or fail for nothing.
+    """
+    lines = text.split("\n")
+    for i, line in enumerate(lines):
+        if not line.lstrip().startswith("#") and old in line:
+            lines[i] = line.replace(old, new, 1)
+            return "\n".join(lines)
+    raise AssertionError(f"{old!r} not found outside comments")
 
 
 BAD = [
