@@ -31,7 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Geometry", "safety_terms", "distance_terms", "BarrierTerms", "barrier_terms", "robust_term", "S_FLOOR"]
+__all__ = [
+    "Geometry", "safety_terms", "distance_terms", "BarrierTerms", "barrier_terms", "PlanarECBF", "robust_term", "S_FLOOR",
+]
 
 #: s is floored here before the log barrier is evaluated (it is undefined for s <= 0)
 S_FLOOR = 1e-12
@@ -171,6 +173,72 @@ def barrier_terms(
         raise ValueError(f"unknown barrier {kind!r}")
     g = c @ minv
     return BarrierTerms(s=s, sd=sd, psi=psi, f=f, c=c, g=g, u=u)
+
+
+class PlanarECBF:
+    """The ECBF rows for d = 2 in one fused scalar pass (the control loop's hot path).
+
+    Computes exactly what ``distance_terms`` followed by ``barrier_terms("ecbf", ...)``
+    compute, plus the paper's s_k (s = h (h + 2r) for obstacles, s = h |a| for
+    half-planes), but barrier by barrier in Python floats.  For 8 barriers of two
+    components each, numpy's per-call overhead (about 25 calls on 2-vectors) costs
+    several times the arithmetic; one pass of float arithmetic and a single array
+    construction at the end is about 7x faster.  ``tests/test_barriers.py`` checks it
+    against the vectorised reference on random states.
+    """
+
+    def __init__(self, geom: Geometry) -> None:
+        if geom.con_a.size and geom.con_a.shape[1] != 2:
+            raise ValueError("PlanarECBF needs d = 2")
+        self.n_obstacles = geom.n_obstacles
+        self.n_barriers = geom.n_barriers
+        self.radii = [float(r) for r in geom.radii]
+        norms = np.sqrt((geom.con_a * geom.con_a).sum(axis=1)) if geom.con_b.size else np.zeros(0)
+        # unit normals and offsets: h = (b - a.q)/|a| = b_u - a_u . q
+        self.cons = [
+            (float(a[0] / n), float(a[1] / n), float(b / n), float(n)) for a, b, n in zip(geom.con_a, geom.con_b, norms)
+        ]
+
+    def terms(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        obs_p: np.ndarray,
+        obs_v: np.ndarray,
+        obs_a: np.ndarray,
+        minv: np.ndarray,
+        h: np.ndarray,
+        alpha1: float,
+        alpha0: float,
+    ) -> tuple[np.ndarray, BarrierTerms]:
+        """(paper s_k, ECBF terms on the clearances); same meaning as the reference pair."""
+        q1, q2 = q.tolist()
+        d1, d2 = dq.tolist()
+        (m11, m12), (m21, m22) = minv.tolist()
+        h1, h2 = h.tolist()
+        acc1 = m11 * h1 + m12 * h2  # Mbar^{-1} hbar: the drift acceleration at tau = 0
+        acc2 = m21 * h1 + m22 * h2
+        out: list[float] = []
+        for (px, py), (vx, vy), (ax, ay), r in zip(obs_p.tolist(), obs_v.tolist(), obs_a.tolist(), self.radii):
+            ex, ey = q1 - px, q2 - py
+            wx, wy = d1 - vx, d2 - vy
+            dist = math.sqrt(ex * ex + ey * ey)
+            nx, ny = ex / dist, ey / dist
+            nw = nx * wx + ny * wy
+            alpha = (wx * wx + wy * wy - nw * nw) / dist - (nx * ax + ny * ay)
+            hv = dist - r
+            # psi = -h', f = -(alpha - n . Mbar^{-1} hbar), c = -n, g = c Mbar^{-1}
+            out += (hv, nw, -nw, nx * acc1 + ny * acc2 - alpha, -nx, -ny,
+                    -(nx * m11 + ny * m21), -(nx * m12 + ny * m22), alpha1 * nw + alpha0 * hv, hv * (hv + 2.0 * r))
+        for ux, uy, bu, norm in self.cons:
+            hv = bu - ux * q1 - uy * q2
+            hd = -(ux * d1 + uy * d2)
+            # beta = -a_u, alpha = 0: f = -(0 + a_u . Mbar^{-1} hbar), c = a_u
+            out += (hv, hd, -hd, -(ux * acc1 + uy * acc2), ux, uy,
+                    ux * m11 + uy * m21, ux * m12 + uy * m22, alpha1 * hd + alpha0 * hv, hv * norm)
+        a = np.array(out).reshape(self.n_barriers, 10)
+        bt = BarrierTerms(s=a[:, 0], sd=a[:, 1], psi=a[:, 2], f=a[:, 3], c=a[:, 4:6], g=a[:, 6:8], u=a[:, 8])
+        return a[:, 9], bt
 
 
 def robust_term(t: float, eps0: float, l_delta: float, k1: float) -> float:

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.controller import HISTORY, FollowerController, FollowerSpec, ObstacleState
+from agent.controller import FollowerController, FollowerSpec, ObstacleState
 from agent.inbox import NeighbourInbox
 from agent.setup import follower_specs
 from corral.bus import Node, Stop
@@ -287,19 +287,11 @@ class AgentLoop:
             if k > last + 1 and last >= 0:
                 self.c.skipped += k - last - 1
                 self.c.deadline_misses += k - last - 1
-                self._hold_history(last, k)
+                self.ctrl.hold_history(last, k)
             self.c.step_ns.append(self._step(k, tick, now))
             if time.time() > t0_wall + (k + 1) * period:
                 self.c.deadline_misses += 1
             last = k
-
-    def _hold_history(self, last: int, k: int) -> None:
-        """Hold the own-state history over skipped ticks (last, k)."""
-        h = self.ctrl
-        j0 = last % HISTORY
-        for s in range(last + 1, min(k, last + HISTORY)):
-            j = s % HISTORY
-            h.hist_q[j], h.hist_dq[j], h.hist_v[j] = h.hist_q[j0], h.hist_dq[j0], h.hist_v[j0]
 
     # -- the end ---------------------------------------------------------------------------
     def report(self, status: str, reason: str = "") -> ReportMsg:
