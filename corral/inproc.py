@@ -23,7 +23,7 @@ from agent.controller import FollowerController, NeighborState, ObstacleState
 from agent.graph import build_graph
 from agent.setup import follower_specs
 from netem.link import Impairments, Inbox, Link
-from netem.schedule import DelaySchedule
+from netem.schedule import DelaySchedule, due_tick
 from wire.expr import Expr
 from wire.scenario import Scenario
 from world.core import World
@@ -91,15 +91,22 @@ class Swarm:
         lp, lv, _ = w.leaders.at_tick(k)
         op, ov, oa = w.obstacles.at_tick(k)
         obstacles = ObstacleState(op, ov, oa)
+        # one snapshot of the sent states; rows are views into private copies nobody mutates
+        qs, dqs = w.q.copy(), w.dq.copy()
         msgs: dict[int, NeighborState] = {}
         for i, fid in enumerate(self.ids):
-            msgs[fid] = NeighborState(fid, k, w.q[i].copy(), w.dq[i].copy(), self.controllers[i].v_hat.copy())
+            msgs[fid] = NeighborState(fid, k, qs[i], dqs[i], self.controllers[i].v_hat.copy())
         for j, lid in enumerate(self.leader_ids):
             msgs[lid] = NeighborState(lid, k, lp[j], lv[j], lv[j])
         class_delay = {ci: sched(t) for ci, sched in self.schedules.items()}
+        # without impairments every link of a class delivers at the same tick
+        class_due = {ci: due_tick(k, delay, dt) for ci, delay in class_delay.items()}
         for ci, link in self.links:
-            for due in link.due_ticks(k, class_delay[ci]):
-                self.inboxes[link.dst].push(due, msgs[link.src])
+            if link.imp.any:
+                for due in link.due_ticks(k, class_delay[ci]):
+                    self.inboxes[link.dst].push(due, msgs[link.src])
+            else:
+                self.inboxes[link.dst].push(class_due[ci], msgs[link.src])
         taus = np.zeros_like(w.q)
         s_all = np.zeros((len(self.ids), len(self.names)))
         modes = []
