@@ -16,7 +16,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from wire.expr import Bin, Call, Expr, Neg, Node, Num, Var
+from wire.expr import Expr
+from wire.expr_parser import Bin, Call, Neg, Node, Num, Var
 
 __all__ = ["Interval", "eval_interval", "sup_bound", "expr_bounds"]
 
