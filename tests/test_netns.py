@@ -1,0 +1,118 @@
+"""Two emulated hosts (network namespaces, ``deploy/netns_demo.py``): lockstep over a real link.
+
+Needs root; deselected by default (marker ``netns``).  Run with
+``sudo .venv/bin/pytest -m netns tests/test_netns.py``.  Without root the tests fail
+(on purpose, not skip): they exist to be run where they can run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+import psutil
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "deploy" / "netns_demo.py"
+
+pytestmark = pytest.mark.netns
+
+
+def _need_root() -> None:
+    assert os.geteuid() == 0, ("the netns tests create network namespaces and veth pairs and need root: run "
+                               "`sudo .venv/bin/pytest -m netns tests/test_netns.py` (deselected by default)")
+
+
+def _namespaces(tag: str) -> list[str]:
+    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10, check=True)
+    return [line.split()[0] for line in r.stdout.splitlines() if tag in line]
+
+
+def _procs(run_id: str, exclude: tuple[int, ...] = ()) -> list[int]:
+    """Processes of the run: every node has ``--run-id RUN_ID`` on its command line (so has the demo)."""
+    skip = {os.getpid(), *exclude}
+    out = []
+    for p in psutil.process_iter(["cmdline"]):
+        try:
+            cmd = p.info["cmdline"] or []
+            if p.pid not in skip and any(a == "--run-id" and b == run_id for a, b in zip(cmd, cmd[1:])):
+                out.append(p.pid)
+        except psutil.Error:
+            pass
+    return out
+
+
+@pytest.fixture
+def run_id(request: pytest.FixtureRequest) -> Iterator[str]:
+    """A fresh run id; after the test (and its assertions), whatever a failure left behind is removed
+    so that one failing test does not leak namespaces into the machine."""
+    rid = f"pt{os.getpid()}{request.node.name[5:8]}"
+    yield rid
+    for pid in _procs(rid):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    for ns in _namespaces(f"corral-{rid}-"):
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
+
+
+def _assert_nothing_left(run_id: str) -> None:
+    assert not _namespaces(f"corral-{run_id}-"), _namespaces(f"corral-{run_id}-")
+    gone, alive = psutil.wait_procs([psutil.Process(p) for p in _procs(run_id) if psutil.pid_exists(p)], timeout=5)
+    assert not alive, f"processes of run {run_id} left behind: {[p.pid for p in alive]}"
+
+
+@pytest.mark.timeout(240)
+def test_lockstep_over_two_namespaces_matches_inproc(tmp_path: Path, run_id: str) -> None:
+    """World and leaders on host A, ten agents on host B, a 4 Mbit/s link between them."""
+    _need_root()
+    r = subprocess.run([sys.executable, str(DEMO), "--duration", "4", "--rate-mbit", "4", "--run-id", run_id,
+                        "--out", str(tmp_path), "--timeout", "150", "--wait-timeout", "20"],
+                       capture_output=True, text=True, timeout=200, cwd=ROOT)
+    result = json.loads((tmp_path / "netns_summary.json").read_text()) if r.returncode in (0, 1) else {}
+    assert r.returncode == 0, f"exit {r.returncode}\n{r.stdout}\n{r.stderr[-2000:]}"
+    assert result["status"] == "ok"
+    assert result["digest_netns"] == result["digest_inproc"], result
+    assert result["steps"] == 200
+    assert result["messages"]["sent"] > 0 and result["messages"]["rejected"] == 0
+    assert not result["cleanup_problems"], result["cleanup_problems"]
+    assert len(result["hosts"]["b"]["nodes"]) == 10
+    _assert_nothing_left(run_id)
+
+
+@pytest.mark.timeout(180)
+def test_ctrl_c_stops_every_node_and_deletes_the_namespaces(tmp_path: Path, run_id: str) -> None:
+    _need_root()
+    demo = subprocess.Popen([sys.executable, str(DEMO), "--duration", "300", "--run-id", run_id, "--out", str(tmp_path),
+                             "--timeout", "150"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
+                            start_new_session=True)
+    try:
+        world_log = tmp_path / "logs" / "world.log"
+        deadline = time.monotonic() + 60
+        while not (world_log.exists() and "start:" in world_log.read_text()):
+            assert demo.poll() is None, demo.communicate(timeout=10)
+            assert time.monotonic() < deadline, "timed out waiting for the world's start"
+            time.sleep(0.1)  # polling interval of a bounded wait
+        assert len(_namespaces(f"corral-{run_id}-")) == 2
+        assert len(_procs(run_id, exclude=(demo.pid,))) == 12  # world, leaders, 10 agents
+        demo.send_signal(signal.SIGINT)  # what Ctrl-C in the terminal does
+        _, err = demo.communicate(timeout=60)
+    finally:
+        if demo.poll() is None:  # an assertion failed above: let the demo clean up, SIGKILL only as a last resort
+            demo.terminate()
+            try:
+                demo.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                demo.kill()
+                demo.wait(timeout=10)
+    assert demo.returncode == 130, err
+    assert b"interrupted" in err
+    _assert_nothing_left(run_id)
