@@ -36,9 +36,9 @@ import numpy as np
 from agent.controller import FollowerController, FollowerSpec, ObstacleState
 from agent.inbox import NeighbourInbox
 from agent.setup import follower_specs
-from corral.bus import Node, Stop
 from corral.inproc import build_links
 from corral.metrics import percentiles
+from corral.node import Node, Stop
 from netem.link import Impairments
 from wire.keys import agent_proc
 from wire.messages import CmdMsg, CtlMsg, ReportMsg, StateMsg, TickMsg

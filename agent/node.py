@@ -17,8 +17,9 @@ import logging
 import sys
 import time
 
-from corral.bus import Node, NodeConf, Stop, add_node_arguments, install_signal_handlers, load_node_scenario, \
-    node_conf_from_args, profiled, setup_logging
+from corral.node import Node, Stop, install_signal_handlers
+from corral.node_conf import NodeConf, add_node_arguments, load_node_scenario, node_conf_from_args, profiled, \
+    setup_logging
 from wire.keys import agent_proc
 from wire.messages import CtlMsg
 from wire.scenario import ScenarioError

@@ -41,7 +41,9 @@ from wire.keys import agent_proc
 from wire.messages import CtlMsg, ReportMsg
 from wire.scenario import Scenario
 
-from .bus import BusConf, Node, NodeConf, free_port, node_args
+from .bus import BusConf, free_port
+from .node import Node
+from .node_conf import NodeConf, node_args
 from .record.bus_recorder import recorder_command
 from .metrics import digest_of
 

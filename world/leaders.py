@@ -17,8 +17,9 @@ import time
 
 import numpy as np
 
-from corral.bus import Node, NodeConf, Stop
 from corral.metrics import percentiles
+from corral.node import Node, Stop
+from corral.node_conf import NodeConf
 from wire.messages import CtlMsg, ReportMsg, StateMsg, TickMsg
 from wire.scenario import Scenario
 from world.core import PathSet

@@ -34,9 +34,10 @@ import numpy as np
 from agent.barriers import safety_terms
 from agent.graph import build_graph
 from agent.setup import geometry_of
-from corral.bus import Node, NodeConf, Stop
 from corral.inproc import barrier_names, build_links
 from corral.metrics import Metrics, percentiles
+from corral.node import Node, Stop
+from corral.node_conf import NodeConf
 from wire.keys import agent_proc
 from wire.messages import CmdMsg, CtlMsg, ReportMsg, TickMsg
 from wire.scenario import Scenario
