@@ -17,42 +17,39 @@ On Ctrl-C, on a child that dies, or on timeout it publishes ``abort``, gives the
 children a bounded grace period to report and exit, then terminates and finally
 kills their process groups -- and says which process failed and why.  Children
 also get ``PR_SET_PDEATHSIG`` so that they die with the launcher.
+
+This module decides what runs and when the run is over; starting, signalling and
+stopping one child is :mod:`corral.processes`, what the launcher hears on the bus and
+the summary it builds from it is :mod:`corral.run_summary`.
 """
 
 from __future__ import annotations
 
 import argparse
-import ctypes
 import logging
 import os
 import secrets
-import signal
-import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
 
 import msgspec
-import numpy as np
 
 from wire.keys import agent_proc
-from wire.messages import CtlMsg, ReportMsg
 from wire.scenario import Scenario
 
 from .bus import BusConf, free_port
 from .node import Node
 from .node_conf import NodeConf, node_args
+from .processes import Child, shutdown
 from .record.bus_recorder import recorder_command
-from .metrics import digest_of
+from .run_summary import RunState, build_summary, read_report_files, write_delays
 
-__all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "run_zenoh_cli", "launch", "Child", "build_summary"]
+__all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "run_zenoh_cli", "launch"]
 
 log = logging.getLogger("corral.launcher")
 
-GRACE_S = 5.0  # after abort: time for children to report and exit before SIGTERM
-TERM_S = 3.0  # after SIGTERM, before SIGKILL
 RECORDER = "recorder"  # the bus recorder's process name (and liveliness token corral/<run>/alive/recorder)
 RECORDER_WAIT_S = 10.0  # after the others exited: time for the recorder to finish recording.mcap by itself
 AGENT_NICE = int(os.environ.get("CORRAL_AGENT_NICE", "5"))  # realtime: agents yield the CPU to the world
@@ -103,78 +100,6 @@ def conf_from_args(args: argparse.Namespace) -> LaunchConf:
     )
 
 
-def _pdeathsig() -> None:  # runs in the child between fork and exec
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-@dataclass
-class Child:
-    """One child process and its log."""
-
-    name: str
-    argv: list[str]
-    log_path: Path
-    proc: subprocess.Popen | None = None
-    log_file: IO[bytes] | None = None
-    rc: int | None = None
-    ended_at: float = 0.0
-
-    nice: int = 0
-
-    def start(self) -> None:
-        self.log_file = open(self.log_path, "wb")
-        nice = self.nice
-
-        def pre() -> None:
-            _pdeathsig()
-            if nice:
-                os.nice(nice)
-
-        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self.log_file,
-                                     stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=pre)
-
-    def poll(self) -> int | None:
-        if self.rc is None and self.proc is not None:
-            self.rc = self.proc.poll()
-            if self.rc is not None:
-                self.ended_at = time.monotonic()
-        return self.rc
-
-    def signal_group(self, sig: int) -> None:
-        if self.proc is not None and self.poll() is None:
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
-
-    def cause(self) -> str:
-        rc = self.rc
-        if rc is None:
-            return "still running"
-        if rc < 0:
-            return f"killed by {signal.Signals(-rc).name}"
-        last = ""
-        try:
-            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if " ERROR " in ln or "Error" in ln]
-            last = lines[-1].split(": ", 1)[-1] if lines else ""
-        except OSError:
-            pass
-        return f"exited with status {rc}" + (f" ({last})" if last else "")
-
-
-@dataclass
-class _State:
-    reports: dict[str, ReportMsg] = field(default_factory=dict)
-    progress: tuple[int, int] = (0, 1)
-    world_abort: str = ""
-    lost: list[str] = field(default_factory=list)
-    stopped: bool = False
-    started: bool = False
-
-
 def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, viewer: list[str]) -> list[Child]:
     py = [sys.executable, "-m", "corral.cli"]
     base = node_args(nconf) + ["--log-level", level]
@@ -195,65 +120,13 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, v
     return kids
 
 
-def _handle(node: Node, st: _State, tag: str, key: str, data: bytes) -> None:
-    if tag == "report":
-        rep = node.codec.decode(data, ReportMsg, key)
-        if rep is not None:
-            st.reports[rep.proc] = rep
-    elif tag == "ctl":
-        msg = node.codec.decode(data, CtlMsg, key)
-        if msg is None:
-            return
-        if msg.what == "progress":
-            st.progress = (msg.hdr.seq, max(msg.value, 1))
-        elif msg.what == "abort" and not st.world_abort:
-            st.world_abort = f"{msg.hdr.sender}: {msg.reason}"
-        elif msg.what == "lost":
-            st.lost.append(msg.reason)
-        elif msg.what == "stop":
-            st.stopped = True
-        elif msg.what == "start":
-            st.started = True
-
-
-def _read_report_files(folder: Path, st: _State, codec) -> None:  # noqa: ANN001
-    """Reports that did not arrive on the bus, from the files the nodes wrote."""
-    for path in sorted(folder.glob("*.msgpack")):
-        if path.stem not in st.reports:
-            rep = codec.decode(path.read_bytes(), ReportMsg, str(path))
-            if rep is not None:
-                st.reports[rep.proc] = rep
-                log.info("report of %s read from %s", rep.proc, path)
-
-
-def _await_world(node: Node, st: _State, kids: list[Child], name: str, timeout_s: float = 10.0) -> None:
+def _await_world(node: Node, st: RunState, kids: list[Child], name: str, timeout_s: float = 10.0) -> None:
     """Give the world a moment to notice the lost agent (and brake its plant) before aborting."""
     world = next(c for c in kids if c.name == "world")
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and world.poll() is None and not st.world_abort \
             and not any(name in why for why in st.lost):
-        item = node.inbound.get(0.05)
-        if item is not None:
-            _handle(node, st, *item)
-
-
-def _shutdown(node: Node, kids: list[Child], st: _State, reason: str) -> None:
-    """Abort on the bus, then SIGTERM, then SIGKILL, each with a bounded wait."""
-    try:
-        node.ctl("abort", reason)
-    except Exception:  # the session may be gone already
-        pass
-    for sig, wait_s in ((None, GRACE_S), (signal.SIGTERM, TERM_S), (signal.SIGKILL, TERM_S)):
-        if sig is not None:
-            for c in kids:
-                c.signal_group(sig)
-        deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline and any(c.poll() is None for c in kids):
-            item = node.inbound.get(0.05)
-            if item is not None:
-                _handle(node, st, *item)
-        if all(c.poll() is not None for c in kids):
-            return
+        st.pump(node)
 
 
 def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet: bool = False,
@@ -289,7 +162,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     node.inbound.subscribe(node.keys.ctl("world"), "ctl")
     viewer = ["--viewer", conf.viewer] + (["--viewer-url", conf.viewer_url] if conf.viewer_url else [])
     kids = _children(sc, nconf, port, out, conf.log_level, viewer)
-    st = _State()
+    st = RunState()
     failure = ""
     t_start = time.monotonic()
     try:
@@ -302,7 +175,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
             while True:
                 item = node.inbound.get(0.05)
                 while item is not None:
-                    _handle(node, st, *item)
+                    st.handle(node, *item)
                     item = node.inbound.get(0)
                 bar.update(task, completed=st.progress[0], total=st.progress[1])
                 # the recorder is fatal only before tick 0 (the world would wait for it); later, a warning
@@ -329,26 +202,20 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         if not failure:  # it leaves ~1 s after the world's stop: let it finish recording.mcap by itself
             deadline = time.monotonic() + RECORDER_WAIT_S
             while time.monotonic() < deadline and rec.poll() is None:
-                item = node.inbound.get(0.05)
-                if item is not None:
-                    _handle(node, st, *item)
-        if failure:
-            _shutdown(node, kids, st, failure)
-        else:
-            _shutdown(node, kids, st, "")  # all exited: returns at once
+                st.pump(node)
+        # a normal end (failure ""): everybody has usually exited already, so this returns at once
+        shutdown(kids, lambda: node.ctl("abort", failure), lambda: st.pump(node))
         # reports published just before a child exited may still be in flight
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline and len(st.reports) < len(kids) - 1:  # the recorder does not report
-            item = node.inbound.get(0.05)
-            if item is not None:
-                _handle(node, st, *item)
+            st.pump(node)
     finally:
         node.close()
         for c in kids:
             if c.log_file is not None:
                 c.log_file.close()
     wall = time.monotonic() - t_start
-    _read_report_files(out / "reports", st, node.codec)
+    read_report_files(out / "reports", st, node.codec)
     rec_warning = None
     if rec.rc != 0:
         rec_warning = f"bus recorder {rec.cause()}: {out / 'recording.mcap'} may be incomplete " \
@@ -368,71 +235,13 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                            "path": str(out / "recording.mcap"), "warning": rec_warning}
     summary["run_id"] = run_id
     write_run(out, summary, {}, Path(scenario_path))
-    _write_delays(out, st.reports)
+    write_delays(out, st.reports)
     if failure:
         detail = f"; the world reported: {st.world_abort}" if st.world_abort and st.world_abort not in failure else ""
         lost = f"; {' '.join(st.lost)}" if st.lost else ""
         print(f"corral: zenoh run failed: {failure}{detail}{lost}. Logs: {out / 'logs'}", file=sys.stderr)
         return None
     return summary
-
-
-def build_summary(sc: Scenario, conf: LaunchConf, reports: dict[str, ReportMsg], kids: list[tuple[str, int | None, str]],
-                  wall_s: float, n: int, failure: str, lost: list[str]) -> dict:
-    """summary.json: the world's metrics plus digest, messages, deadline misses and per-process details."""
-    from .inproc import barrier_names
-
-    world = reports.get("world")
-    summary: dict = dict(world.body) if world is not None else {}
-    agents = [reports.get(agent_proc(f)) for f in sc.follower_ids]
-    digest = None
-    if world is not None and world.status == "ok" and all(a is not None and a.status == "ok" for a in agents):
-        digest = digest_of(np.asarray(world.final_q, dtype=float), np.asarray(world.final_dq, dtype=float),
-                           *[np.asarray(a.state_vector, dtype=float) for a in agents if a is not None])
-    senders = [r for name, r in reports.items() if name.startswith(("agent-", "leader"))]
-    receivers = [a for a in agents if a is not None]
-    total = lambda reps, key: int(sum(r.counters.get(key, 0) for r in reps))  # noqa: E731
-    messages = {"sent": total(senders, "sent"), "delivered": total(receivers, "delivered"),
-                "dropped": total(receivers, "dropped"), "rejected": total(reports.values(), "rejected"),
-                "duplicated": total(receivers, "duplicated"), "late": total(receivers, "late"),
-                "pending_at_end": total(receivers, "pending"),
-                "rejected_by_reason": {k[9:]: total(reports.values(), k) for k in
-                                       ("rejected_oversize", "rejected_malformed", "rejected_schema", "rejected_kind",
-                                        "rejected_nonfinite", "rejected_shape")}}
-    def worst(key: str, fn) -> float | None:  # noqa: ANN001
-        vals = [r.stats[key] for r in receivers if key in r.stats]
-        return float(fn(vals)) if vals else None
-    jit = [r.stats["jitter_p99_us"] for r in reports.values() if "jitter_p99_us" in r.stats and r.proc != "launcher"]
-    summary.update({
-        "status": "failed" if failure else "ok", "failure": failure or None, "lost": lost,
-        "wall_s": wall_s, "steps": int(summary.get("ticks_done", n)), "digest": digest, "transport": "zenoh",
-        "clock": conf.clock, "speed": conf.speed if conf.clock == "realtime" else None,
-        "filter": sc.safety.filter, "barrier": sc.safety.barrier, "seed": sc.run.seed,
-        "duration_s": n * sc.run.control_period_s, "barriers": barrier_names(sc), "messages": messages,
-        "deadline_misses": total(reports.values(), "deadline_misses"),
-        "stale_commands": total([world] if world is not None else [], "stale_cmds"),
-        "delays": {"n": int(sum(r.stats.get("delay_n", 0) for r in receivers)),
-                   "tick_err_min_s": worst("delay_tick_err_min_s", min), "tick_err_max_s": worst("delay_tick_err_max_s", max),
-                   "wall_err_min_s": worst("delay_wall_err_min_s", min), "wall_err_max_s": worst("delay_wall_err_max_s", max)},
-        "loop_jitter_us": {"p99_max": max(jit) if jit else None, "p99_median": float(np.median(jit)) if jit else None},
-        "processes": {name: {"rc": rc, "exit": cause, "status": reports[name].status if name in reports else None,
-                             "reason": reports[name].reason if name in reports else None,
-                             "counters": dict(reports[name].counters) if name in reports else {},
-                             "stats": dict(reports[name].stats) if name in reports else {}}
-                      for name, rc, cause in kids},
-    })
-    return summary
-
-
-def _write_delays(out: Path, reports: dict[str, ReportMsg]) -> None:
-    rows = []
-    for name, rep in reports.items():
-        if name.startswith("agent-") and rep.delays:
-            a = np.asarray(rep.delays, dtype=float)
-            rows.append(np.column_stack([np.full(len(a), float(name[6:])), a]))
-    if rows:
-        np.savez_compressed(out / "delays.npz", delays=np.concatenate(rows),
-                            columns=np.array(["dst", "src", "seq", "configured_s", "tick_delay_s", "wall_delay_s"]))
 
 
 def run_zenoh_cli(sc: Scenario, args: argparse.Namespace) -> dict | None:

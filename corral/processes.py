@@ -1,0 +1,108 @@
+"""A run's child processes: start each in its own group, watch it, stop it with escalation.
+
+Children start in their own sessions (so a signal reaches the whole process
+group, interpreters and whatever they spawned) with ``PR_SET_PDEATHSIG``, so they
+die with the launcher even if it is killed without a chance to clean up.  Stopping
+is bounded at every step: ``abort`` on the bus, a grace period to report and
+exit, SIGTERM, then SIGKILL (:func:`shutdown`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Callable
+
+__all__ = ["Child", "shutdown", "GRACE_S", "TERM_S"]
+
+GRACE_S = 5.0  # after abort: time for children to report and exit before SIGTERM
+TERM_S = 3.0  # after SIGTERM, before SIGKILL
+
+
+def _pdeathsig() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    """One child process and its log."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    log_file: IO[bytes] | None = None
+    rc: int | None = None
+    ended_at: float = 0.0
+
+    nice: int = 0
+
+    def start(self) -> None:
+        self.log_file = open(self.log_path, "wb")
+        nice = self.nice
+
+        def pre() -> None:
+            _pdeathsig()
+            if nice:
+                os.nice(nice)
+
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self.log_file,
+                                     stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=pre)
+
+    def poll(self) -> int | None:
+        if self.rc is None and self.proc is not None:
+            self.rc = self.proc.poll()
+            if self.rc is not None:
+                self.ended_at = time.monotonic()
+        return self.rc
+
+    def signal_group(self, sig: int) -> None:
+        if self.proc is not None and self.poll() is None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def cause(self) -> str:
+        rc = self.rc
+        if rc is None:
+            return "still running"
+        if rc < 0:
+            return f"killed by {signal.Signals(-rc).name}"
+        last = ""
+        try:
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if " ERROR " in ln or "Error" in ln]
+            last = lines[-1].split(": ", 1)[-1] if lines else ""
+        except OSError:
+            pass
+        return f"exited with status {rc}" + (f" ({last})" if last else "")
+
+
+
+def shutdown(kids: list[Child], abort: Callable[[], None], pump: Callable[[], None]) -> None:
+    """Abort on the bus, then SIGTERM, then SIGKILL, each with a bounded wait.
+
+    ``abort()`` publishes the abort; ``pump()`` handles at most one bus message (waiting
+    briefly), so that reports keep arriving while the children wind down.
+    """
+    try:
+        abort()
+    except Exception:  # the session may be gone already
+        pass
+    for sig, wait_s in ((None, GRACE_S), (signal.SIGTERM, TERM_S), (signal.SIGKILL, TERM_S)):
+        if sig is not None:
+            for c in kids:
+                c.signal_group(sig)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and any(c.poll() is None for c in kids):
+            pump()
+        if all(c.poll() is not None for c in kids):
+            return

@@ -1,0 +1,142 @@
+"""What the launcher hears from a run, and the ``summary.json`` it builds from that.
+
+While the run goes on the launcher collects, in a :class:`RunState`, every
+process's end-of-run report and the world's control messages (progress, abort,
+lost followers, start, stop); reports that did not make it onto the bus before a
+process exited are read from the files the nodes wrote
+(:func:`read_report_files`).  :func:`build_summary` turns the reports into the
+same summary as the in-process run plus the transport's counters, and
+:func:`write_delays` writes every recorded per-message delay to ``delays.npz``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from wire.keys import agent_proc
+from wire.messages import CtlMsg, ReportMsg
+from wire.scenario import Scenario
+
+from .metrics import digest_of
+from .node import Node
+
+if TYPE_CHECKING:  # the launcher imports this module: no import cycle at run time
+    from .launcher import LaunchConf
+
+__all__ = ["RunState", "read_report_files", "build_summary", "write_delays"]
+
+# the launcher's logger: these lines belong to its log, as before the split
+log = logging.getLogger("corral.launcher")
+
+
+@dataclass
+class RunState:
+    """Everything the launcher has heard on the bus so far."""
+
+    reports: dict[str, ReportMsg] = field(default_factory=dict)
+    progress: tuple[int, int] = (0, 1)
+    world_abort: str = ""
+    lost: list[str] = field(default_factory=list)
+    stopped: bool = False
+    started: bool = False
+
+    def handle(self, node: Node, tag: str, key: str, data: bytes) -> None:
+        """Take one inbound ``(tag, key, data)`` of the launcher's subscriptions into account."""
+        if tag == "report":
+            rep = node.codec.decode(data, ReportMsg, key)
+            if rep is not None:
+                self.reports[rep.proc] = rep
+        elif tag == "ctl":
+            msg = node.codec.decode(data, CtlMsg, key)
+            if msg is None:
+                return
+            if msg.what == "progress":
+                self.progress = (msg.hdr.seq, max(msg.value, 1))
+            elif msg.what == "abort" and not self.world_abort:
+                self.world_abort = f"{msg.hdr.sender}: {msg.reason}"
+            elif msg.what == "lost":
+                self.lost.append(msg.reason)
+            elif msg.what == "stop":
+                self.stopped = True
+            elif msg.what == "start":
+                self.started = True
+
+    def pump(self, node: Node, timeout_s: float = 0.05) -> None:
+        """Handle at most one inbound message, waiting up to ``timeout_s`` for it."""
+        item = node.inbound.get(timeout_s)
+        if item is not None:
+            self.handle(node, *item)
+
+
+def read_report_files(folder: Path, st: RunState, codec) -> None:  # noqa: ANN001
+    """Reports that did not arrive on the bus, from the files the nodes wrote."""
+    for path in sorted(folder.glob("*.msgpack")):
+        if path.stem not in st.reports:
+            rep = codec.decode(path.read_bytes(), ReportMsg, str(path))
+            if rep is not None:
+                st.reports[rep.proc] = rep
+                log.info("report of %s read from %s", rep.proc, path)
+
+
+def build_summary(sc: Scenario, conf: LaunchConf, reports: dict[str, ReportMsg], kids: list[tuple[str, int | None, str]],
+                  wall_s: float, n: int, failure: str, lost: list[str]) -> dict:
+    """summary.json: the world's metrics plus digest, messages, deadline misses and per-process details."""
+    from .inproc import barrier_names
+
+    world = reports.get("world")
+    summary: dict = dict(world.body) if world is not None else {}
+    agents = [reports.get(agent_proc(f)) for f in sc.follower_ids]
+    digest = None
+    if world is not None and world.status == "ok" and all(a is not None and a.status == "ok" for a in agents):
+        digest = digest_of(np.asarray(world.final_q, dtype=float), np.asarray(world.final_dq, dtype=float),
+                           *[np.asarray(a.state_vector, dtype=float) for a in agents if a is not None])
+    senders = [r for name, r in reports.items() if name.startswith(("agent-", "leader"))]
+    receivers = [a for a in agents if a is not None]
+    total = lambda reps, key: int(sum(r.counters.get(key, 0) for r in reps))  # noqa: E731
+    messages = {"sent": total(senders, "sent"), "delivered": total(receivers, "delivered"),
+                "dropped": total(receivers, "dropped"), "rejected": total(reports.values(), "rejected"),
+                "duplicated": total(receivers, "duplicated"), "late": total(receivers, "late"),
+                "pending_at_end": total(receivers, "pending"),
+                "rejected_by_reason": {k[9:]: total(reports.values(), k) for k in
+                                       ("rejected_oversize", "rejected_malformed", "rejected_schema", "rejected_kind",
+                                        "rejected_nonfinite", "rejected_shape")}}
+    def worst(key: str, fn) -> float | None:  # noqa: ANN001
+        vals = [r.stats[key] for r in receivers if key in r.stats]
+        return float(fn(vals)) if vals else None
+    jit = [r.stats["jitter_p99_us"] for r in reports.values() if "jitter_p99_us" in r.stats and r.proc != "launcher"]
+    summary.update({
+        "status": "failed" if failure else "ok", "failure": failure or None, "lost": lost,
+        "wall_s": wall_s, "steps": int(summary.get("ticks_done", n)), "digest": digest, "transport": "zenoh",
+        "clock": conf.clock, "speed": conf.speed if conf.clock == "realtime" else None,
+        "filter": sc.safety.filter, "barrier": sc.safety.barrier, "seed": sc.run.seed,
+        "duration_s": n * sc.run.control_period_s, "barriers": barrier_names(sc), "messages": messages,
+        "deadline_misses": total(reports.values(), "deadline_misses"),
+        "stale_commands": total([world] if world is not None else [], "stale_cmds"),
+        "delays": {"n": int(sum(r.stats.get("delay_n", 0) for r in receivers)),
+                   "tick_err_min_s": worst("delay_tick_err_min_s", min), "tick_err_max_s": worst("delay_tick_err_max_s", max),
+                   "wall_err_min_s": worst("delay_wall_err_min_s", min), "wall_err_max_s": worst("delay_wall_err_max_s", max)},
+        "loop_jitter_us": {"p99_max": max(jit) if jit else None, "p99_median": float(np.median(jit)) if jit else None},
+        "processes": {name: {"rc": rc, "exit": cause, "status": reports[name].status if name in reports else None,
+                             "reason": reports[name].reason if name in reports else None,
+                             "counters": dict(reports[name].counters) if name in reports else {},
+                             "stats": dict(reports[name].stats) if name in reports else {}}
+                      for name, rc, cause in kids},
+    })
+    return summary
+
+
+def write_delays(out: Path, reports: dict[str, ReportMsg]) -> None:
+    """``delays.npz``: the agents' per-message delay records, one row each, with the receiver's id first."""
+    rows = []
+    for name, rep in reports.items():
+        if name.startswith("agent-") and rep.delays:
+            a = np.asarray(rep.delays, dtype=float)
+            rows.append(np.column_stack([np.full(len(a), float(name[6:])), a]))
+    if rows:
+        np.savez_compressed(out / "delays.npz", delays=np.concatenate(rows),
+                            columns=np.array(["dst", "src", "seq", "configured_s", "tick_delay_s", "wall_delay_s"]))
