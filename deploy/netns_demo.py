@@ -254,8 +254,9 @@ def inproc_reference(scenario: Path, duration: float, seed: int, out: Path, time
 def collect(scenario: Path, args: argparse.Namespace, out: Path, kids: list[Child], wall_s: float,
             failure: str) -> dict:
     """The launcher's summary (digest, messages, processes) from the reports the nodes wrote."""
-    from corral.launcher import LaunchConf, build_summary
+    from corral.launcher import LaunchConf
     from corral.run_cli import apply_overrides
+    from corral.run_summary import build_summary
     from wire.codec import Codec
     from wire.messages import ReportMsg
     from wire.scenario import load_scenario
