@@ -100,6 +100,33 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
 
 
+def _is_loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint such as ``tcp/127.0.0.1:7447`` or ``tcp/[::1]:7447`` is on loopback."""
+    addr = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    host = addr[1:addr.index("]")] if addr.startswith("[") else addr.rsplit(":", 1)[0]
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def default_listen(connect: tuple[str, ...]) -> tuple[str, ...]:
+    """Where a peer listens when ``--listen`` is not given.
+
+    Peers learn each other's locators by gossip: a node that connects to another
+    host but listens on loopback advertises an address nobody else can reach (the
+    agents of one host would never connect to the leaders of another).  So a peer
+    that connects off-host listens on every interface; one that stays on loopback
+    keeps to 127.0.0.1.
+    """
+    if any(not _is_loopback(ep) for ep in connect):
+        return ("tcp/0.0.0.0:0",)
+    return ("tcp/127.0.0.1:0",)
+
+
 def bus_conf_from_args(args: argparse.Namespace) -> BusConf:
-    listen = tuple(args.listen) if args.listen else (() if args.zenoh_config or args.mode == "client" else ("tcp/127.0.0.1:0",))
-    return BusConf(args.zenoh_config, args.mode, listen, tuple(args.connect or ()), args.multicast)
+    connect = tuple(args.connect or ())
+    if args.listen:
+        listen = tuple(args.listen)
+    elif args.zenoh_config or args.mode == "client":
+        listen = ()
+    else:
+        listen = default_listen(connect)
+    return BusConf(args.zenoh_config, args.mode, listen, connect, args.multicast)

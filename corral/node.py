@@ -109,6 +109,7 @@ class Node:
         data = encode(msg)
         if self.report_dir:
             path = os.path.join(self.report_dir, f"{self.proc}.msgpack")
+            os.makedirs(self.report_dir, exist_ok=True)  # by-hand runs name a directory nobody created
             with open(path + ".tmp", "wb") as f:
                 f.write(data)
             os.replace(path + ".tmp", path)

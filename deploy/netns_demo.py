@@ -222,9 +222,10 @@ def wait_all(kids: list[Child], timeout_s: float) -> str:
 
 def node_commands(topo: Topology, scenario: Path, args: argparse.Namespace,
                   out: Path) -> list[tuple[str, str, list[str]]]:
-    """(name, namespace, argv) of every node.  Each node listens on its own host's address:
-    with the default ``tcp/127.0.0.1:0`` the peers would gossip loopback locators that the
-    other host cannot reach, and the handshake would never complete."""
+    """(name, namespace, argv) of every node.  Each node listens on its own host's address;
+    a listen on loopback would gossip locators the other host cannot reach.  With
+    ``--implicit-listen`` only the world gets ``--listen`` and the others rely on the
+    default (a peer that connects off-host listens on every interface)."""
     from wire.scenario import load_scenario
 
     py = [sys.executable, "-m", "corral.cli"]
@@ -232,12 +233,13 @@ def node_commands(topo: Topology, scenario: Path, args: argparse.Namespace,
               "--seed", str(args.seed), "--wait-timeout", repr(args.wait_timeout), "--report-dir", str(out / "reports"),
               "--log-level", "INFO"]
     world_ep = topo.world_endpoint
+    listen_a = [] if args.implicit_listen else ["--listen", f"tcp/{topo.addr_a}:0"]
+    listen_b = [] if args.implicit_listen else ["--listen", f"tcp/{topo.addr_b}:0"]
     cmds = [("world", topo.ns_a, py + ["world", *common, "--listen", world_ep, "--out", str(out), "--viewer", "none"]),
-            ("leaders", topo.ns_a, py + ["world", "--leaders", "all", *common, "--listen", f"tcp/{topo.addr_a}:0",
-                                         "--connect", world_ep])]
+            ("leaders", topo.ns_a, py + ["world", "--leaders", "all", *common, *listen_a, "--connect", world_ep])]
     for f in load_scenario(str(scenario)).follower:
-        cmds.append((f"agent-{f.id}", topo.ns_b, py + ["agent", "--id", str(f.id), *common,
-                                                       "--listen", f"tcp/{topo.addr_b}:0", "--connect", world_ep]))
+        cmds.append((f"agent-{f.id}", topo.ns_b, py + ["agent", "--id", str(f.id), *common, *listen_b,
+                                                       "--connect", world_ep]))
     return cmds
 
 
@@ -381,6 +383,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--delay-ms", type=float, default=0.0, help="netem delay on each end of the veth (0: none)")
     p.add_argument("--rate-mbit", type=float, default=0.0, help="rate limit of each end of the veth, Mbit/s "
                    "(netem rate with --delay-ms, else tbf; 0: none)")
+    p.add_argument("--implicit-listen", action="store_true",
+                   help="give only the world --listen; the others use the default listen endpoint")
     p.add_argument("--run-id", default="", help="run id, also the namespaces' tag (default: this process's pid)")
     p.add_argument("--out", default=None, help="output directory (default runs/netns-<run-id>)")
     p.add_argument("--timeout", type=float, default=180.0, help="bound on the whole multi-host run, seconds")

@@ -71,11 +71,17 @@ def _assert_nothing_left(run_id: str) -> None:
 
 
 @pytest.mark.timeout(240)
-def test_lockstep_over_two_namespaces_matches_inproc(tmp_path: Path, run_id: str) -> None:
-    """World and leaders on host A, ten agents on host B, a 4 Mbit/s link between them."""
+@pytest.mark.parametrize("implicit_listen", [False, True], ids=["explicit-listen", "default-listen"])
+def test_lockstep_over_two_namespaces_matches_inproc(tmp_path: Path, run_id: str, implicit_listen: bool) -> None:
+    """World and leaders on host A, ten agents on host B, a 4 Mbit/s link between them.
+
+    ``default-listen``: only the world is given ``--listen``; the others must pick an
+    endpoint the other host can reach by themselves (``corral.bus.default_listen``).
+    """
     _need_root()
     r = subprocess.run([sys.executable, str(DEMO), "--duration", "4", "--rate-mbit", "4", "--run-id", run_id,
-                        "--out", str(tmp_path), "--timeout", "150", "--wait-timeout", "20"],
+                        "--out", str(tmp_path), "--timeout", "150", "--wait-timeout", "20",
+                        *(["--implicit-listen"] if implicit_listen else [])],
                        capture_output=True, text=True, timeout=200, cwd=ROOT)
     result = json.loads((tmp_path / "netns_summary.json").read_text()) if r.returncode in (0, 1) else {}
     assert r.returncode == 0, f"exit {r.returncode}\n{r.stdout}\n{r.stderr[-2000:]}"
