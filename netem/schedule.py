@@ -25,6 +25,7 @@ from wire.expr import Expr
 __all__ = ["DelaySchedule", "rate_bound", "value_bound", "due_tick"]
 
 _EPS_TICK = 1e-9
+_MEMO_SIZE = 256
 
 
 def _noise_params(seed: int, class_index: int, noise_rate: float) -> tuple[float, float, float, float]:
@@ -54,6 +55,11 @@ class DelaySchedule:
         self.noise_s = float(noise_s)
         self.noise_rate = float(noise_rate)
         self._w1, self._w2, self._p1, self._p2 = _noise_params(seed, class_index, noise_rate)
+        # T(t) is evaluated once per message per link, and the links of a class share the
+        # schedule: a receiver with several in-neighbours in one class asks for the same
+        # send time several times in a row.  A small memo (a pure function's value) saves
+        # the expression evaluations; it is cleared, not evicted, to stay trivially correct.
+        self._memo: dict[float, float] = {}
 
     def noise(self, t: float) -> float:
         """delta(t) in [0, noise_s]."""
@@ -67,7 +73,13 @@ class DelaySchedule:
 
     def __call__(self, t: float) -> float:
         """Delay in seconds at send time ``t`` (clipped at 0)."""
-        return max(0.0, self.raw(t))
+        memo = self._memo
+        value = memo.get(t)
+        if value is None:
+            if len(memo) >= _MEMO_SIZE:
+                memo.clear()
+            value = memo[t] = max(0.0, self.raw(t))
+        return value
 
     def due_tick(self, send_tick: int, dt: float) -> int:
         """Tick at which a message sent at ``send_tick`` is delivered."""

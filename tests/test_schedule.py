@@ -99,3 +99,15 @@ def test_unit_hash_uniform() -> None:
     assert 0.0 <= xs.min() and xs.max() < 1.0
     assert abs(xs.mean() - 0.5) < 0.01
     assert math.isclose(np.var(xs), 1 / 12, rel_tol=0.05)
+
+
+def test_memo_returns_what_the_expression_gives() -> None:
+    """The memo of T(t) never changes a value: same numbers, in any order, past its size."""
+    from netem.schedule import _MEMO_SIZE
+
+    sched = DelaySchedule(Expr("0.2*sin(t) + 0.1"), 0.1, 2.0, 7, 3)
+    ts = [k * 0.02 for k in range(3 * _MEMO_SIZE)]
+    fresh = [max(0.0, sched.raw(t)) for t in ts]
+    assert [sched(t) for t in ts] == fresh
+    assert [sched(t) for t in reversed(ts)] == fresh[::-1]
+    assert len(sched._memo) <= _MEMO_SIZE
