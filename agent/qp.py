@@ -14,14 +14,52 @@ satisfies the constraints) counts as a failure.  Fallback chain:
 
 1. nominal torque already feasible -> it is the QP's minimiser; no solver call.
 2. hard QP (PIQP).
-3. if infeasible or failed: slack QP  min |tau - tau_bar|^2 + rho eps^2 + rho eps
-   with eps >= 0 subtracted from every barrier row (always feasible) --
-   counted in ``infeasible``.
+3. if infeasible or failed: the prioritised slack QP below -- counted in ``infeasible``.
 4. if that also fails: ``brake`` torque supplied by the caller, clipped to the
    box -- counted in ``fallbacks``.
 
 Barrier rows are scaled to unit norm before solving (same feasible set, better
 conditioning: the log barrier's rows span many orders of magnitude).
+
+The slack QP: one slack per row, priorities, no energy injection
+-----------------------------------------------------------------
+A single slack shared by every row (the previous fallback) relaxes *all* rows by
+the same amount: with rho >> 1 it returns the torque that minimises the largest
+violation, so a row 40 units from its obstacle is violated as much as one at 0.05,
+and any row that merely binds the nominal torque slips by the same amount for free.
+Here each barrier row k gets its own slack,
+
+    min |tau - tau_bar|^2 + rho sum_k w_k (eps_k^2 + eps_k)
+    s.t. G_k tau + W_k |tau - tau_ref| - eps_k <= h_k,  eps_k >= 0,  box,
+         b . tau >= min(dissipation |brake|, max_box b . tau),   b = brake / |brake|,
+
+the soft-constraint form of Kerrigan & Maciejowski (CDC 2000): the linear term makes
+the penalty exact, so a row that *can* be kept (rho w_k larger than its multiplier)
+is kept exactly and only rows in genuine conflict are relaxed.  Weights: equal by
+default; a caller that knows which rows are urgent (e.g. the clearance of each
+row's barrier) passes ``priority=`` (smaller = more urgent) and gets
+
+    w_k = max(10^(-(p_k - p_min) / priority_scale), min_weight),
+
+which approximates the lexicographic least violation of prioritised constraints
+(Vada, Slupphaug, Johansen 2001; hierarchical QP, Escande, Mansard, Wieber 2014)
+within one QP.  (Ranking by the rows' own bounds was tried and is wrong for R-CBF:
+at speed a far barrier's bound is dominated by the worst-case Coriolis term.)
+
+The last row is the passivity condition: with ``brake = -K dq`` it reads
+``tau . dq <= 0`` (``dissipation = 0``, default) -- the slack torque may not feed
+kinetic energy.  For an EL plant without gravity d/dt (dq^T M dq / 2) = dq^T tau
+whatever M and C are, so this holds for every parameter vector, unlike the
+barrier rows it replaces.  Why it is needed: when the rows cannot be certified
+because the follower is fast (R-CBF's worst-case drift grows like |dq|^2), the
+least-violation torque otherwise accelerates it further (docs/safety.md).  The
+bound is capped at what the box allows, so the problem stays feasible.
+
+Rows that no torque in the box can violate get no slack (they are kept and
+cannot make the problem infeasible).  To keep the problem small and its solver
+set up once, only the ``slack_rows`` first rows (by priority, else by violation
+at the clipped nominal torque) get their own slack; the other violable rows share
+one (weight ``min_weight`` with priorities, 1 without).
 """
 
 from __future__ import annotations
@@ -56,7 +94,10 @@ class QPResult:
     mode: str
     status: str
     solve_ns: int
+    #: largest row relaxation of the slack QP (0 otherwise)
     slack: float = 0.0
+    #: number of rows the slack QP relaxed (eps_k > 1e-6)
+    relaxed: int = 0
 
 
 class SafetyQP:
@@ -74,14 +115,32 @@ class SafetyQP:
         rho of the slack QP.
     sensitivity : bool
         Whether rows carry the input-sensitivity term ``W |tau - tau_ref|``.
+    slack_rows : int
+        Rows that get their own slack (first by ``priority``, else the rows the clipped
+        nominal torque violates most); the other violable rows share one.
+    priority_scale : float
+        Priority difference per decade of slack weight (units of ``priority``).
+    min_weight : float
+        Smallest slack weight with priorities (the shared tail slack has it).
+    passive : bool
+        Add the passivity row (uses the direction of ``brake``) to the slack QP.
+    dissipation : float
+        Required ``b . tau`` in units of ``|brake|`` (0: no energy injection; 1: at
+        least the brake's dissipation).
     """
 
-    def __init__(self, dof: int, n_rows: int, tau_max: float, slack_penalty: float, sensitivity: bool = False) -> None:
+    def __init__(self, dof: int, n_rows: int, tau_max: float, slack_penalty: float, sensitivity: bool = False, *,
+                 slack_rows: int = 16, priority_scale: float = 1.0, min_weight: float = 1e-3,
+                 passive: bool = True, dissipation: float = 0.0) -> None:
         self.dof = d = dof
         self.n_rows = nb = n_rows
         self.tau_max = float(tau_max)
         self.rho = float(slack_penalty)
         self.sensitivity = sensitivity
+        self.priority_scale = max(float(priority_scale), 1e-12)
+        self.min_weight = float(min_weight)
+        self.passive = passive
+        self.dissipation = float(dissipation)
         #: when a list, every solver call appends (tau_bar, G, h) here (benchmarks re-solve them)
         self.trace: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         self._lb = -self.tau_max * np.ones(d)
@@ -102,23 +161,29 @@ class SafetyQP:
         xl = np.concatenate([self._lb, np.zeros(nz)])
         xu = np.concatenate([self._ub, 2.0 * self.tau_max * np.ones(nz)])
         self._xl, self._xu = xl.copy(), xu.copy()
-        self._xls, self._xus = np.concatenate([xl, [0.0]]), np.concatenate([xu, [np.inf]])
         self.hard = piqp.DenseSolver()
         self._settings(self.hard)
         self.hard.setup(np.asfortranarray(P), self._c.copy(), None, None, self._G.copy(order="F"), None, self._h.copy(), xl, xu)
-        # slack problem: x = (tau, z, eps)
-        Ps = np.zeros((self.nx + 1, self.nx + 1))
-        Ps[: self.nx, : self.nx] = P
-        Ps[-1, -1] = 2.0 * self.rho
-        self._Gs = np.zeros((rows, self.nx + 1), order="F")
-        self._Gs[:, : self.nx] = self._G
-        self._Gs[:nb, -1] = -1.0
-        self._cs = np.zeros(self.nx + 1)
-        self._cs[-1] = self.rho
+        # slack problem: x = (tau, z, eps_1..eps_S, eps_tail); the column of each row is
+        # chosen per step, so G, P and c are rewritten on every update (dense: same cost)
+        self.n_slack = ns = min(max(int(slack_rows), 1), max(nb, 1))
+        self._tail = nb > ns  # a shared last slack is only needed when rows outnumber the slacks
+        ne = ns + int(self._tail)
+        self._ns_x = self.nx + ne
+        self._Ps = np.zeros((self._ns_x, self._ns_x), order="F")
+        self._Ps[: self.nx, : self.nx] = P
+        self._Gs = np.zeros((rows + 1, self._ns_x), order="F")
+        self._hs = np.zeros(rows + 1)
+        self._cs = np.zeros(self._ns_x)
+        self._xls = np.concatenate([xl, np.zeros(ne)])
+        self._xus = np.concatenate([xu, np.full(ne, np.inf)])
+        diag = np.arange(self.nx, self._ns_x)
+        self._Ps[diag, diag] = 2.0 * self.rho
+        self._cs[self.nx:] = self.rho
         self.soft = piqp.DenseSolver()
         self._settings(self.soft)
-        self.soft.setup(np.asfortranarray(Ps), self._cs.copy(), None, None, self._Gs.copy(order="F"), None, self._h.copy(),
-                        np.concatenate([xl, [0.0]]), np.concatenate([xu, [np.inf]]))
+        self.soft.setup(self._Ps.copy(order="F"), self._cs.copy(), None, None, self._Gs.copy(order="F"), None,
+                        self._hs.copy(), self._xls.copy(), self._xus.copy())
 
     @staticmethod
     def _settings(solver: piqp.DenseSolver) -> None:
@@ -139,6 +204,15 @@ class SafetyQP:
             return False
         return bool(np.all(self._lhs(tau, G, W, tau_ref) <= h + _FEAS_TOL))
 
+    def weights(self, urgency: np.ndarray) -> np.ndarray:
+        """Slack weights w_k in [min_weight, 1] from priorities (smaller = more urgent)."""
+        u = np.where(np.isfinite(urgency), urgency, np.inf)
+        if not np.isfinite(u).any():
+            return np.full(u.shape, self.min_weight)
+        with np.errstate(over="ignore", invalid="ignore"):
+            rel = np.nan_to_num((u - u.min()) / self.priority_scale, nan=np.inf)
+        return np.maximum(10.0 ** -np.minimum(rel, 300.0), self.min_weight)
+
     def solve(
         self,
         tau_bar: np.ndarray,
@@ -149,11 +223,14 @@ class SafetyQP:
         tau_ref: np.ndarray | None = None,
         lo: np.ndarray | None = None,
         hi: np.ndarray | None = None,
+        priority: np.ndarray | None = None,
     ) -> QPResult:
         """Filter ``tau_bar`` through ``G tau + W |tau - tau_ref| <= h`` and the bounds.
 
         ``lo, hi`` (default the torque box) are this step's bounds, e.g. the box
-        intersected with a slew-rate window around the last torque.
+        intersected with a slew-rate window around the last torque.  ``priority``
+        (optional, one per row, smaller = more urgent, e.g. the clearance of the
+        row's barrier) weights the rows of the slack QP; without it they weigh the same.
         """
         d, nb = self.dof, self.n_rows
         lo = self._lb if lo is None else lo
@@ -195,16 +272,73 @@ class SafetyQP:
         name = STATUS_NAMES.get(status, "unknown")
         Wn = None if W is None else Gn[:, d:]
         if status == piqp.PIQP_SOLVED and self._feasible(x[:d], Gn[:, :d], hn, Wn, tau_ref, lo, hi):
-            return QPResult(x[:d], "qp", name, time.perf_counter_ns() - t0)
-        self._Gs[:, : self.nx] = self._G
-        self._cs[: self.nx] = self._c
+            # the feasibility test allows _FEAS_TOL beyond the box: the actuator limit is hard
+            return QPResult(np.minimum(np.maximum(x[:d], lo), hi), "qp", name, time.perf_counter_ns() - t0)
+        return self._soft(tau_bar, Gn, hn, Wn, tau_ref, lo, hi, brake, priority, name, t0)
+
+    def _soft(self, tau_bar: np.ndarray, Gn: np.ndarray, hn: np.ndarray, Wn: np.ndarray | None, tau_ref: np.ndarray | None,
+              lo: np.ndarray, hi: np.ndarray, brake: np.ndarray, priority: np.ndarray | None, name: str, t0: int) -> QPResult:
+        """The prioritised slack QP (module docstring), then the brake."""
+        d, nx, ns = self.dof, self.nx, self.n_slack
+        Gt = Gn[:, :d]
+        # largest value of each row over the box: G tau is linear and W |tau - ref| convex in
+        # each tau_j, so the maximum is at a vertex, per component
+        reach = np.maximum(Gt * lo, Gt * hi)
+        if Wn is not None and tau_ref is not None:
+            reach = np.maximum(Gt * lo + Wn * np.abs(lo - tau_ref), Gt * hi + Wn * np.abs(hi - tau_ref))
+        can_violate = reach.sum(axis=1) > hn
+        prio = None if priority is None else np.asarray(priority, dtype=float)
+        ranked = prio is not None and prio.shape == hn.shape
+        if ranked:
+            urg = np.nan_to_num(prio, nan=np.inf, posinf=np.inf, neginf=-1e300)
+        else:
+            # no priorities: equal weights; the rows the clipped nominal torque violates most get
+            # their own slacks when there are more violable rows than slacks
+            tau_c = np.minimum(np.maximum(tau_bar, lo), hi)
+            urg = -np.nan_to_num(self._lhs(tau_c, Gt, Wn, tau_ref) - hn, nan=-np.inf)
+        urg = np.where(can_violate, urg, np.inf)
+        order = np.argsort(urg, kind="stable")
+        n_can = int(can_violate.sum())
+        own = order[: min(ns, n_can)]
+        w = (self.weights(urg[own]) if ranked else np.ones(own.size)) if own.size else np.zeros(0)
+        Gs, Ps, cs = self._Gs, self._Ps, self._cs
+        Gs[:-1, :nx] = self._G
+        Gs[:, nx:] = 0.0
+        hs = self._hs
+        hs[:-1] = self._h
+        # passivity row: brake . tau >= min(0, max over the box), i.e. tau . dq <= 0 for brake = -K dq
+        bn = np.nan_to_num(np.asarray(brake, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+        big = max(float(np.abs(bn).max()), 1e-300)
+        bn = bn / big  # pre-scaled: |bn|^2 cannot overflow
+        nrm = float(np.sqrt(bn @ bn))
+        Gs[-1, :] = 0.0
+        hs[-1] = 1.0
+        if self.passive and nrm * big > 1e-12:
+            bn = bn / nrm
+            Gs[-1, :d] = -bn
+            # bn . tau >= min(dissipation * |brake|, best the box allows): always feasible
+            best = float(np.maximum(bn * lo, bn * hi).sum())
+            hs[-1] = -min(self.dissipation * min(nrm * big, 1e300), best)
+        Gs[own, nx + np.arange(own.size)] = -1.0
+        wcol = np.full(self._ns_x - nx, self.min_weight if ranked else 1.0)
+        wcol[: own.size] = w
+        if self._tail:
+            tail = order[own.size:n_can]
+            Gs[tail, -1] = -1.0
+        diag = np.arange(nx, self._ns_x)
+        Ps[diag, diag] = 2.0 * self.rho * wcol
+        cs[:nx] = self._c
+        cs[nx:] = self.rho * wcol
         self._xls[:d] = lo
         self._xus[:d] = hi
-        self.soft.update(c=self._cs, G=self._Gs, h_u=self._h, x_l=self._xls, x_u=self._xus)
+        self.soft.update(P=Ps, c=cs, G=Gs, h_u=hs, x_l=self._xls, x_u=self._xus)
         status2 = self.soft.solve()
         xs = np.array(self.soft.result.x)
         elapsed = time.perf_counter_ns() - t0
-        if status2 == piqp.PIQP_SOLVED and np.all(np.isfinite(xs)) and np.all(xs[:d] >= lo - _FEAS_TOL) and np.all(xs[:d] <= hi + _FEAS_TOL):
-            return QPResult(np.minimum(np.maximum(xs[:d], lo), hi), "slack", name, elapsed, float(xs[-1]))
+        if (status2 == piqp.PIQP_SOLVED and np.all(np.isfinite(xs))
+                and np.all(xs[:d] >= lo - _FEAS_TOL) and np.all(xs[:d] <= hi + _FEAS_TOL)):
+            tau = np.minimum(np.maximum(xs[:d], lo), hi)
+            viol = np.maximum(self._lhs(tau, Gt, Wn, tau_ref) - hn, 0.0)
+            return QPResult(tau, "slack", name, elapsed, float(viol.max()), int((viol > 1e-6).sum()))
         return QPResult(np.minimum(np.maximum(np.nan_to_num(brake), lo), hi), "brake",
                         f"{name}/{STATUS_NAMES.get(status2, 'unknown')}", elapsed)

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from scipy import sparse
 
-from agent.qp import SafetyQP
+import piqp
+
+from agent.qp import STATUS_NAMES, SafetyQP
 
 
 def clarabel_qp(tau_bar: np.ndarray, G: np.ndarray, h: np.ndarray, tau_max: float) -> np.ndarray | None:
@@ -88,3 +90,177 @@ def test_input_sensitivity_rows() -> None:
     assert res.mode == "qp"
     # with tau2 = 0: tau1 + 0.1 tau1 <= 5
     np.testing.assert_allclose(res.tau, [5.0 / 1.1, 0.0], atol=1e-6)
+
+
+# -- the prioritised slack QP -------------------------------------------------------------------
+
+def _weights(m: np.ndarray, scale: float, w_min: float) -> np.ndarray:
+    """The documented slack weights, written out independently of agent.qp."""
+    return np.maximum(10.0 ** (-(m - m.min()) / scale), w_min)
+
+
+def cvxpy_slack(tau_bar: np.ndarray, G: np.ndarray, h: np.ndarray, tau_max: float, rho: float, w: np.ndarray,
+                brake: np.ndarray | None = None) -> np.ndarray:
+    """Independent solve of  min |tau - tau_bar|^2 + rho sum w_k (eps_k^2 + eps_k)  (unit rows, Clarabel)."""
+    import cvxpy as cp
+
+    n = np.linalg.norm(G, axis=1)
+    Gn, hn = G / n[:, None], h / n
+    tau, eps = cp.Variable(tau_bar.size), cp.Variable(h.size, nonneg=True)
+    cons = [Gn @ tau - eps <= hn, tau <= tau_max, tau >= -tau_max]
+    if brake is not None and np.linalg.norm(brake) > 0:
+        cons.append(brake @ tau >= 0)
+    obj = cp.sum_squares(tau - tau_bar) + rho * (cp.sum(cp.multiply(w, cp.square(eps))) + w @ eps)
+    cp.Problem(cp.Minimize(obj), cons).solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
+    return np.asarray(tau.value)
+
+
+def test_conflicting_rows_relax_only_the_conflicting_ones() -> None:
+    """tau1 <= -5 conflicts with tau1 >= 1; tau2 <= 2 does not conflict.  A single shared slack
+    splits the conflict (tau1 = -2, both violated by 3) and lets the innocent third row slip by the
+    same 3 (tau2 = 5); per-row slacks split the conflict but keep the third row exactly."""
+    qp = SafetyQP(2, 3, tau_max=10.0, slack_penalty=1e6)
+    G = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]])
+    h = np.array([-5.0, -1.0, 2.0])
+    tau_bar = np.array([0.0, 10.0])
+    res = qp.solve(tau_bar, G, h, brake=np.zeros(2))
+    assert res.mode == "slack" and res.relaxed == 2
+    np.testing.assert_allclose(res.tau, [-2.0, 2.0], atol=1e-5)
+    ref = cvxpy_slack(tau_bar, G, h, 10.0, 1e6, np.ones(3))
+    np.testing.assert_allclose(res.tau, ref, atol=1e-4)
+
+
+def test_priority_relaxes_only_the_less_urgent_row() -> None:
+    """Same rows, with clearances as the priority (row 1 closest): all of the conflict goes to the
+    less urgent row 2, the urgent row and the non-conflicting row hold exactly."""
+    qp = SafetyQP(2, 3, tau_max=10.0, slack_penalty=1e6)
+    G = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]])
+    h = np.array([-5.0, -1.0, 2.0])
+    prio = np.array([0.1, 3.0, 1.0])
+    res = qp.solve(np.array([0.0, 10.0]), G, h, np.zeros(2), priority=prio)
+    assert res.mode == "slack" and res.relaxed == 1
+    np.testing.assert_allclose(res.tau, [-5.0, 2.0], atol=1e-5)
+    assert res.slack == pytest.approx(6.0, abs=1e-5)
+    ref = cvxpy_slack(np.array([0.0, 10.0]), G, h, 10.0, 1e6, _weights(prio, 1.0, 1e-3))
+    np.testing.assert_allclose(res.tau, ref, atol=1e-4)
+    # and the other way round
+    res = qp.solve(np.zeros(2), G, h, np.zeros(2), priority=np.array([3.0, 0.1, 1.0]))
+    np.testing.assert_allclose(res.tau[0], 1.0, atol=1e-5)
+
+
+def test_random_slack_qps_agree_with_cvxpy() -> None:
+    rng = np.random.default_rng(3)
+    rho, tau_max = 1e3, 20.0
+    qp = SafetyQP(2, 6, tau_max=tau_max, slack_penalty=rho, priority_scale=2.0, min_weight=1e-2)
+    n_slack = 0
+    for _ in range(40):
+        G = rng.normal(size=(6, 2)) * rng.uniform(0.1, 10, size=(6, 1))
+        h = rng.normal(scale=8.0, size=6) * np.linalg.norm(G, axis=1)
+        tau_bar = rng.normal(scale=15, size=2)
+        prio = rng.uniform(0.0, 6.0, size=6) if rng.random() < 0.5 else None
+        res = qp.solve(tau_bar, G, h, brake=np.zeros(2), priority=prio)
+        if res.mode != "slack":
+            continue
+        reach = (np.abs(G) * tau_max).sum(axis=1) > h  # rows the box can violate get a slack
+        w = np.ones(6) if prio is None else _weights(np.where(reach, prio, prio[reach].min()), 2.0, 1e-2)
+        keep = reach
+        ref = cvxpy_slack(tau_bar, G[keep], h[keep], tau_max, rho, w[keep])
+        np.testing.assert_allclose(res.tau, ref, atol=2e-4 * (1.0 + np.abs(ref).max()))
+        n_slack += 1
+    assert n_slack >= 10
+
+
+def test_tail_rows_share_the_last_slack_and_urgent_rows_hold() -> None:
+    """More violable rows than slacks: the most urgent rows keep their own slack (and hold), the rest
+    share one slack of the lowest weight; the answer is still a finite torque in the box."""
+    qp = SafetyQP(2, 12, tau_max=10.0, slack_penalty=1e6, slack_rows=3)
+    G = np.vstack([[[1.0, 0.0]], np.tile([[-1.0, 0.0]], (11, 1))])
+    h = np.concatenate([[-5.0], np.linspace(-1.0, 3.0, 11)])  # row 0 conflicts with all of the rest
+    res = qp.solve(np.zeros(2), G, h, np.zeros(2), priority=10.0 * np.arange(12.0))
+    assert res.mode == "slack" and np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 10.0)
+    assert res.tau[0] <= -5.0 + 1e-5
+    res = qp.solve(np.zeros(2), G, h, np.zeros(2))  # equal weights: still a finite answer in the box
+    assert res.mode == "slack" and np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 10.0)
+
+
+def test_slack_never_injects_kinetic_energy() -> None:
+    """With brake = -K dq, the slack torque does not accelerate along dq (tau . dq <= 0); the old
+    shared-slack answer here was tau = (0, 10), pure acceleration along dq = (0, 1)."""
+    qp = SafetyQP(2, 2, tau_max=10.0, slack_penalty=1e6)
+    G = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    h = np.array([-5.0, -5.0])
+    dq = np.array([0.0, 1.0])
+    res = qp.solve(np.array([0.0, 30.0]), G, h, brake=-10.0 * dq)
+    assert res.mode == "slack"
+    assert float(res.tau @ dq) <= 1e-7
+    ref = cvxpy_slack(np.array([0.0, 30.0]), G, h, 10.0, 1e6, np.ones(2), brake=-10.0 * dq)
+    np.testing.assert_allclose(res.tau, ref, atol=1e-4)
+    off = SafetyQP(2, 2, tau_max=10.0, slack_penalty=1e6, passive=False)
+    assert off.solve(np.array([0.0, 30.0]), G, h, brake=-10.0 * dq).tau[1] == pytest.approx(10.0, abs=1e-5)
+
+
+class _FakeResult:
+    def __init__(self, x: np.ndarray) -> None:
+        self.x = x
+
+
+class _FakeSolver:
+    """Stands in for a PIQP solver: returns a fixed status and solution."""
+
+    def __init__(self, status: object, x: np.ndarray) -> None:
+        self.status, self.result = status, _FakeResult(x)
+
+    def update(self, **_: object) -> None:
+        pass
+
+    def solve(self) -> object:
+        return self.status
+
+
+STATUSES = [piqp.PIQP_SOLVED, piqp.PIQP_MAX_ITER_REACHED, piqp.PIQP_PRIMAL_INFEASIBLE, piqp.PIQP_DUAL_INFEASIBLE,
+            piqp.PIQP_NUMERICS, piqp.PIQP_UNSOLVED, piqp.PIQP_INVALID_SETTINGS, "not-a-status"]
+
+
+@pytest.mark.parametrize("hard", STATUSES)
+@pytest.mark.parametrize("soft", STATUSES)
+def test_every_status_path(hard: object, soft: object) -> None:
+    """Each status pair of (hard, slack) solver maps to qp / slack / brake with a finite torque."""
+    qp = SafetyQP(2, 1, tau_max=10.0, slack_penalty=1e6)
+    G, h, tau_bar, brake = np.array([[1.0, 0.0]]), np.array([1.0]), np.array([5.0, 0.0]), np.array([-3.0, 20.0])
+    qp.hard = _FakeSolver(hard, np.array([1.0, 0.0]))
+    qp.soft = _FakeSolver(soft, np.array([0.5, 0.0, 0.0]))
+    res = qp.solve(tau_bar, G, h, brake)
+    assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 10.0)
+    name = STATUS_NAMES.get(hard, "unknown")  # type: ignore[call-overload]
+    if hard == piqp.PIQP_SOLVED:
+        assert res.mode == "qp" and res.status == "solved"
+    elif soft == piqp.PIQP_SOLVED:
+        assert res.mode == "slack" and res.status == name
+    else:
+        assert res.mode == "brake" and res.status == f"{name}/{STATUS_NAMES.get(soft, 'unknown')}"  # type: ignore[call-overload]
+        np.testing.assert_array_equal(res.tau, [-3.0, 10.0])
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_solved_but_non_finite_answers_fall_through(bad: float) -> None:
+    qp = SafetyQP(2, 1, tau_max=10.0, slack_penalty=1e6)
+    qp.hard = _FakeSolver(piqp.PIQP_SOLVED, np.array([bad, 0.0]))
+    qp.soft = _FakeSolver(piqp.PIQP_SOLVED, np.array([bad, 0.0, 0.0]))
+    res = qp.solve(np.array([5.0, 0.0]), np.array([[1.0, 0.0]]), np.array([1.0]), np.array([np.nan, 1.0]))
+    assert res.mode == "brake"
+    np.testing.assert_array_equal(res.tau, [0.0, 1.0])
+
+
+def test_garbage_rows_never_leave_the_filter_unbounded() -> None:
+    rng = np.random.default_rng(7)
+    values = np.array([np.nan, np.inf, -np.inf, 1e300, -1e300, 1e-300, 0.0, 1.0, -1.0, 1e8])
+    for sens in (False, True):
+        qp = SafetyQP(2, 9, tau_max=10.0, slack_penalty=1e6, sensitivity=sens, slack_rows=4)
+        for _ in range(150):
+            G = rng.choice(values, size=(9, 2)) * rng.normal(size=(9, 2))
+            h = rng.choice(values, size=9) * rng.normal(size=9)
+            W = np.abs(rng.choice(values, size=(9, 2))) if sens else None
+            brake = rng.choice(values, size=2)
+            res = qp.solve(rng.normal(scale=50, size=2), G, h, brake, W, np.zeros(2) if sens else None,
+                           priority=rng.choice(values, size=9))
+            assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 10.0), (G, h, res)
