@@ -130,9 +130,10 @@ def test_recorder_node_process(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
-    """The launcher's multi-process run, recorded by the node: the replayed frames equal the world's series."""
+    """The launcher's multi-process run, recorded by its bus-recorder child: the replayed
+    frames equal the world's series.  (The launcher starts the recorder itself and it
+    alone writes recording.mcap; a second recorder on the same directory would corrupt it.)"""
     import shutil
-    import subprocess
 
     launcher = pytest.importorskip("corral.launcher")
     from corral.record.frames import scenario_from_recovered
@@ -140,17 +141,9 @@ def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
     sc = load_scenario(ROOT / "scenarios" / "paper.toml")
     sc = msgspec.structs.replace(sc, run=msgspec.structs.replace(sc.run, duration_s=2.0))
     shutil.copyfile(ROOT / "scenarios" / "paper.toml", tmp_path / "scenario.toml")
-    port = free_port()
-    rec = subprocess.Popen(recorder_command("rz", tmp_path, f"tcp/127.0.0.1:{port}", "WARNING"), cwd=ROOT)
-    try:
-        time.sleep(2.0)
-        summary = launcher.launch(sc, launcher.LaunchConf(log_level="WARNING"), str(ROOT / "scenarios" / "paper.toml"),
-                                  tmp_path, quiet=True, run_id="rz", port=port)
-        assert summary is not None
-        assert rec.wait(timeout=60) == 0  # stops by itself after the world's stop
-    finally:
-        if rec.poll() is None:
-            rec.kill()
+    summary = launcher.launch(sc, launcher.LaunchConf(log_level="WARNING"), str(ROOT / "scenarios" / "paper.toml"),
+                              tmp_path, quiet=True, run_id="rz", port=free_port())
+    assert summary is not None
     out = read_mcap(tmp_path / "recording.mcap")
     assert out.complete
     counts = out.counts()
