@@ -46,7 +46,10 @@ def test_zenoh_run_writes_bus_recording(tmp_path: Path) -> None:
         assert counts[f"{prefix}/agent/{fid}/state"] >= steps, counts
         assert counts[f"{prefix}/agent/{fid}/cmd"] == steps, counts
     for lid in sc.leader_ids:
-        assert counts[f"{prefix}/leader/{lid}/state"] >= steps, counts
+        topic = f"{prefix}/leader/{lid}/state"
+        bodies = [json.loads(m.data) for m in rec.messages if rec.channels[m.channel_id].topic == topic]
+        seqs = {b["hdr"][2] for b in bodies if b["kind"] == "state"}  # hdr = [sender, incarnation, seq, t_send]
+        assert set(range(steps)) <= seqs, f"{topic}: missing seqs {sorted(set(range(steps)) - seqs)[:20]}"
     assert counts[f"{prefix}/meta/scenario"] == 1
     assert counts[f"{prefix}/ctl/world"] >= 2  # start ... stop
     # every key the recorder wrote belongs to this run

@@ -99,7 +99,11 @@ class LeaderLoop:
             for k in range(self.n):
                 t0 = time.monotonic()
                 while self.seq < k:
-                    self._drain(0.05)
+                    # one item at a time: a stop queued right behind the last tick must not
+                    # pre-empt that tick's states (a recording would lack them)
+                    item = self.node.inbound.get(0.05)
+                    if item is not None:
+                        self.handle(*item)
                     if time.monotonic() - t0 > self.conf.wait_timeout_s:
                         raise Stop(f"leaders: no tick {k} from the world within {self.conf.wait_timeout_s:g} s", 1)
                 self.publish(k)
