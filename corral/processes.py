@@ -18,13 +18,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Callable
 
-__all__ = ["Child", "shutdown", "GRACE_S", "TERM_S"]
+__all__ = ["Child", "shutdown", "die_with_parent", "GRACE_S", "TERM_S"]
 
 GRACE_S = 5.0  # after abort: time for children to report and exit before SIGTERM
 TERM_S = 3.0  # after SIGTERM, before SIGKILL
 
 
-def _pdeathsig() -> None:  # runs in the child between fork and exec
+def die_with_parent() -> None:
+    """``preexec_fn``: the child gets SIGTERM when its parent dies (PR_SET_PDEATHSIG), even a
+    SIGKILLed parent; the setting survives exec, so it holds for ``ip netns exec`` too."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
@@ -50,7 +52,7 @@ class Child:
         nice = self.nice
 
         def pre() -> None:
-            _pdeathsig()
+            die_with_parent()
             if nice:
                 os.nice(nice)
 

@@ -27,7 +27,6 @@ agree, 1 if not, 2 for a usage error (e.g. not root).
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import os
 import signal
@@ -37,6 +36,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
+
+from corral.processes import die_with_parent
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -141,15 +142,6 @@ def list_namespaces(prefix: str = NS_PREFIX) -> list[str]:
     return [line.split()[0] for line in r.stdout.splitlines() if line.startswith(prefix)]
 
 
-def _pdeathsig() -> None:
-    """In the child between fork and exec: die with the demo even if it is SIGKILLed (kept across
-    ``ip netns exec``, which execs the node in place)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
 @dataclass
 class Child:
     """One node, started in a namespace in its own process group."""
@@ -179,7 +171,7 @@ def start(name: str, ns: str, argv: list[str], logs: Path) -> Child:
     path = logs / f"{name}.log"
     f = open(path, "wb")
     proc = subprocess.Popen(["ip", "netns", "exec", ns, *argv], stdout=f, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, cwd=ROOT, start_new_session=True, preexec_fn=_pdeathsig)
+                            stdin=subprocess.DEVNULL, cwd=ROOT, start_new_session=True, preexec_fn=die_with_parent)
     return Child(name, proc, f, path)
 
 
