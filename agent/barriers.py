@@ -31,7 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wire.scenario import Scenario
+
 __all__ = [
+    "geometry_of",
     "Geometry", "safety_terms", "distance_terms", "BarrierTerms", "barrier_terms", "PlanarECBF", "robust_term", "S_FLOOR",
 ]
 
@@ -244,3 +247,13 @@ class PlanarECBF:
 def robust_term(t: float, eps0: float, l_delta: float, k1: float) -> float:
     """N(t) = eps0 e^{-k1 t} + l / k1, the quantified bound of Lemma 3 (54)-(55)."""
     return eps0 * math.exp(-k1 * t) + l_delta / k1
+
+
+def geometry_of(sc: Scenario) -> Geometry:
+    """The safe sets of a scenario: obstacle radii and the half-planes a.q <= b."""
+    d = sc.dof
+    return Geometry(
+        radii=np.array([ob.radius for ob in sc.obstacle], dtype=float),
+        con_a=np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, d),
+        con_b=np.array([c.b for c in sc.constraint], dtype=float),
+    )

@@ -33,29 +33,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.controller import FollowerController, FollowerSpec, ObstacleState
-from agent.inbox import NeighbourInbox
-from agent.setup import follower_specs
-from corral.inproc import build_links
-from corral.metrics import percentiles
-from corral.node import Node, Stop
-from netem.link import Impairments
+from corral.runtime.conf import RunOptions
+from corral.runtime.loop import NodeLoop
+from corral.runtime.metrics import percentiles
+from corral.runtime.node import Node, Stop
+from netem.topology import build_links
+from wire.derived import n_ticks
 from wire.keys import agent_proc
 from wire.messages import CmdMsg, CtlMsg, ReportMsg, StateMsg, TickMsg
+from wire.paths import PathSet
 from wire.scenario import Scenario
-from world.core import PathSet
 
-__all__ = ["LoopConf", "AgentLoop", "proc_ids"]
+from .controller import FollowerController, FollowerSpec, ObstacleState
+from .inbox import NeighbourInbox
+from .setup import follower_specs
+
+__all__ = ["AgentLoop", "proc_ids"]
 
 log = logging.getLogger("agent.loop")
-
-
-@dataclass(frozen=True)
-class LoopConf:
-    clock: str = "lockstep"
-    speed: float = 1.0
-    wait_timeout_s: float = 20.0
-    phase: float = 0.5  # realtime: fraction of a period after the world's tick
 
 
 def proc_ids(proc: str, leader_ids: list[int]) -> list[int]:
@@ -91,33 +86,32 @@ def _warm_up(spec: FollowerSpec, sc: Scenario) -> None:
         ctrl.step(k, q, np.zeros_like(q), [], ObstacleState(*(a.copy() for a in ob)))
 
 
-class AgentLoop:
+class AgentLoop(NodeLoop):
     """One follower on the bus.
 
     Parameters
     ----------
     node : Node
-        The process's bus node (session, keys, codec).
+        The process's bus node (bus, keys, codec).
     sc : Scenario
         The scenario (overrides applied).
     agent_id : int
         This follower's id.
-    conf : LoopConf
-        Clock and waits.
-    imp : Impairments
-        netem impairments on top of the delay classes.
+    conf : RunOptions
+        Clock, waits and the netem impairments on top of the delay classes.
     """
 
-    def __init__(self, node: Node, sc: Scenario, agent_id: int, conf: LoopConf, imp: Impairments) -> None:
-        self.node, self.sc, self.id, self.conf = node, sc, agent_id, conf
+    def __init__(self, node: Node, sc: Scenario, agent_id: int, conf: RunOptions) -> None:
+        super().__init__(node)
+        self.sc, self.id, self.conf = sc, agent_id, conf
         self.index = sc.follower_ids.index(agent_id)
         spec = follower_specs(sc)[self.index]
         self.ctrl = FollowerController(spec)
         _warm_up(spec, sc)
         self.dt = sc.run.control_period_s
-        self.n = int(round(sc.run.duration_s / self.dt))
+        self.n = n_ticks(sc)
         self.dof = sc.dof
-        links = build_links(sc, imp)
+        links = build_links(sc, conf.impairments())
         self.out_degree = sum(1 for _, ln in links if ln.src == agent_id)
         self.inbox = NeighbourInbox([ln for _, ln in links if ln.dst == agent_id], self.dt, self.dof, node.codec,
                                     conf.speed, wall_clock=conf.clock == "realtime")
@@ -165,35 +159,14 @@ class AgentLoop:
                 else:
                     self.tick = tick
         elif tag == "ctl":
-            msg = codec.decode(data, CtlMsg, key)
-            if msg is not None and msg.what in ("stop", "abort"):
-                raise Stop(f"{msg.what} from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
-        elif tag == "alive":
-            proc = key.rsplit("/", 1)[-1]
-            if data == b"-":
-                if proc == "world":
-                    self._world_gone()
-                lost = set(proc_ids(proc, self.sc.leader_ids)) & self.inbox.neighbours
-                if lost:
-                    log.warning("in-neighbour(s) %s lost (liveliness); no longer waiting for them", sorted(lost))
-                    self.inbox.dead |= lost
-
-    def _world_gone(self) -> None:
-        """The world's token vanished: a stop/abort may still be queued behind it (other subscription)."""
-        deadline = time.monotonic() + 1.0
-        while (left := deadline - time.monotonic()) > 0:
-            item = self.node.inbound.get(left)
-            if item is not None and item[0] == "ctl":
-                self.handle(*item)  # raises Stop(0) on stop/abort
-        raise Stop("the world's liveliness token is gone", 1)
-
-    def _drain(self, timeout_s: float) -> None:
-        """Handle everything queued, waiting up to ``timeout_s`` for the first item."""
-        inb = self.node.inbound
-        item = inb.get(timeout_s)
-        while item is not None:
-            self.handle(*item)
-            item = inb.get(0)
+            self.handle_ctl(key, data)
+        elif tag == "alive" and data == b"-":
+            if self.is_world_gone(tag, key, data):
+                self.world_gone()
+            lost = set(proc_ids(key.rsplit("/", 1)[-1], self.sc.leader_ids)) & self.inbox.neighbours
+            if lost:
+                log.warning("in-neighbour(s) %s lost (liveliness); no longer waiting for them", sorted(lost))
+                self.inbox.dead |= lost
 
     def _probe(self) -> None:
         self.node.put(self.state_key, CtlMsg(self.node.hdr(-1), "probe", value=self.id))
@@ -206,7 +179,7 @@ class AgentLoop:
         self.node.put(self.cmd_key, CtlMsg(self.node.hdr(-1), "ready"))
 
     # -- one control step ----------------------------------------------------------------
-    def _step(self, k: int, tick: TickMsg, now_wall: float) -> int:
+    def _step(self, k: int, tick: TickMsg) -> int:
         """Phases 2-4 of tick k; returns the step time in ns."""
         node, ctrl, i, d = self.node, self.ctrl, self.index, self.dof
         q = np.array(tick.q[i], dtype=float)
@@ -218,22 +191,24 @@ class AgentLoop:
         obstacles = ObstacleState(np.array(tick.ob_p, dtype=float).reshape(-1, d),
                                   np.array(tick.ob_v, dtype=float).reshape(-1, d),
                                   np.array(tick.ob_a, dtype=float).reshape(-1, d))
+        t0 = time.perf_counter_ns()  # the pure step has no clock: the loop times it
         out = ctrl.step(k, q, dq, msgs, obstacles)
+        step_ns = time.perf_counter_ns() - t0
         self.c.stale += out.stale
-        node.put(self.cmd_key, CmdMsg(node.hdr(k), self.id, out.tau.tolist(), out.mode, out.s.tolist(), out.step_ns,
-                                      out.qp_ns, out.stale))
-        return out.step_ns
+        node.put(self.cmd_key, CmdMsg(node.hdr(k), self.id, out.tau.tolist(), out.mode, out.s.tolist(), step_ns,
+                                      out.qp_ns, out.stale, ctrl.theta_hat.tolist()))
+        return step_ns
 
     def _wait_neighbours(self, k: int) -> None:
         t0 = time.monotonic()
         inb = self.node.inbound
-        self._drain(0)  # the neighbours' states that arrived quietly
+        self.drain(0)  # the neighbours' states that arrived quietly
         if self.inbox.complete_through(k):
             return
         inb.want_quiet = True
         try:
             while not self.inbox.complete_through(k):
-                self._drain(0.05)
+                self.drain(0.05)
                 if time.monotonic() - t0 > self.conf.wait_timeout_s:
                     names = ", ".join(f"{m} (have seq {self.inbox.line.watermark[m]})" for m in self.inbox.missing(k))
                     raise Stop(f"agent {self.id}: tick {k}: no state from in-neighbour(s) {names} "
@@ -258,10 +233,11 @@ class AgentLoop:
         for k in range(self.n):
             t0 = time.monotonic()
             while self.tick is None or self.tick.hdr.seq < k:
-                self._drain(0.05)
+                self.drain(0.05)
                 if time.monotonic() - t0 > timeout:
                     raise Stop(f"agent {self.id}: no measurement for tick {k} from the world within {timeout:g} s", 1)
-            self.c.step_ns.append(self._step(k, self.tick, time.time()))
+            self.k = k
+            self.c.step_ns.append(self._step(k, self.tick))
 
     def _run_realtime(self, t0_wall: float) -> None:
         """Step on each new measurement; the world's tick k is scheduled at ``t0 + k P``.
@@ -276,10 +252,10 @@ class AgentLoop:
         while last < self.n - 1:
             t_wait = time.monotonic()
             while self.tick is None or self.tick.hdr.seq <= last:
-                self._drain(0.05)
+                self.drain(0.05)
                 if time.monotonic() - t_wait > timeout:
                     raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
-            self._drain(0)  # take the newest measurement if several are queued
+            self.drain(0)  # take the newest measurement if several are queued
             tick = self.tick
             k = tick.hdr.seq
             now = time.time()
@@ -288,7 +264,8 @@ class AgentLoop:
                 self.c.skipped += k - last - 1
                 self.c.deadline_misses += k - last - 1
                 self.ctrl.hold_history(last, k)
-            self.c.step_ns.append(self._step(k, tick, now))
+            self.k = k
+            self.c.step_ns.append(self._step(k, tick))
             if time.time() > t0_wall + (k + 1) * period:
                 self.c.deadline_misses += 1
             last = k

@@ -14,46 +14,34 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
-import time
 
-from corral.node import Node, Stop, install_signal_handlers
-from corral.node_conf import NodeConf, add_node_arguments, load_node_scenario, node_conf_from_args, profiled, \
+from corral.runtime.bus import Bus
+from corral.runtime.conf import NodeConf, add_node_arguments, load_node_scenario, node_conf_from_args, profiled, \
     setup_logging
+from corral.runtime.loop import outcome
+from corral.runtime.node import Node, Stop, install_signal_handlers
+from corral.runtime.process import node_bus, prepare_process
+from corral.runtime.settings import Settings
 from wire.keys import agent_proc
-from wire.messages import CtlMsg
 from wire.scenario import ScenarioError
 
-from .loop import AgentLoop, LoopConf
+from .loop import AgentLoop
 
 __all__ = ["main", "run_agent", "build_parser"]
 
 log = logging.getLogger("agent.node")
 
 
-def _wait_stop(node: Node, loop: AgentLoop, timeout_s: float) -> None:
-    """After the last tick, stay (token alive) until the world says stop."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        item = node.inbound.get(0.1)
-        if item is None:
-            continue
-        tag, key, data = item
-        if tag == "ctl":
-            msg = node.codec.decode(data, CtlMsg, key)
-            if msg is not None and msg.what in ("stop", "abort"):
-                return
-        elif tag != "alive" or key.rsplit("/", 1)[-1] != "world" or data != b"-":
-            loop.handle(tag, key, data)
-        else:
-            return
-    log.warning("no stop from the world within %.0f s after the last tick", timeout_s)
+def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bus | None = None) -> int:
+    """Run follower ``agent_id`` until the run ends; returns the exit status.
 
-
-def run_agent(conf: NodeConf, agent_id: int) -> int:
-    """Run follower ``agent_id`` until the run ends; returns the exit status."""
+    ``bus``: an open bus to use (a test's :class:`~corral.runtime.memory.MemoryBus`); by default a
+    Zenoh session for ``conf.bus`` is opened and closed here.
+    """
     try:
-        sc, imp = load_node_scenario(conf)
+        sc = load_node_scenario(conf)
     except ScenarioError as exc:
         print(f"corral agent: {exc}", file=sys.stderr)
         return 2
@@ -61,26 +49,20 @@ def run_agent(conf: NodeConf, agent_id: int) -> int:
         print(f"corral agent: {agent_id} is not a follower of {conf.scenario}", file=sys.stderr)
         return 2
     proc = agent_proc(agent_id)
-    node = Node(proc, conf.run_id, conf.bus, report_dir=conf.report_dir)
-    loop = AgentLoop(node, sc, agent_id, LoopConf(conf.clock, conf.speed, conf.wait_timeout_s), imp)
-    node.declare_alive()
-    status, reason, code = "ok", "", 0
-    try:
-        try:
-            loop.run()
-        except Stop as stop:
-            status, reason, code = ("aborted" if stop.code == 0 else "failed"), stop.reason, stop.code
-            (log.info if stop.code == 0 else log.error)("%s: %s", proc, stop.reason)
+    with node_bus(conf, env, bus) as b, Node(proc, conf.run_id, b, report_dir=conf.report_dir,
+                                             quiet=env.quiet is not False) as node:
+        loop = AgentLoop(node, sc, agent_id, conf.options)
+        node.declare_alive()
+        status, reason, code = outcome(loop.run)
+        (log.info if code == 0 else log.error)("%s: %s", proc, reason or status)
         try:
             node.report(loop.report(status, reason))
             if status == "ok":
-                _wait_stop(node, loop, conf.wait_timeout_s)
-        except Stop as stop:
+                loop.linger_until_stop(conf.options.wait_timeout_s)
+        except Stop as stop:  # a signal while reporting keeps the run's exit status
             log.info("%s: %s", proc, stop.reason)
         if code:
             node.ctl("abort", reason)
-    finally:
-        node.close()
     log.info("%s: exit %d (%s)", proc, code, status)
     return code
 
@@ -94,10 +76,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    setup_logging(args.log_level, agent_proc(args.id))
+    proc = agent_proc(args.id)
+    setup_logging(args.log_level, proc)
+    env = prepare_process(os.environ)
+    if env is None:
+        return 2
     install_signal_handlers()
     try:
-        return profiled(agent_proc(args.id), lambda: run_agent(node_conf_from_args(args), args.id))
+        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), args.id, env), env)
     except Stop as stop:  # signal during setup
         log.info("%s", stop.reason)
         return stop.code

@@ -13,11 +13,11 @@ import numpy as np
 
 from wire.scenario import Scenario
 
-from .barriers import Geometry
+from .barriers import geometry_of
 from .controller import FollowerSpec, Gains, SafetyParams
 from .models import make_model
 
-__all__ = ["nominal_parameters", "follower_specs", "geometry_of"]
+__all__ = ["nominal_parameters", "follower_specs"]
 
 
 def nominal_parameters(sc: Scenario) -> np.ndarray:
@@ -27,15 +27,6 @@ def nominal_parameters(sc: Scenario) -> np.ndarray:
     noise = rng.uniform(-sc.model.nominal_noise, sc.model.nominal_noise, size=(len(sc.follower), base.size))
     # Section V adds the same delta_m to every parameter of one model: one draw per follower
     return base[None, :] + noise[:, :1]
-
-
-def geometry_of(sc: Scenario) -> Geometry:
-    d = sc.dof
-    return Geometry(
-        radii=np.array([ob.radius for ob in sc.obstacle], dtype=float),
-        con_a=np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, d),
-        con_b=np.array([c.b for c in sc.constraint], dtype=float),
-    )
 
 
 def _bounds(sc: Scenario, theta0: np.ndarray) -> np.ndarray:

@@ -36,15 +36,15 @@ sys.path.insert(0, str(ROOT))
 
 from corral.inproc import run_inproc  # noqa: E402
 from corral.launcher import LaunchConf, launch  # noqa: E402
-from corral.run_cli import apply_overrides  # noqa: E402
+from corral.runtime.conf import RunOptions  # noqa: E402
+from wire.overrides import with_overrides  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
 FULL_S = 900.0
 
 
 def _scenario(path: Path, duration_s: float, control_period_s: float | None = None):
-    return apply_overrides(load_scenario(path), argparse.Namespace(duration=duration_s, seed=None, filter=None,
-                                                                   barrier=None, control_period=control_period_s))
+    return with_overrides(load_scenario(path), duration_s=duration_s, control_period_s=control_period_s)
 
 
 def _q(values: list[float]) -> tuple[float, float, float]:
@@ -56,7 +56,7 @@ def _q(values: list[float]) -> tuple[float, float, float]:
 def _copying_paths(enabled: bool):  # noqa: ANN202
     """The in-process reference with PathSet.at_tick returning copies (see docs/transport.md: the
     runner keeps views into a table reused every 2048 ticks); costs nothing measurable."""
-    import world.core as core
+    import wire.paths as core
 
     orig = core.PathSet.at_tick
     if enabled:
@@ -107,7 +107,7 @@ def bench_lockstep(path: Path, duration_s: float, reps: int, out: Path, console:
 def bench_realtime(path: Path, duration_s: float, speed: float, out: Path, console: Console,
                    control_period_s: float | None = None) -> dict:
     sc = _scenario(path, duration_s, control_period_s)
-    summary = launch(sc, LaunchConf(clock="realtime", speed=speed), str(path), out / "realtime", quiet=True)
+    summary = launch(sc, LaunchConf(options=RunOptions(clock="realtime", speed=speed)), str(path), out / "realtime", quiet=True)
     if summary is None:
         raise SystemExit("zenoh realtime run failed; see " + str(out / "realtime" / "logs"))
     procs = summary["processes"]

@@ -5,10 +5,12 @@ Each tick k (t = k dt):
 1. every follower publishes (q, dq, v_hat) with seq k, every leader (q, dq);
 2. netem schedules each message on each out-link (due tick >= k + 1);
 3. every follower takes the messages due by k and computes its torque;
-4. the world integrates the true plants over [t, t + dt] with torques held.
+4. :class:`world.tick.TickCore` measures and records the tick, and the world
+   integrates the true plants over [t, t + dt] with torques held.
 
 The Zenoh transport runs the same four phases across processes, with the same
-cores, so with the lockstep clock it gives the same digest.
+cores (the same tick core in the world process), so with the lockstep clock it
+gives the same digest and the same ``timeseries.npz``.
 """
 
 from __future__ import annotations
@@ -20,33 +22,17 @@ from typing import Callable
 import numpy as np
 
 from agent.controller import FollowerController, NeighborState, ObstacleState
-from agent.graph import build_graph
 from agent.setup import follower_specs
-from netem.link import Impairments, Inbox, Link
-from netem.schedule import DelaySchedule, due_tick
-from wire.expr import Expr
+from corral.runtime.metrics import digest_of
+from netem.link import Impairments, Inbox
+from netem.schedule import due_tick
+from netem.topology import build_links, class_schedules
+from wire.derived import n_ticks
 from wire.scenario import Scenario
 from world.core import World
+from world.tick import RECORD_EVERY, TickCore
 
-from .metrics import Metrics, digest_of
-
-__all__ = ["Swarm", "RunResult", "run_inproc", "barrier_names", "build_links"]
-
-
-def barrier_names(sc: Scenario) -> list[str]:
-    names = [ob.name or f"ob{ob.id}" for ob in sc.obstacle]
-    names += [c.name or f"c{i + 1}" for i, c in enumerate(sc.constraint)]
-    return names
-
-
-def build_links(sc: Scenario, imp: Impairments | None = None) -> list[tuple[int, Link]]:
-    """(class index, link) for every edge of the scenario."""
-    out = []
-    for ci, dc in enumerate(sc.delay_class):
-        sched = DelaySchedule(Expr(dc.delay_s), dc.noise_s, dc.noise_rate, sc.run.seed, ci)
-        for src, dst in dc.edges:
-            out.append((ci, Link(src, dst, sched, sc.run.control_period_s, imp or Impairments(), sc.run.seed)))
-    return out
+__all__ = ["Swarm", "RunResult", "run_inproc"]
 
 
 @dataclass
@@ -61,29 +47,23 @@ class Swarm:
     def __init__(
         self,
         sc: Scenario,
-        record_every: int = 10,
+        record_every: int = RECORD_EVERY,
         imp: Impairments | None = None,
         on_frame: Callable[[dict], None] | None = None,
     ) -> None:
         self.sc = sc
         self.dt = sc.run.control_period_s
         self.world = World(sc)
-        self.graph = build_graph(sc)
-        self.W = self.graph.containment_matrix()
         self.controllers = [FollowerController(spec) for spec in follower_specs(sc)]
         self.ids = sc.follower_ids
-        self.index = {fid: i for i, fid in enumerate(self.ids)}
         self.leader_ids = sc.leader_ids
         self.links = build_links(sc, imp)
-        self.schedules = {ci: link.schedule for ci, link in self.links}
+        self.schedules = class_schedules(self.links)
         self.inboxes: dict[int, Inbox[NeighborState]] = {fid: Inbox() for fid in self.ids}
-        self.names = barrier_names(sc)
-        self.metrics = Metrics(list(self.ids), self.names, self.dt)
-        self.record_every = record_every
-        self.rec: dict[str, list] = {k: [] for k in ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mode", "theta_hat", "delay", "fallback")}
-        self.on_frame = on_frame
+        self.core = TickCore(sc, record_every, on_frame, self.schedules)
+        self.names = self.core.names
+        self.metrics = self.core.metrics
         self.k = 0
-        self.delays_seen: list[tuple[int, float]] = []
 
     def step(self) -> None:
         k, dt, w = self.k, self.dt, self.world
@@ -91,15 +71,15 @@ class Swarm:
         lp, lv, _ = w.leaders.at_tick(k)
         op, ov, oa = w.obstacles.at_tick(k)
         obstacles = ObstacleState(op, ov, oa)
-        # one snapshot of the sent states; rows are views into private copies nobody mutates
+        # phase 1: one snapshot of the sent states; rows are views into private copies nobody mutates
         qs, dqs = w.q.copy(), w.dq.copy()
         msgs: dict[int, NeighborState] = {}
         for i, fid in enumerate(self.ids):
             msgs[fid] = NeighborState(fid, k, qs[i], dqs[i], self.controllers[i].v_hat.copy())
         for j, lid in enumerate(self.leader_ids):
             msgs[lid] = NeighborState(lid, k, lp[j], lv[j], lv[j])
+        # phase 2: without impairments every link of a class delivers at the same tick
         class_delay = {ci: sched(t) for ci, sched in self.schedules.items()}
-        # without impairments every link of a class delivers at the same tick
         class_due = {ci: due_tick(k, delay, dt) for ci, delay in class_delay.items()}
         for ci, link in self.links:
             if link.imp.any:
@@ -107,38 +87,20 @@ class Swarm:
                     self.inboxes[link.dst].push(due, msgs[link.src])
             else:
                 self.inboxes[link.dst].push(class_due[ci], msgs[link.src])
+        # phase 3: every controller's step (timed here: the pure step has no clock)
         taus = np.zeros_like(w.q)
         s_all = np.zeros((len(self.ids), len(self.names)))
         modes = []
         for i, fid in enumerate(self.ids):
+            t0 = time.perf_counter_ns()
             out = self.controllers[i].step(k, w.q[i], w.dq[i], self.inboxes[fid].pop_due(k), obstacles)
+            self.core.timing(time.perf_counter_ns() - t0, out.qp_ns, out.stale)
             taus[i] = out.tau
             s_all[i] = out.s
             modes.append(out.mode)
-            self.metrics.step_ns.append(out.step_ns)
-            if out.qp_ns:
-                self.metrics.qp_ns.append(out.qp_ns)
-            self.metrics.stale += out.stale
-        target = self.W @ lp
-        err = np.linalg.norm(w.q - target, axis=1)
-        self.metrics.observe(t, s_all, err, modes, taus)
-        if k % self.record_every == 0:
-            r = self.rec
-            r["t"].append(t)
-            r["q"].append(w.q.copy())
-            r["dq"].append(w.dq.copy())
-            r["target"].append(target)
-            r["leaders"].append(lp.copy())
-            r["obstacles"].append(op.copy())
-            r["s"].append(s_all)
-            r["err"].append(err)
-            r["tau"].append(taus.copy())
-            r["mode"].append([m in ("qp", "slack", "brake") for m in modes])
-            r["fallback"].append([m == "brake" for m in modes])
-            r["theta_hat"].append(np.array([c.theta_hat for c in self.controllers]))
-            r["delay"].append([class_delay[ci] for ci in sorted(class_delay)])
-            if self.on_frame is not None:
-                self.on_frame({key: val[-1] for key, val in r.items()})
+        # phase 4
+        theta_hat = np.array([c.theta_hat for c in self.controllers])
+        self.core.close(k, w.q, w.dq, lp, op, s_all, modes, taus, theta_hat)
         w.advance(taus)
         self.k += 1
 
@@ -146,23 +108,23 @@ class Swarm:
         return digest_of(self.world.q, self.world.dq, *[c.state_vector() for c in self.controllers])
 
     def series(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v) for k, v in self.rec.items()}
+        return self.core.series()
 
 
 def run_inproc(
     sc: Scenario,
     progress: Callable[[int, int], None] | None = None,
-    record_every: int = 10,
+    record_every: int = RECORD_EVERY,
     imp: Impairments | None = None,
     on_frame: Callable[[dict], None] | None = None,
 ) -> RunResult:
     """Run ``sc`` for its whole duration; ``progress(k, n)`` is called now and then.
 
-    ``on_frame(frame)`` receives every recorded tick (the keys of :meth:`Swarm.series`,
+    ``on_frame(frame)`` receives every recorded tick (the keys of :data:`world.tick.KEYS`,
     one tick's values each) -- the hook for live viewers.
     """
     swarm = Swarm(sc, record_every=record_every, imp=imp, on_frame=on_frame)
-    n = int(round(sc.run.duration_s / sc.run.control_period_s))
+    n = n_ticks(sc)
     t0 = time.perf_counter()
     for k in range(n):
         swarm.step()

@@ -31,17 +31,19 @@ import os
 import secrets
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
 
+from corral.runtime.bus import BusConf, free_port, open_bus
+from corral.runtime.conf import NodeConf, RunOptions, add_run_arguments, node_args, run_options_from_args
+from corral.runtime.node import Node
+from corral.runtime.settings import Settings, resolve
+from wire.derived import n_ticks
 from wire.keys import agent_proc
 from wire.scenario import Scenario
 
-from .bus import BusConf, free_port
-from .node import Node
-from .node_conf import NodeConf, node_args
 from .processes import Child, shutdown
 from .record.bus_recorder import recorder_command
 from .run_summary import RunState, build_summary, read_report_files, write_delays
@@ -52,55 +54,41 @@ log = logging.getLogger("corral.launcher")
 
 RECORDER = "recorder"  # the bus recorder's process name (and liveliness token corral/<run>/alive/recorder)
 RECORDER_WAIT_S = 10.0  # after the others exited: time for the recorder to finish recording.mcap by itself
-AGENT_NICE = int(os.environ.get("CORRAL_AGENT_NICE", "5"))  # realtime: agents yield the CPU to the world
+AGENT_NICE = 5  # realtime: agents yield the CPU to the world (CORRAL_AGENT_NICE)
 
 
 @dataclass(frozen=True)
 class LaunchConf:
-    """What the launcher needs beyond the scenario."""
+    """What the launcher needs beyond the scenario: the run's options and its own."""
 
-    clock: str = "lockstep"
-    speed: float = 1.0
+    options: RunOptions = field(default_factory=RunOptions)
     timeout_s: float | None = None
-    wait_timeout_s: float = 20.0
-    loss: float = 0.0
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    jitter_ms: float = 0.0
     log_level: str = "INFO"
     viewer: str = "none"
     viewer_url: str | None = None
+    agent_nice: int = AGENT_NICE
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the Zenoh transport (for ``corral run``'s parser)."""
     g = p.add_argument_group("zenoh transport")
-    g.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
-                   help="lockstep (deterministic, as fast as possible) or realtime (wall-clock loops)")
-    g.add_argument("--speed", type=float, default=1.0, help="realtime: simulated seconds per wall second")
+    add_run_arguments(g)
     g.add_argument("--timeout", type=float, default=None, help="abort the run after this many wall seconds")
-    g.add_argument("--wait-timeout", type=float, default=20.0, help="a node fails when an input is this late (s)")
-    g.add_argument("--loss", type=float, default=0.0, help="netem: message loss probability")
-    g.add_argument("--duplicate", type=float, default=0.0, help="netem: duplication probability")
-    g.add_argument("--reorder", type=float, default=0.0, help="netem: reordering probability")
-    g.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay [0, jitter] ms")
 
 
-def conf_from_args(args: argparse.Namespace) -> LaunchConf:
-    env = os.environ
+def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
+    """The launcher's configuration: command line > environment > default."""
     return LaunchConf(
-        clock=getattr(args, "clock", None) or env.get("CORRAL_CLOCK", "lockstep"),
-        speed=float(getattr(args, "speed", None) or env.get("CORRAL_SPEED", 1.0)),
-        timeout_s=getattr(args, "timeout", None) or (float(env["CORRAL_TIMEOUT_S"]) if "CORRAL_TIMEOUT_S" in env else None),
-        wait_timeout_s=float(getattr(args, "wait_timeout", None) or env.get("CORRAL_WAIT_TIMEOUT_S", 20.0)),
-        loss=float(getattr(args, "loss", 0.0) or 0.0), duplicate=float(getattr(args, "duplicate", 0.0) or 0.0),
-        reorder=float(getattr(args, "reorder", 0.0) or 0.0), jitter_ms=float(getattr(args, "jitter_ms", 0.0) or 0.0),
-        log_level=env.get("CORRAL_NODE_LOG_LEVEL", "INFO"),
-        viewer=getattr(args, "viewer", None) or "none", viewer_url=getattr(args, "viewer_url", None),
+        options=run_options_from_args(args, env),
+        timeout_s=resolve(args.timeout, env.timeout_s, None, None),
+        log_level=resolve(None, env.node_log_level, None, "INFO"),
+        viewer=args.viewer or "none", viewer_url=args.viewer_url,
+        agent_nice=resolve(None, env.agent_nice, None, AGENT_NICE),
     )
 
 
-def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, viewer: list[str]) -> list[Child]:
+def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, viewer: list[str],
+              agent_nice: int) -> list[Child]:
     py = [sys.executable, "-m", "corral.cli"]
     base = node_args(nconf) + ["--log-level", level]
     world_ep = f"tcp/127.0.0.1:{port}"
@@ -115,7 +103,7 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, v
     for f in sc.follower:
         name = agent_proc(f.id)
         # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade
-        nice = AGENT_NICE if nconf.clock == "realtime" else 0
+        nice = agent_nice if nconf.options.clock == "realtime" else 0
         kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + peer, logs / f"{name}.log", nice=nice))
     return kids
 
@@ -150,18 +138,18 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     # TOML file that may have changed since, no override that a node could miss
     resolved = out / "scenario.resolved.json"
     resolved.write_bytes(msgspec.json.encode(sc))
-    nconf = NodeConf(scenario=str(resolved), run_id=run_id, bus=BusConf(), clock=conf.clock, speed=conf.speed,
-                     wait_timeout_s=conf.wait_timeout_s, loss=conf.loss, duplicate=conf.duplicate,
-                     reorder=conf.reorder, jitter_ms=conf.jitter_ms, validate=False,
+    opts = conf.options
+    nconf = NodeConf(scenario=str(resolved), run_id=run_id, bus=BusConf(), options=opts, validate=False,
                      report_dir=str(out / "reports"))
-    n = int(round(sc.run.duration_s / sc.run.control_period_s))
-    timeout_s = conf.timeout_s or (90.0 + (2.0 * sc.run.duration_s if conf.clock == "lockstep"
-                                           else 1.5 * sc.run.duration_s / conf.speed))
-    node = Node("launcher", run_id, BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)), max_bytes=64 << 20)
+    n = n_ticks(sc)
+    timeout_s = conf.timeout_s or (90.0 + (2.0 * sc.run.duration_s if opts.clock == "lockstep"
+                                           else 1.5 * sc.run.duration_s / opts.speed))
+    bus = open_bus(BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+    node = Node("launcher", run_id, bus, max_bytes=64 << 20)
     node.inbound.subscribe(node.keys.all_reports, "report")
     node.inbound.subscribe(node.keys.ctl("world"), "ctl")
     viewer = ["--viewer", conf.viewer] + (["--viewer-url", conf.viewer_url] if conf.viewer_url else [])
-    kids = _children(sc, nconf, port, out, conf.log_level, viewer)
+    kids = _children(sc, nconf, port, out, conf.log_level, viewer, conf.agent_nice)
     st = RunState()
     failure = ""
     t_start = time.monotonic()
@@ -171,7 +159,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         log.info("run %s: %d processes, world on 127.0.0.1:%d", run_id, len(kids), port)
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
                       TimeElapsedColumn(), TimeRemainingColumn(), disable=quiet, transient=False) as bar:
-            task = bar.add_task(f"zenoh {conf.clock} {len(kids)} procs", total=n)
+            task = bar.add_task(f"zenoh {opts.clock} {len(kids)} procs", total=n)
             while True:
                 item = node.inbound.get(0.05)
                 while item is not None:
@@ -211,6 +199,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
             st.pump(node)
     finally:
         node.close()
+        bus.close()
         for c in kids:
             if c.log_file is not None:
                 c.log_file.close()
@@ -228,7 +217,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
             failure = "; ".join(f"{c.name} {c.cause()}" for c in bad)
         elif "world" not in st.reports or st.reports["world"].status != "ok":
             failure = "no successful report from the world"
-    summary = build_summary(sc, conf, st.reports, [(c.name, c.rc, c.cause()) for c in nodes], wall, n, failure, st.lost)
+    summary = build_summary(sc, opts, st.reports, [(c.name, c.rc, c.cause()) for c in nodes], wall, n, failure, st.lost)
     for c in nodes:
         summary["processes"][c.name]["pid"] = c.proc.pid if c.proc else None
     summary["recorder"] = {"rc": rec.rc, "exit": rec.cause(), "pid": rec.proc.pid if rec.proc else None,
@@ -244,7 +233,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     return summary
 
 
-def run_zenoh_cli(sc: Scenario, args: argparse.Namespace) -> dict | None:
+def run_zenoh_cli(sc: Scenario, args: argparse.Namespace, env: Settings) -> dict | None:
     """Entry point for ``corral run --transport zenoh`` (see :func:`add_zenoh_arguments`)."""
-    return launch(sc, conf_from_args(args), args.scenario, Path(args.out), quiet=bool(getattr(args, "quiet", False)))
+    return launch(sc, conf_from_args(args, env), args.scenario, Path(args.out), quiet=bool(args.quiet))
 

@@ -65,15 +65,12 @@ def replay_to_rerun(mcap: Path, viewer: str = "none", url: str | None = None, rr
 
 def replay_to_bus(mcap: Path, args: argparse.Namespace) -> int:
     """Republish the wire messages of ``mcap`` on Zenoh; returns the exit status."""
-    try:
-        import msgspec
+    import msgspec
 
-        from corral.bus import bus_conf_from_args, open_session
-        from wire.codec import encode
-        from wire.messages import Message
-    except ImportError as exc:
-        print(f"corral replay: --bus needs the Zenoh transport (wire.codec): {exc}", file=sys.stderr)
-        return 2
+    from corral.runtime.bus import bus_conf_from_args, open_session
+    from wire.codec import encode
+    from wire.messages import Message
+
     from corral.record.recover import read_mcap
 
     rec = read_mcap(mcap)
@@ -116,12 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bus", action="store_true", help="republish the recorded messages on Zenoh instead")
     p.add_argument("--speed", type=float, default=1.0, help="--bus: replay speed factor (default 1 = realtime)")
     p.add_argument("--log-level", default="WARNING")
-    try:
-        from corral.bus import add_bus_arguments
+    from corral.runtime.bus import add_bus_arguments
 
-        add_bus_arguments(p)
-    except ImportError:  # zenoh not installed: --bus reports it
-        pass
+    add_bus_arguments(p)
     return p
 
 

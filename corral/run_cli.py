@@ -4,39 +4,26 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
-import msgspec
-
+from corral.runtime.settings import Settings
+from wire.overrides import BARRIERS, FILTERS, with_overrides
 from wire.scenario import Scenario, ScenarioError, load_scenario
 
-__all__ = ["main", "apply_overrides"]
+__all__ = ["main", "overrides_of", "open_viewer_sink"]
 
 log = logging.getLogger("corral.run")
 
 
-def apply_overrides(sc: Scenario, args: argparse.Namespace) -> Scenario:
-    """--filter/--barrier/--duration/--seed override the file."""
-    run, safety = sc.run, sc.safety
-    if args.duration is not None:
-        if not args.duration > 0:
-            raise ScenarioError(f"--duration: must be > 0, got {args.duration}")
-        run = msgspec.structs.replace(run, duration_s=float(args.duration))
-    if args.seed is not None:
-        run = msgspec.structs.replace(run, seed=int(args.seed))
-    if getattr(args, "control_period", None) is not None:
-        if not args.control_period > 0 or args.control_period > run.duration_s:
-            raise ScenarioError(f"--control-period: must be in (0, duration], got {args.control_period}")
-        run = msgspec.structs.replace(run, control_period_s=float(args.control_period))
-    if args.filter is not None:
-        safety = msgspec.structs.replace(safety, filter=args.filter)
-    if args.barrier is not None:
-        safety = msgspec.structs.replace(safety, barrier=args.barrier)
-    return msgspec.structs.replace(sc, run=run, safety=safety)
+def overrides_of(args: argparse.Namespace) -> dict:
+    """The keyword arguments of :func:`wire.overrides.with_overrides` that the command line sets."""
+    return {"duration_s": args.duration, "seed": args.seed, "control_period_s": args.control_period,
+            "filter": args.filter, "barrier": args.barrier}
 
 
-def run_inproc_cli(sc: Scenario, args: argparse.Namespace) -> dict:
+def run_inproc_cli(sc: Scenario, args: argparse.Namespace, env: Settings) -> dict:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .inproc import run_inproc
@@ -51,36 +38,32 @@ def run_inproc_cli(sc: Scenario, args: argparse.Namespace) -> dict:
         def progress(k: int, n: int) -> None:
             bar.update(task, completed=k, total=n)
 
-        sink = open_viewer_sink(sc, args)
+        sink = open_viewer_sink(sc, args, env)
         try:
-            result = run_inproc(sc, progress=progress, on_frame=sink.frame if sink is not None else None)
+            result = run_inproc(sc, progress=progress, on_frame=sink.frame)
         finally:
-            if sink is not None:
-                sink.close()
+            sink.close()
     write_run(Path(args.out), result.summary, result.series, Path(args.scenario))
     return result.summary
 
 
-def open_viewer_sink(sc: Scenario, args: argparse.Namespace, mcap: bool = True):  # -> object with frame(dict), close()
-    """The Rerun sink for this run (always saves DIR/run.rrd; --viewer spawn|connect URL|none).
+def open_viewer_sink(sc: Scenario, args: argparse.Namespace, env: Settings):  # -> CompositeSink
+    """The Rerun/MCAP sink for this run (always saves DIR/run.rrd; --viewer spawn|connect URL|none)."""
+    from .viz import open_sink
 
-    ``mcap=False``: no DIR/recording.mcap from the frames (a bus recorder writes it).
-    """
-    try:
-        from .viz import open_sink
-    except ImportError:
-        return None
-    return open_sink(sc, Path(args.out), args.viewer, args.viewer_url, mcap=mcap)
+    return open_sink(sc, Path(args.out), args.viewer, args.viewer_url, recording_id=env.recording_id)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .launcher import add_zenoh_arguments
+
     p = argparse.ArgumentParser(prog="corral run", description="Run a scenario and write DIR/summary.json.")
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", default="runs/latest", help="run directory (default: runs/latest)")
     p.add_argument("--transport", choices=["inproc", "zenoh"], default="zenoh",
                    help="zenoh: every node its own process on 127.0.0.1 (default); inproc: one process")
-    p.add_argument("--filter", choices=["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"])
-    p.add_argument("--barrier", choices=["paper", "ecbf"])
+    p.add_argument("--filter", choices=FILTERS)
+    p.add_argument("--barrier", choices=BARRIERS)
     p.add_argument("--duration", type=float, help="override run.duration_s")
     p.add_argument("--seed", type=int, help="override run.seed")
     p.add_argument("--control-period", type=float, help="override run.control_period_s (seconds)")
@@ -89,10 +72,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer-url", default=None, help="Rerun gRPC URL for --viewer connect")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     p.add_argument("--log-level", default="WARNING")
-    try:
-        from .launcher import add_zenoh_arguments
-    except ImportError:  # pragma: no cover - the transport is part of this package
-        return p
     add_zenoh_arguments(p)
     return p
 
@@ -101,19 +80,17 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     try:
-        sc = apply_overrides(load_scenario(args.scenario), args)
-    except ScenarioError as exc:
+        env = Settings.from_env(os.environ)
+        sc = with_overrides(load_scenario(args.scenario), **overrides_of(args))
+    except (ScenarioError, ValueError) as exc:
         print(f"corral: {exc}", file=sys.stderr)
         return 2
     if args.transport == "zenoh":
-        try:
-            from .launcher import run_zenoh_cli  # provided by the multi-process transport
-        except ImportError:
-            print("corral: the zenoh transport is not available in this build", file=sys.stderr)
-            return 2
-        summary = run_zenoh_cli(sc, args)
+        from .launcher import run_zenoh_cli
+
+        summary = run_zenoh_cli(sc, args, env)
     else:
-        summary = run_inproc_cli(sc, args)
+        summary = run_inproc_cli(sc, args, env)
     if summary is None:
         return 1
     if not args.quiet:

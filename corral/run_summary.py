@@ -14,19 +14,17 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from corral.runtime.conf import RunOptions
+from corral.runtime.metrics import digest_of
+from corral.runtime.node import Node
+from wire.codec import Codec
+from wire.derived import barrier_names
 from wire.keys import agent_proc
 from wire.messages import CtlMsg, ReportMsg
 from wire.scenario import Scenario
-
-from .metrics import digest_of
-from .node import Node
-
-if TYPE_CHECKING:  # the launcher imports this module: no import cycle at run time
-    from .launcher import LaunchConf
 
 __all__ = ["RunState", "read_report_files", "build_summary", "write_delays"]
 
@@ -73,7 +71,7 @@ class RunState:
             self.handle(node, *item)
 
 
-def read_report_files(folder: Path, st: RunState, codec) -> None:  # noqa: ANN001
+def read_report_files(folder: Path, st: RunState, codec: Codec) -> None:
     """Reports that did not arrive on the bus, from the files the nodes wrote."""
     for path in sorted(folder.glob("*.msgpack")):
         if path.stem not in st.reports:
@@ -83,11 +81,9 @@ def read_report_files(folder: Path, st: RunState, codec) -> None:  # noqa: ANN00
                 log.info("report of %s read from %s", rep.proc, path)
 
 
-def build_summary(sc: Scenario, conf: LaunchConf, reports: dict[str, ReportMsg], kids: list[tuple[str, int | None, str]],
+def build_summary(sc: Scenario, conf: RunOptions, reports: dict[str, ReportMsg], kids: list[tuple[str, int | None, str]],
                   wall_s: float, n: int, failure: str, lost: list[str]) -> dict:
     """summary.json: the world's metrics plus digest, messages, deadline misses and per-process details."""
-    from .inproc import barrier_names
-
     world = reports.get("world")
     summary: dict = dict(world.body) if world is not None else {}
     agents = [reports.get(agent_proc(f)) for f in sc.follower_ids]

@@ -248,11 +248,12 @@ def inproc_reference(scenario: Path, duration: float, seed: int, out: Path, time
 def collect(scenario: Path, args: argparse.Namespace, out: Path, kids: list[Child], wall_s: float,
             failure: str) -> dict:
     """The launcher's summary (digest, messages, processes) from the reports the nodes wrote."""
-    from corral.launcher import LaunchConf
-    from corral.run_cli import apply_overrides
     from corral.run_summary import build_summary
+    from corral.runtime.conf import RunOptions
     from wire.codec import Codec
+    from wire.derived import n_ticks
     from wire.messages import ReportMsg
+    from wire.overrides import with_overrides
     from wire.scenario import load_scenario
 
     codec = Codec(max_bytes=64 << 20)
@@ -261,13 +262,12 @@ def collect(scenario: Path, args: argparse.Namespace, out: Path, kids: list[Chil
         rep = codec.decode(path.read_bytes(), ReportMsg, str(path))
         if rep is not None:
             reports[rep.proc] = rep
-    ns = argparse.Namespace(duration=args.duration, seed=args.seed, control_period=None, filter=None, barrier=None)
-    sc = apply_overrides(load_scenario(str(scenario)), ns)
-    n = int(round(sc.run.duration_s / sc.run.control_period_s))
+    sc = with_overrides(load_scenario(str(scenario)), duration_s=args.duration, seed=args.seed)
+    n = n_ticks(sc)
     if not failure and ("world" not in reports or reports["world"].status != "ok"):
         failure = "no successful report from the world"
     exits = [(c.name, c.proc.returncode, f"exit {c.proc.returncode}") for c in kids]
-    return build_summary(sc, LaunchConf(clock="lockstep"), reports, exits, wall_s, n, failure, [])
+    return build_summary(sc, RunOptions(clock="lockstep"), reports, exits, wall_s, n, failure, [])
 
 
 def _raise_exit(signum: int, _frame: object) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from wire.expr import Expr
 
-__all__ = ["DelaySchedule", "rate_bound", "value_bound", "due_tick"]
+__all__ = ["DelaySchedule", "due_tick"]
 
 _EPS_TICK = 1e-9
 _MEMO_SIZE = 256
@@ -90,40 +90,3 @@ def due_tick(send_tick: int, delay_s: float, dt: float) -> int:
     """First control tick at or after ``send_tick*dt + delay_s``, at least one tick later."""
     ticks = math.ceil(delay_s / dt - _EPS_TICK)
     return send_tick + max(1, ticks)
-
-
-def _grid(duration_s: float, n_max: int = 4000) -> np.ndarray:
-    n = max(2, min(n_max, int(duration_s / 0.05) + 1))
-    return np.linspace(0.0, duration_s, n)
-
-
-def rate_bound(expr: Expr, noise_s: float, noise_rate: float, duration_s: float) -> float:
-    """Upper bound of |dT/dt| over [0, duration_s].
-
-    The expression's derivative is sampled exactly (jets) on a grid of spacing
-    h, and the gap between samples is covered by h/2 * max|T''|; the noise adds
-    noise_s * noise_rate / 2.
-    """
-    ts = _grid(duration_s)
-    h = float(ts[1] - ts[0])
-    d1 = 0.0
-    d2 = 0.0
-    for t in ts:
-        _, a, b = expr.jet(float(t))
-        d1 = max(d1, abs(a))
-        d2 = max(d2, abs(b))
-    return d1 + 0.5 * h * d2 + 0.5 * noise_s * noise_rate
-
-
-def value_bound(expr: Expr, noise_s: float, duration_s: float) -> tuple[float, float]:
-    """(min, max) of the unclipped T(t) over [0, duration_s], grid plus derivative margin."""
-    ts = _grid(duration_s)
-    h = float(ts[1] - ts[0])
-    vals = []
-    d1 = 0.0
-    for t in ts:
-        v, a, _ = expr.jet(float(t))
-        vals.append(v)
-        d1 = max(d1, abs(a))
-    margin = 0.5 * h * d1
-    return min(vals) - margin, max(vals) + noise_s + margin

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from corral.design.delays import delay_bounds
-from netem.schedule import rate_bound, value_bound
+from wire.bounds import rate_bound, value_bound
 from wire.expr import Expr
 from wire.scenario import load_scenario
 

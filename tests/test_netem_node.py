@@ -7,7 +7,7 @@ import random
 
 import pytest
 
-from corral.inproc import build_links
+from netem.topology import build_links
 from netem.link import Impairments, Inbox
 from netem.node import DelayLine
 from netem.schedule import due_tick

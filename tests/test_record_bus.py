@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh")
-from corral.bus import BusConf, free_port, open_session  # noqa: E402
+from corral.runtime.bus import BusConf, free_port, open_session  # noqa: E402
 from corral.record.bus_recorder import BusRecorder, frames_from_bus, recorder_command, wire_type_for_key  # noqa: E402
 from corral.record.recover import read_mcap  # noqa: E402
 from wire.codec import encode, header  # noqa: E402
@@ -135,7 +135,7 @@ def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
     alone writes recording.mcap; a second recorder on the same directory would corrupt it.)"""
     import shutil
 
-    launcher = pytest.importorskip("corral.launcher")
+    from corral import launcher
     from corral.record.frames import scenario_from_recovered
 
     sc = load_scenario(ROOT / "scenarios" / "paper.toml")

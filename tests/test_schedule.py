@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from netem.link import Impairments, Inbox, Link, unit_hash
-from netem.schedule import DelaySchedule, due_tick, rate_bound, value_bound
+from netem.schedule import DelaySchedule, due_tick
+from wire.bounds import rate_bound, value_bound
 from wire.expr import Expr
 
 SECTION_V = [

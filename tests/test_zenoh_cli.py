@@ -12,7 +12,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from corral.bus import free_port
+from corral.runtime.bus import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -94,13 +94,17 @@ def test_bad_arguments_exit_2(tmp_path: Path) -> None:
 
 
 def test_zenoh_arguments_fit_the_run_parser() -> None:
-    from corral.launcher import conf_from_args, add_zenoh_arguments
+    from corral.launcher import conf_from_args
     from corral.run_cli import build_parser
+    from corral.runtime.settings import Settings
 
     p = build_parser()
-    if not any(a.dest == "clock" for a in p._actions):  # run_cli adds them itself once wired
-        add_zenoh_arguments(p)
     args = p.parse_args([str(PAPER), "--transport", "zenoh", "--clock", "realtime", "--speed", "10", "--loss", "0.1"])
-    conf = conf_from_args(args)
-    assert (conf.clock, conf.speed, conf.loss) == ("realtime", 10.0, 0.1)
-    assert conf_from_args(p.parse_args([str(PAPER)])).clock == "lockstep"
+    conf = conf_from_args(args, Settings())
+    assert (conf.options.clock, conf.options.speed, conf.options.loss) == ("realtime", 10.0, 0.1)
+    assert conf_from_args(p.parse_args([str(PAPER)]), Settings()).options.clock == "lockstep"
+    # command line > environment > default
+    env = Settings.from_env({"CORRAL_CLOCK": "realtime", "CORRAL_SPEED": "4"})
+    assert conf_from_args(p.parse_args([str(PAPER)]), env).options.clock == "realtime"
+    assert conf_from_args(p.parse_args([str(PAPER), "--clock", "lockstep"]), env).options.clock == "lockstep"
+    assert conf_from_args(p.parse_args([str(PAPER)]), env).options.speed == 4.0

@@ -6,7 +6,6 @@ state), never a fixed sleep.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -19,10 +18,11 @@ import psutil
 import pytest
 import zenoh
 
-from corral.bus import BusConf, free_port, open_session
+from corral.runtime.bus import BusConf, free_port, open_session
 from corral.inproc import run_inproc
 from corral.launcher import LaunchConf, launch
-from corral.run_cli import apply_overrides
+from corral.runtime.conf import RunOptions
+from wire.overrides import with_overrides
 from netem.schedule import due_tick
 from wire.codec import Codec, encode
 from wire.keys import Keys
@@ -34,13 +34,14 @@ PAPER = ROOT / "scenarios" / "paper.toml"
 
 
 def scenario(duration_s: float) -> Scenario:
-    ns = argparse.Namespace(duration=duration_s, seed=None, filter=None, barrier=None)
-    return apply_overrides(load_scenario(PAPER), ns)
+    return with_overrides(load_scenario(PAPER), duration_s=duration_s)
 
 
 def run(out: Path, duration_s: float, **kw) -> dict | None:
     run_id, port = kw.pop("run_id", None), kw.pop("port", None)
-    return launch(scenario(duration_s), LaunchConf(**kw), str(PAPER), out, quiet=True, run_id=run_id, port=port)
+    launch_kw = {k: kw.pop(k) for k in ("timeout_s", "log_level", "viewer", "viewer_url") if k in kw}
+    conf = LaunchConf(options=RunOptions(**kw), **launch_kw)
+    return launch(scenario(duration_s), conf, str(PAPER), out, quiet=True, run_id=run_id, port=port)
 
 
 def assert_no_orphans(summary: dict) -> None:
@@ -241,7 +242,7 @@ def test_killed_agent_is_named_braked_and_everyone_else_exits(tmp_path, capfd) -
 @pytest.mark.timeout(600)
 def test_lockstep_digest_beyond_one_path_block(tmp_path, monkeypatch) -> None:
     """More than one 2048-tick path block: the reference must not keep views into PathSet's reused table."""
-    import world.core as core
+    import wire.paths as core
 
     duration_s = round(1.1 * core.PathSet.BLOCK * scenario(1.0).run.control_period_s, 2)
     summary = run(tmp_path, duration_s)

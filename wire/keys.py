@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["Keys", "agent_proc", "check_run_id"]
+__all__ = ["Keys", "agent_proc", "check_run_id", "key_matches"]
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
@@ -27,6 +27,20 @@ def check_run_id(run_id: str) -> str:
     if not _RUN_ID.match(run_id):
         raise ValueError(f"run id {run_id!r}: use 1-64 letters, digits, '_' or '-'")
     return run_id
+
+
+def key_matches(expr: str, key: str) -> bool:
+    """Whether the concrete ``key`` is in the key expression ``expr`` (Zenoh's ``*`` = one chunk,
+    ``**`` = any number of chunks, including none)."""
+
+    def match(e: list[str], k: list[str]) -> bool:
+        if not e:
+            return not k
+        if e[0] == "**":
+            return any(match(e[1:], k[i:]) for i in range(len(k) + 1))
+        return bool(k) and (e[0] == "*" or e[0] == k[0]) and match(e[1:], k[1:])
+
+    return match(expr.split("/"), key.split("/"))
 
 
 def agent_proc(agent_id: int) -> str:

@@ -70,7 +70,9 @@ class TickMsg(_Msg, tag="tick"):
 
 
 class CmdMsg(_Msg, tag="cmd"):
-    """Torque of follower ``agent_id`` for tick ``hdr.seq``."""
+    """Torque of follower ``agent_id`` for tick ``hdr.seq``, with what the run records of that step:
+    the filter ``mode``, the controller's safety values ``s``, timings, stale inputs, and the
+    parameter estimate ``theta_hat`` after the step (the world records it as the in-process run does)."""
 
     agent_id: int
     tau: list[float]
@@ -79,6 +81,7 @@ class CmdMsg(_Msg, tag="cmd"):
     step_ns: int
     qp_ns: int
     stale: int
+    theta_hat: list[float] = []
 
 
 CtlKind = Literal["ping", "ready", "start", "stop", "abort", "lost", "progress", "probe"]

@@ -20,6 +20,7 @@ from typing import Literal
 
 import msgspec
 
+from .bounds import rate_bound
 from .expr import Expr, ExprError
 
 __all__ = [
@@ -320,7 +321,6 @@ def _validate(sc: Scenario, source: str) -> None:
         if fo.id not in reached:
             raise _fail(source, f"follower[{i}]", f"follower {fo.id} has no path from any leader (Assumption 1)")
     # Assumption 2: |dT/dt| <= gamma <= 1 (checked on a dense grid of the schedule plus noise bound)
-    from netem.schedule import rate_bound  # local import: netem depends on wire, not the reverse at import time
 
     for ci, dc in enumerate(sc.delay_class):
         gamma = rate_bound(Expr(dc.delay_s), dc.noise_s, dc.noise_rate, sc.run.duration_s)

@@ -17,12 +17,17 @@ import time
 
 import numpy as np
 
-from corral.metrics import percentiles
-from corral.node import Node, Stop
-from corral.node_conf import NodeConf
+from corral.runtime.bus import Bus
+from corral.runtime.conf import NodeConf, RunOptions
+from corral.runtime.loop import NodeLoop, outcome
+from corral.runtime.metrics import percentiles
+from corral.runtime.node import Node, Stop
+from corral.runtime.process import node_bus
+from corral.runtime.settings import Settings
+from wire.derived import n_ticks
 from wire.messages import CtlMsg, ReportMsg, StateMsg, TickMsg
+from wire.paths import PathSet
 from wire.scenario import Scenario
-from world.core import PathSet
 
 __all__ = ["LeaderLoop", "run_leaders", "leaders_proc"]
 
@@ -34,15 +39,16 @@ def leaders_proc(ids: list[int], all_ids: list[int]) -> str:
     return "leaders" if sorted(ids) == sorted(all_ids) else "leader-" + "-".join(str(i) for i in ids)
 
 
-class LeaderLoop:
+class LeaderLoop(NodeLoop):
     """Publishes the hosted leaders' states, tick by tick."""
 
-    def __init__(self, node: Node, sc: Scenario, ids: list[int], conf: NodeConf) -> None:
-        self.node, self.sc, self.ids, self.conf = node, sc, ids, conf
+    def __init__(self, node: Node, sc: Scenario, ids: list[int], conf: RunOptions) -> None:
+        super().__init__(node)
+        self.sc, self.ids, self.conf = sc, ids, conf
         by_id = {ld.id: ld for ld in sc.leader}
         self.dt = sc.run.control_period_s
         self.paths = PathSet([by_id[i].position for i in ids], sc.dof, self.dt)
-        self.n = int(round(sc.run.duration_s / self.dt))
+        self.n = n_ticks(sc)
         self.keys = [node.keys.leader_state(i) for i in ids]
         self.out_degree = {i: sum(1 for dc in sc.delay_class for src, _ in dc.edges if src == i) for i in ids}
         self.seq = -1
@@ -64,23 +70,9 @@ class LeaderLoop:
             if isinstance(tick, TickMsg):
                 self.seq = max(self.seq, tick.hdr.seq)
         elif tag == "ctl":
-            msg = codec.decode(data, CtlMsg, key)
-            if msg is not None and msg.what in ("stop", "abort"):
-                raise Stop(f"{msg.what} from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
-        elif tag == "alive" and data == b"-":
-            # a stop/abort may still be queued behind the token's disappearance (another subscription)
-            deadline = time.monotonic() + 1.0
-            while (left := deadline - time.monotonic()) > 0:
-                item = self.node.inbound.get(left)
-                if item is not None and item[0] == "ctl":
-                    self.handle(*item)  # raises Stop(0) on stop/abort
-            raise Stop("the world's liveliness token is gone", 1)
-
-    def _drain(self, timeout_s: float) -> None:
-        item = self.node.inbound.get(timeout_s)
-        while item is not None:
-            self.handle(*item)
-            item = self.node.inbound.get(0)
+            self.handle_ctl(key, data)
+        elif self.is_world_gone(tag, key, data):
+            self.world_gone()
 
     def _probe(self) -> None:
         for i, key in zip(self.ids, self.keys):
@@ -106,6 +98,7 @@ class LeaderLoop:
                         self.handle(*item)
                     if time.monotonic() - t0 > self.conf.wait_timeout_s:
                         raise Stop(f"leaders: no tick {k} from the world within {self.conf.wait_timeout_s:g} s", 1)
+                self.k = k
                 self.publish(k)
         else:
             period = self.dt / self.conf.speed
@@ -113,8 +106,9 @@ class LeaderLoop:
             while k < self.n:
                 wake = start.t0_wall + k * period
                 while (left := wake - time.time()) > 0:
-                    self._drain(left)
+                    self.drain(left)
                 self.jitter_ns.append(int((time.time() - wake) * 1e9))
+                self.k = k
                 self.publish(k)
                 done = time.time()
                 k += 1
@@ -122,9 +116,7 @@ class LeaderLoop:
                     self.deadline_misses += 1
                     k = max(k, int((done - start.t0_wall) / period) + 1)
         # stay until the world stops the run (agents may still need our last states)
-        deadline = time.monotonic() + self.conf.wait_timeout_s
-        while time.monotonic() < deadline:
-            self._drain(0.1)
+        self.linger_until_stop(self.conf.wait_timeout_s)
 
     def report(self, proc: str, status: str, reason: str) -> ReportMsg:
         node = self.node
@@ -137,23 +129,19 @@ class LeaderLoop:
         return ReportMsg(node.hdr(self.seq), proc, "leaders", status, reason, counters, stats)
 
 
-def run_leaders(conf: NodeConf, sc: Scenario, ids: list[int]) -> int:
-    """Run the leaders ``ids``; returns the exit status."""
+def run_leaders(conf: NodeConf, sc: Scenario, ids: list[int], env: Settings = Settings(),
+                bus: Bus | None = None) -> int:
+    """Run the leaders ``ids``; returns the exit status (``bus``: see :func:`agent.node.run_agent`)."""
     proc = leaders_proc(ids, sc.leader_ids)
-    node = Node(proc, conf.run_id, conf.bus, report_dir=conf.report_dir)
-    loop = LeaderLoop(node, sc, ids, conf)
-    node.declare_alive()
-    status, reason, code = "ok", "", 0
-    try:
-        try:
-            loop.run()
-        except Stop as stop:
-            if stop.code:
-                status, reason, code = "failed", stop.reason, stop.code
-                log.error("%s: %s", proc, stop.reason)
-            else:
-                log.info("%s: %s", proc, stop.reason)
-        node.report(loop.report(proc, status, reason))
-    finally:
-        node.close()
+    with node_bus(conf, env, bus) as b, Node(proc, conf.run_id, b, report_dir=conf.report_dir,
+                                             quiet=env.quiet is not False) as node:
+        loop = LeaderLoop(node, sc, ids, conf.options)
+        node.declare_alive()
+        status, reason, code = outcome(loop.run)
+        if code:
+            log.error("%s: %s", proc, reason)
+        else:
+            status = "ok"  # stopped by the world (or a signal): the leaders did their part
+            log.info("%s: %s", proc, reason or "done")
+        node.report(loop.report(proc, status, reason if code else ""))
     return code

@@ -25,24 +25,25 @@ brake, the realtime command watchdog, the lockstep abort) are
 from __future__ import annotations
 
 import logging
-import math
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from agent.barriers import safety_terms
-from agent.graph import build_graph
-from agent.setup import geometry_of
-from corral.inproc import barrier_names, build_links
-from corral.metrics import Metrics, percentiles
-from corral.node import Node, Stop
-from corral.node_conf import NodeConf
+from corral.runtime.conf import RunOptions
+from corral.runtime.loop import NodeLoop
+from corral.runtime.metrics import percentiles
+from corral.runtime.node import Node, Stop
+from wire.derived import n_ticks
+from wire.jsonsafe import json_safe
 from wire.keys import agent_proc
 from wire.messages import CmdMsg, CtlMsg, ReportMsg, TickMsg
 from wire.scenario import Scenario
 from world.core import World
 from world.supervision import Supervision
+from world.tick import RECORD_EVERY, TickCore, true_s
 
 __all__ = ["WorldLoop"]
 
@@ -50,36 +51,43 @@ __all__ = ["WorldLoop"]
 log = logging.getLogger("world.node")
 
 
-def _clean(x: object) -> object:
-    """JSON-safe copy of a summary: non-finite floats become None."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        return _clean(x.item())
-    return x
+class WorldLoop(NodeLoop):
+    """The world process's state and loops.
 
+    Parameters
+    ----------
+    node : Node
+        The world's bus node.
+    sc : Scenario
+        The run's scenario.
+    conf : RunOptions
+        Clock, speed, waits.
+    expect, expect_alive : list of str
+        Processes tick 0 waits for (alive and ready; only alive).
+    out : Path, optional
+        Where ``timeseries.npz`` goes.
+    on_frame : callable, optional
+        The run's live sink (Rerun/MCAP), fed every recorded tick.
+    record_every : int
+        Ticks between recorded frames (the in-process run's default).
+    """
 
-class WorldLoop:
-    """The world process's state and loops."""
-
-    def __init__(self, node: Node, sc: Scenario, conf: NodeConf, expect: list[str], out: Path | None,
-                 sink: object | None = None, expect_alive: list[str] = ()) -> None:
-        self.node, self.sc, self.conf, self.out = node, sc, conf, out
-        self.sink = sink  # the run's Rerun/MCAP sink (corral.viz), fed every recorded tick
-        self.schedules = {ci: ln.schedule for ci, ln in build_links(sc)}
+    def __init__(self, node: Node, sc: Scenario, conf: RunOptions, expect: list[str], out: Path | None,
+                 on_frame: Callable[[dict], None] | None = None, expect_alive: list[str] = (),
+                 record_every: int = RECORD_EVERY) -> None:
+        super().__init__(node)
+        self.sc, self.conf, self.out = sc, conf, out
         self.world = World(sc)
         self.dt = sc.run.control_period_s
-        self.n = int(round(sc.run.duration_s / self.dt))
+        self.n = n_ticks(sc)
         self.ids = sc.follower_ids
         self.index = {fid: i for i, fid in enumerate(self.ids)}
-        self.W = build_graph(sc).containment_matrix()
-        self.names = barrier_names(sc)
-        self.geom = geometry_of(sc)
-        self.metrics = Metrics(list(self.ids), self.names, self.dt)
+        self.core = TickCore(sc, record_every, on_frame)
+        self.names = self.core.names
+        self.geom = self.core.geom
+        self.metrics = self.core.metrics
+        # the estimates the followers report with their commands; before the first one, the nominal model
+        self.theta_hat = np.tile(np.asarray(sc.model.nominal_params, dtype=float), (len(self.ids), 1))
         self.sup = Supervision(node, sc, expect, expect_alive)
         self.cmds: dict[int, CmdMsg] = {}
         self.m, self.d = len(self.ids), sc.dof
@@ -89,8 +97,6 @@ class WorldLoop:
         self.jitter_ns: list[int] = []
         self.tick_ns: list[int] = []
         self.loop_t0 = 0.0
-        self.k = 0
-        self.rec: dict[str, list] = {k: [] for k in ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mode")}
         inb, keys = node.inbound, node.keys
         inb.subscribe(keys.all_cmds, "cmd")
         inb.subscribe(keys.all_ctl, "ctl")
@@ -121,16 +127,10 @@ class WorldLoop:
                 return
             if msg.what == "ready":
                 self.sup.on_ready(msg.hdr.sender)
-            elif msg.what == "abort":
-                raise Stop(f"abort from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
+            elif msg.what == "abort":  # the world is the one that says stop; an abort from anyone ends the run
+                self.handle_ctl(key, data)
         elif tag == "alive":
             self.sup.on_liveliness(key, data, self.k)
-
-    def _drain(self, timeout_s: float) -> None:
-        item = self.node.inbound.get(timeout_s)
-        while item is not None:
-            self.handle(*item)
-            item = self.node.inbound.get(0)
 
     # -- start -------------------------------------------------------------------------
     def handshake(self) -> float:
@@ -144,7 +144,7 @@ class WorldLoop:
                 self.node.ctl("ping")
                 self.node.put(self.node.keys.tick, CtlMsg(self.node.hdr(-1), "ping"))
                 next_ping = now + 0.02
-            self._drain(max(next_ping - now, 0.001))
+            self.drain(max(next_ping - now, 0.001))
             if time.monotonic() - t0 > timeout:
                 raise Stop(f"world: not ready within {timeout:g} s: {', '.join(self.sup.missing())}", 1)
         lead_s = 0.0 if self.conf.clock == "lockstep" else 0.2
@@ -163,19 +163,12 @@ class WorldLoop:
                                                    ob[1].tolist(), ob[2].tolist()))
         return lp, ob
 
-    def _true_s(self, ob_p: np.ndarray) -> np.ndarray:
-        """s_k of every follower and barrier at once (m, nb): |q - p|^2 - r^2, then b - a.q."""
-        q, g = self.world.q, self.geom
-        diff = q[:, None, :] - ob_p[None, :, :]
-        s_ob = np.einsum("ijk,ijk->ij", diff, diff) - g.radii[None, :] ** 2
-        return np.concatenate([s_ob, g.con_b[None, :] - q @ g.con_a.T], axis=1)
-
     def close_tick(self, k: int, lp: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray], exact: bool) -> None:
-        """Metrics and recording of tick k with the commands held, then advance the plants."""
-        w, m = self.world, self.metrics
+        """Tick k with the commands held: the safe behaviour where it must, the tick core, then the plants."""
+        w = self.world
         taus = np.zeros((self.m, self.d))
         # lockstep: the controllers' own s (same inputs, same bits as the in-process run); realtime: the truth
-        s_all = np.zeros((self.m, len(self.names))) if exact else self._true_s(ob[0])
+        s_all = np.zeros((self.m, len(self.names))) if exact else true_s(w.q, ob[0], self.geom)
         modes = []
         for i, fid in enumerate(self.ids):
             cmd = self.cmds.get(fid)
@@ -193,25 +186,13 @@ class WorldLoop:
                 self.stale_cmds += 1
             taus[i] = cmd.tau
             modes.append(cmd.mode)
+            if len(cmd.theta_hat) == self.theta_hat.shape[1]:
+                self.theta_hat[i] = cmd.theta_hat
             if exact:
                 s_all[i] = cmd.s
             if cmd.hdr.seq == k:
-                m.step_ns.append(cmd.step_ns)
-                if cmd.qp_ns:
-                    m.qp_ns.append(cmd.qp_ns)
-                m.stale += cmd.stale
-        target = self.W @ lp
-        err = np.linalg.norm(w.q - target, axis=1)
-        m.observe(k * self.dt, s_all, err, modes, taus)
-        if k % 10 == 0:
-            for key, val in (("t", k * self.dt), ("q", w.q.copy()), ("dq", w.dq.copy()), ("target", target),
-                             ("leaders", lp.copy()), ("obstacles", ob[0].copy()), ("s", s_all), ("err", err),
-                             ("tau", taus.copy()), ("mode", [x in ("qp", "slack", "brake") for x in modes])):
-                self.rec[key].append(val)
-            if self.sink is not None:
-                frame = {key: val[-1] for key, val in self.rec.items()}
-                frame["delay"] = [self.schedules[ci](k * self.dt) for ci in sorted(self.schedules)]
-                self.sink.frame(frame)  # type: ignore[attr-defined]
+                self.core.timing(cmd.step_ns, cmd.qp_ns, cmd.stale)
+        self.core.close(k, w.q, w.dq, lp, ob[0], s_all, modes, taus, self.theta_hat)
         w.advance(taus)
 
     def progress(self, k: int) -> None:
@@ -236,7 +217,7 @@ class WorldLoop:
                            and (fid not in self.cmds or self.cmds[fid].hdr.seq < k)]
                 if not waiting:
                     break
-                self._drain(0.05)
+                self.drain(0.05)
                 if time.monotonic() - t0 > timeout:
                     names = ", ".join(agent_proc(f) for f in waiting)
                     raise Stop(f"world: tick {k}: no command from {names} within {timeout:g} s", 1)
@@ -252,8 +233,8 @@ class WorldLoop:
             self.k = k
             wake = t_start + k * period
             while (left := wake - time.time()) > 0:
-                self._drain(left)
-            self._drain(0)
+                self.drain(left)
+            self.drain(0)
             late = time.time() - wake
             self.jitter_ns.append(int(late * 1e9))
             if late > period:
@@ -272,7 +253,7 @@ class WorldLoop:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and self.sup.others_alive():
             try:
-                self._drain(0.05)
+                self.drain(0.05)
             except Stop:
                 pass
 
@@ -293,10 +274,11 @@ class WorldLoop:
                  "loop_wall_s": time.perf_counter() - self.loop_t0 if self.loop_t0 else 0.0}
         return ReportMsg(node.hdr(self.k), "world", "world", status, reason, counters,
                          {k: float(v) for k, v in stats.items() if np.isfinite(v)}, [], self.world.q.tolist(),
-                         self.world.dq.tolist(), [], _clean(summary))  # type: ignore[arg-type]
+                         self.world.dq.tolist(), [], json_safe(summary))
 
     def write_series(self) -> None:
-        if self.out is None or not self.rec["t"]:
+        series = self.core.series()
+        if self.out is None or not series:
             return
         self.out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(self.out / "timeseries.npz", **{k: np.asarray(v) for k, v in self.rec.items()})
+        np.savez_compressed(self.out / "timeseries.npz", **series)

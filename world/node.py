@@ -1,70 +1,67 @@
 """``corral world``: the true plants, obstacles and the run's clock, as a process.
 
-This module is the process: command line, scenario, bus node, the observability
-sink, the exit status.  The tick loop it runs is :class:`world.loop.WorldLoop`
-(lockstep or realtime clock, the start handshake, the end-of-run report); which
-processes are alive and ready, and the safe behaviour of a lost follower (the
-brake; a lockstep run then aborts with exit status 3), are :mod:`world.supervision`.
+This module is the process: command line, scenario, bus node, the exit status.
+The tick loop it runs is :class:`world.loop.WorldLoop` (lockstep or realtime clock,
+the start handshake, the end-of-run report); which processes are alive and ready,
+and the safe behaviour of a lost follower (the brake; a lockstep run then aborts
+with exit status 3), are :mod:`world.supervision`.  The observability sink (Rerun,
+MCAP) belongs to the application: ``corral world`` (:mod:`corral.world_cli`) passes a
+factory for it, so this layer never imports a viewer.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
+from typing import Callable, Protocol
 
-from corral.node import Node, Stop, install_signal_handlers
-from corral.node_conf import NodeConf, add_node_arguments, load_node_scenario, node_conf_from_args, profiled, \
+from corral.runtime.bus import Bus
+from corral.runtime.conf import NodeConf, add_node_arguments, load_node_scenario, node_conf_from_args, profiled, \
     setup_logging
+from corral.runtime.node import Node, Stop, install_signal_handlers
+from corral.runtime.process import node_bus, prepare_process
+from corral.runtime.settings import Settings
 from wire.keys import agent_proc
 from wire.scenario import Scenario, ScenarioError
 from world.loop import WorldLoop
 from world.supervision import ABORTED_LOST
 
-__all__ = ["run_world", "main", "build_parser"]
+__all__ = ["run_world", "main", "build_parser", "Sink", "SinkFactory"]
 
 log = logging.getLogger("world.node")
 
 
-def _open_sink(sc: Scenario, out: Path | None, viewer: str, viewer_url: str | None, mcap: bool = True) -> object | None:
-    """The same observability sink as the in-process run (DIR/run.rrd, recording.mcap), if available.
+class Sink(Protocol):
+    """A live sink of recorded frames (Rerun, MCAP)."""
 
-    ``mcap=False`` when a bus recorder writes DIR/recording.mcap (one writer per file)."""
-    if out is None or viewer == "off":
-        return None
-    try:
-        from corral.run_cli import open_viewer_sink
+    def frame(self, frame: dict) -> None: ...
 
-        return open_viewer_sink(sc, argparse.Namespace(out=str(out), viewer=viewer, viewer_url=viewer_url), mcap=mcap)
-    except Exception as exc:  # the sink is an extra: never fail the run for it
-        log.warning("no viewer/recording sink: %s", exc)
-        return None
+    def close(self) -> None: ...
 
 
-def run_world(conf: NodeConf, expect: list[str], out: Path | None, viewer: str = "none",
-              viewer_url: str | None = None, expect_alive: list[str] = (), mcap: bool = True) -> int:
-    """Run the world until the end of the scenario; returns the exit status.
+#: (scenario, run directory, parsed arguments, environment) -> the run's sink, or None
+SinkFactory = Callable[[Scenario, Path, argparse.Namespace, Settings], "Sink | None"]
 
-    ``viewer`` is ``none`` (record DIR/run.rrd and recording.mcap only), ``spawn``,
-    ``connect`` (to ``viewer_url``) or ``off`` (no sink at all).  ``expect_alive``: processes
-    whose liveliness token tick 0 waits for (no ``ready``); ``mcap=False``: the sink writes no
-    recording.mcap (the bus recorder does).
+
+def run_world(conf: NodeConf, sc: Scenario, expect: list[str], out: Path | None, env: Settings = Settings(),
+              expect_alive: list[str] = (), sink: Sink | None = None, bus: Bus | None = None) -> int:
+    """Run the world of ``sc`` (loaded from ``conf`` once, by the caller) to the end; returns the exit status.
+
+    ``expect_alive``: processes whose liveliness token tick 0 waits for (no ``ready``);
+    ``sink``: fed every recorded frame (the caller closes it); ``bus``: see :func:`agent.node.run_agent`.
     """
-    try:
-        sc, _ = load_node_scenario(conf)
-    except ScenarioError as exc:
-        print(f"corral world: {exc}", file=sys.stderr)
-        return 2
-    node = Node("world", conf.run_id, conf.bus, report_dir=conf.report_dir)
-    sink = _open_sink(sc, out, viewer, viewer_url, mcap=mcap)
-    loop = WorldLoop(node, sc, conf, expect, out, sink, expect_alive=expect_alive)
-    node.declare_alive()
     status, reason, code = "ok", "", 0
-    try:
+    with node_bus(conf, env, bus) as b, Node("world", conf.run_id, b, report_dir=conf.report_dir,
+                                             quiet=env.quiet is not False) as node:
+        loop = WorldLoop(node, sc, conf.options, expect, out, sink.frame if sink is not None else None,
+                         expect_alive=list(expect_alive))
+        node.declare_alive()
         try:
             t_start = loop.handshake()
-            if conf.clock == "lockstep":
+            if conf.options.clock == "lockstep":
                 loop.run_lockstep()
             else:
                 loop.run_realtime(t_start)
@@ -77,18 +74,6 @@ def run_world(conf: NodeConf, expect: list[str], out: Path | None, viewer: str =
             node.ctl("abort", stop.reason, seq=loop.k)
         loop.write_series()
         node.report(loop.report(status, reason))
-    finally:
-        try:
-            if sink is not None:
-                sink.close()  # type: ignore[attr-defined]
-        except Stop:  # a signal during clean-up keeps the run's exit status
-            pass
-        except Exception as exc:
-            log.warning("closing the sink: %s", exc)
-        try:
-            node.close()
-        except Stop:
-            pass
     return code
 
 
@@ -110,26 +95,46 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def _open(factory: SinkFactory | None, sc: Scenario, out: Path | None, args: argparse.Namespace,
+          env: Settings) -> Sink | None:
+    """The run's sink, if there is a factory, a run directory and a viewer; never fails the run for it."""
+    if factory is None or out is None or args.viewer == "off":
+        return None
+    try:
+        return factory(sc, out, args, env)
+    except (ImportError, OSError, RuntimeError, ValueError) as exc:  # the sink is an extra
+        log.warning("no viewer/recording sink: %s", exc)
+        return None
+
+
+def main(argv: list[str] | None = None, sink_factory: SinkFactory | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    conf = node_conf_from_args(args)
+    env = prepare_process(os.environ)
+    if env is None:
+        return 2
+    conf = node_conf_from_args(args, env)
     install_signal_handlers()
     try:
+        sc = load_node_scenario(conf)
         if args.leaders is not None:
             from .leaders import leaders_proc, run_leaders
 
-            sc, _ = load_node_scenario(conf)
             ids = sc.leader_ids if args.leaders == "all" else [int(x) for x in args.leaders.split(",")]
             setup_logging(args.log_level, leaders_proc(ids, sc.leader_ids))
-            return run_leaders(conf, sc, ids)
+            return run_leaders(conf, sc, ids, env)
         setup_logging(args.log_level, "world")
-        if args.expect:
-            expect = [x for x in args.expect.split(",") if x]
-        else:
-            expect = [agent_proc(f.id) for f in load_node_scenario(conf)[0].follower] + ["leaders"]
+        expect = [x for x in args.expect.split(",") if x] or [agent_proc(f.id) for f in sc.follower] + ["leaders"]
         expect_alive = [x for x in args.expect_alive.split(",") if x]
-        return profiled("world", lambda: run_world(conf, expect, Path(args.out) if args.out else None, args.viewer,
-                                                   args.viewer_url, expect_alive, mcap=not args.no_mcap))
+        out = Path(args.out) if args.out else None
+        sink = _open(sink_factory, sc, out, args, env)
+        try:
+            return profiled("world", lambda: run_world(conf, sc, expect, out, env, expect_alive, sink), env)
+        finally:
+            if sink is not None:
+                try:
+                    sink.close()
+                except Stop:  # a signal during clean-up keeps the run's exit status
+                    log.warning("interrupted while closing the sink")
     except ScenarioError as exc:
         print(f"corral world: {exc}", file=sys.stderr)
         return 2

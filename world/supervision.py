@@ -35,7 +35,7 @@ from typing import Iterable, Literal
 
 import numpy as np
 
-from corral.node import Node, Stop
+from corral.runtime.node import Node, Stop
 from wire.keys import agent_proc
 from wire.messages import CmdMsg
 from wire.scenario import Scenario

@@ -227,7 +227,7 @@ def recorder_command(run_id: str, out: Path | str, connect: str, log_level: str 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from corral.bus import add_bus_arguments
+    from corral.runtime.bus import add_bus_arguments
 
     p = argparse.ArgumentParser(prog="python -m corral.record.bus_recorder", description=__doc__.split("\n")[0])
     p.add_argument("--run", required=True, help="run id (the <run> of corral/<run>/**)")
@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
-    from corral.bus import bus_conf_from_args, open_session
+    from corral.runtime.bus import bus_conf_from_args, open_session
     from wire.scenario import ScenarioError, load_scenario
 
     out = Path(args.out)

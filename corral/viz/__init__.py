@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -24,7 +23,6 @@ __all__ = ["open_sink", "FrameSink", "CompositeSink", "RerunSink", "recording_id
 log = logging.getLogger("corral.viz")
 
 #: environment override of the shared recording id (the launcher can export it to every process)
-RECORDING_ID_ENV = "CORRAL_RECORDING_ID"
 
 
 class FrameSink(Protocol):
@@ -104,7 +102,7 @@ def open_sink(
     url : str or None
         Viewer gRPC URL for ``connect``.
     recording_id : str or None
-        Shared Rerun recording id; default ``$CORRAL_RECORDING_ID`` or :func:`recording_id_for`.
+        Shared Rerun recording id (the caller passes ``CORRAL_RECORDING_ID``); default :func:`recording_id_for`.
     rerun, mcap : bool
         Which sinks to open.
     threaded : bool
@@ -116,7 +114,7 @@ def open_sink(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    rid = recording_id or os.environ.get(RECORDING_ID_ENV) or recording_id_for(out_dir)
+    rid = recording_id or recording_id_for(out_dir)
     sinks: list[Any] = []
     if rerun:
         try:

@@ -1,18 +1,17 @@
-"""Zenoh session helpers: how a process joins the bus (configuration, opening).
+"""How a process joins the bus: the :class:`Bus` interface, its Zenoh implementation, the config.
 
-Every corral process opens one Zenoh session.  On one host the launcher runs
-them all in **peer mode** on 127.0.0.1 with explicit endpoints and multicast
-scouting off: the world listens on a port chosen by the launcher, every other
-process listens on an ephemeral loopback port and connects to the world; gossip
-scouting (over the established links) lets the peers find each other and form a
-full mesh, so nothing has to be installed or started by hand.  For several hosts,
-pass a Zenoh config file (``deploy/client.json5`` with a router, see
+Every corral node talks to the bus through :class:`Bus` -- publish bytes on a key,
+subscribe to a key expression, declare and watch liveliness tokens -- so that the
+loops above it take a bus as an argument: :class:`ZenohBus` in a process,
+:class:`corral.runtime.memory.MemoryHub` in unit tests.
+
+On one host the launcher runs every process in **peer mode** on 127.0.0.1 with
+explicit endpoints and multicast scouting off: the world listens on a port chosen by
+the launcher, every other process listens on an ephemeral loopback port and connects
+to the world; gossip scouting (over the established links) lets the peers find each
+other and form a full mesh, so nothing has to be installed or started by hand.  For
+several hosts, pass a Zenoh config file (``deploy/client.json5`` with a router, see
 ``deploy/README.md``).
-
-The rest of a node's plumbing is next door: :mod:`corral.inbound` (all
-subscriptions merged into one queue), :mod:`corral.node` (:class:`~corral.node.Node`,
-publishers, liveliness, :class:`~corral.node.Stop`) and :mod:`corral.node_conf`
-(the command line every node shares, scenario loading, logging, profiling).
 """
 
 from __future__ import annotations
@@ -22,11 +21,12 @@ import json
 import logging
 import socket
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Protocol
 
 import zenoh
 
-__all__ = ["BusConf", "make_config", "open_session", "free_port", "add_bus_arguments", "bus_conf_from_args"]
+__all__ = ["Bus", "Declared", "ZenohBus", "BusConf", "make_config", "open_session", "open_bus", "free_port",
+           "add_bus_arguments", "bus_conf_from_args"]
 
 log = logging.getLogger("corral.bus")
 
@@ -88,6 +88,102 @@ def open_session(conf: BusConf) -> zenoh.Session:
     session = zenoh.open(make_config(conf))
     log.info("zenoh session %s mode=%s listen=%s connect=%s", session.zid(), conf.mode, conf.listen, conf.connect)
     return session
+
+
+class Declared(Protocol):
+    """Something declared on the bus (a subscriber, a liveliness token) that can be undeclared."""
+
+    def undeclare(self) -> None: ...
+
+
+class Bus(Protocol):
+    """What a node needs of the bus.
+
+    Callbacks may run on the bus's own threads: they must only hand the sample over
+    (:class:`corral.runtime.inbound.Inbound` enqueues it for the node's loop).
+    """
+
+    @property
+    def ident(self) -> str:
+        """This participant's id on the bus (logged)."""
+        ...
+
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        """A function that puts bytes on ``key`` (reliable; blocks rather than drops)."""
+        ...
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Declared:
+        """Call ``callback(key, payload)`` for every sample on the key expression ``key``."""
+        ...
+
+    def declare_token(self, key: str) -> Declared:
+        """A liveliness token on ``key``: present until undeclared or the participant leaves."""
+        ...
+
+    def watch_tokens(self, key: str, callback: Callable[[str, bool], None]) -> Declared:
+        """Call ``callback(key, alive)`` for every token on ``key`` (those present first, then changes)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class ZenohBus:
+    """:class:`Bus` over a Zenoh session; a context manager that closes the session.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session (see :func:`open_session`).
+    indirect : bool
+        Run the Python callbacks on Zenoh's hand-off thread rather than on its rx threads
+        (``CORRAL_INDIRECT``; not measurably slower, and a GIL holder waiting on Zenoh
+        cannot deadlock).
+    """
+
+    def __init__(self, session: zenoh.Session, indirect: bool = True) -> None:
+        self.session = session
+        self.indirect = indirect
+
+    @property
+    def ident(self) -> str:
+        return str(self.session.zid())
+
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        pub = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+            express=True,
+        )
+        return pub.put
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Declared:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        return self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=self.indirect))
+
+    def declare_token(self, key: str) -> Declared:
+        return self.session.liveliness().declare_token(key)
+
+    def watch_tokens(self, key: str, callback: Callable[[str, bool], None]) -> Declared:
+        def on_token(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        return self.session.liveliness().declare_subscriber(key, on_token, history=True)
+
+    def close(self) -> None:
+        # closing the session undeclares everything declared on it (publishers, tokens, subscribers)
+        self.session.close()
+
+    def __enter__(self) -> ZenohBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_bus(conf: BusConf, indirect: bool = True) -> ZenohBus:
+    """Open a Zenoh session for ``conf`` as a :class:`ZenohBus` (use it in a ``with`` block)."""
+    return ZenohBus(open_session(conf), indirect)
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:

@@ -1,4 +1,4 @@
-"""What every corral process has: a Zenoh session, the run's keys, a codec, an inbound queue.
+"""What every corral process has: a bus, the run's keys, a codec, an inbound queue.
 
 :class:`Node` is a process's presence on the bus: its publishers (reliable,
 blocking: nothing is dropped), its control messages, its end-of-run report, the
@@ -11,24 +11,18 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 import time
 from collections import Counter
 from typing import Callable
-
-import zenoh
 
 from wire.codec import MAX_PAYLOAD_BYTES, Codec, encode
 from wire.keys import Keys
 from wire.messages import CtlMsg, Header, Message
 
-from .bus import BusConf, open_session
+from .bus import Bus, Declared
 from .inbound import Inbound
 
 __all__ = ["Node", "Stop", "install_signal_handlers"]
-
-#: GIL switch interval of node processes (default 5 ms would delay every callback hand-off)
-SWITCH_INTERVAL_S = float(os.environ.get("CORRAL_SWITCH_INTERVAL_S", "0.0002"))
 
 
 class Stop(Exception):
@@ -51,7 +45,10 @@ def install_signal_handlers() -> None:
 
 
 class Node:
-    """What every corral process has: a session, the run's keys, a codec, an inbound queue.
+    """What every corral process has: a bus, the run's keys, a codec, an inbound queue.
+
+    A context manager: leaving the ``with`` block undeclares its subscriptions and its
+    liveliness token.  The bus itself is the caller's (opened and closed around the node).
 
     Parameters
     ----------
@@ -59,48 +56,53 @@ class Node:
         Process name (``world``, ``leaders``, ``agent-3``, ``launcher``).
     run_id : str
         The run's key prefix chunk.
-    bus : BusConf
-        How to join the bus.
+    bus : Bus
+        An open bus (:class:`~corral.runtime.bus.ZenohBus`, or a :class:`~corral.runtime.memory.MemoryBus`).
     max_bytes : int
         Inbound payload size limit of the codec.
+    report_dir : str, optional
+        Also write the end-of-run report to ``report_dir/<proc>.msgpack``.
+    quiet : bool
+        Honour quiet subscriptions (see :class:`~corral.runtime.inbound.Inbound`).
     """
 
-    def __init__(self, proc: str, run_id: str, bus: BusConf, max_bytes: int = MAX_PAYLOAD_BYTES,
-                 report_dir: str | None = None) -> None:
+    def __init__(self, proc: str, run_id: str, bus: Bus, max_bytes: int = MAX_PAYLOAD_BYTES,
+                 report_dir: str | None = None, quiet: bool = True) -> None:
         self.proc = proc
         self.report_dir = report_dir
         self.keys = Keys(run_id)
-        self.session = open_session(bus)
+        self.bus = bus
         self.codec = Codec(max_bytes)
-        self.inbound = Inbound(self.session)
+        self.inbound = Inbound(bus, quiet)
         self.incarnation = (os.getpid() << 16) ^ (time.time_ns() & 0xFFFF)
-        sys.setswitchinterval(SWITCH_INTERVAL_S)  # zenoh callback threads must get the GIL quickly
         self.published: Counter[str] = Counter()
-        self._pubs: dict[str, zenoh.Publisher] = {}
-        self._token: zenoh.LivelinessToken | None = None
+        self._pubs: dict[str, Callable[[bytes], None]] = {}
+        self._token: Declared | None = None
         self.declare(self.keys.report(proc))
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def hdr(self, seq: int) -> Header:
         return Header(self.proc, self.incarnation, seq, time.time())
 
-    def declare(self, key: str) -> zenoh.Publisher:
+    def declare(self, key: str) -> Callable[[bytes], None]:
         """The publisher of ``key`` (reliable, blocking congestion control: nothing is dropped).
 
         Nodes declare their publishers before the handshake, so routing is settled by tick 0.
         """
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
-                express=True,
-            )
-            self._pubs[key] = pub
+            pub = self._pubs[key] = self.bus.publisher(key)
         return pub
 
     def put(self, key: str, msg: Message) -> None:
         """Publish ``msg`` on ``key``."""
         pub = self._pubs.get(key) or self.declare(key)
-        pub.put(encode(msg))
+        pub(encode(msg))
         self.published[type(msg).__name__] += 1
 
     def report(self, msg: Message) -> None:
@@ -113,7 +115,7 @@ class Node:
             with open(path + ".tmp", "wb") as f:
                 f.write(data)
             os.replace(path + ".tmp", path)
-        self.declare(self.keys.report(self.proc)).put(data)
+        self.declare(self.keys.report(self.proc))(data)
 
     def ctl(self, what: str, reason: str = "", t0_wall: float = 0.0, value: int = 0, seq: int = 0) -> None:
         self.put(self.keys.ctl(self.proc), CtlMsg(self.hdr(seq), what, reason, t0_wall, value))  # type: ignore[arg-type]
@@ -155,21 +157,12 @@ class Node:
 
     def declare_alive(self) -> None:
         """Declare the liveliness token ``corral/<run>/alive/<proc>`` (after the subscriptions)."""
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.proc))
+        self._token = self.bus.declare_token(self.keys.alive(self.proc))
 
     def close(self) -> None:
+        """Undeclare the subscriptions and the token (publishers go with the bus)."""
         self.inbound.close()
-        for pub in self._pubs.values():
-            try:
-                pub.undeclare()
-            except Exception:
-                pass
-        if self._token is not None:
-            try:
-                self._token.undeclare()
-            except Exception:
-                pass
-        try:
-            self.session.close()
-        except Exception:
-            pass
+        token, self._token = self._token, None
+        if token is not None:
+            token.undeclare()
+        self._pubs.clear()

@@ -1,4 +1,4 @@
-"""Run metrics: containment error (17), every s_k per follower, QP activity, timing.
+"""Run metrics: containment error (17), every s_k per follower, pair distances, QP activity, timing.
 
 A pure accumulator fed once per tick; :meth:`Metrics.summary` returns the
 ``summary.json`` dictionary.  The same accumulator serves the in-process run
@@ -67,10 +67,17 @@ class Metrics:
         self.qp_ns: list[int] = []
         self.stale = 0
         self.ticks = 0
+        self.min_pair_distance = np.inf
+        self._pairs = np.triu_indices(m, k=1)
 
-    def observe(self, t: float, s: np.ndarray, err: np.ndarray, modes: list[str], tau: np.ndarray) -> None:
-        """One tick: s (m, nb) true safety values, err (m,) containment errors, filter modes, torques."""
+    def observe(self, t: float, s: np.ndarray, err: np.ndarray, modes: list[str], tau: np.ndarray,
+                q: np.ndarray | None = None) -> None:
+        """One tick: s (m, nb) true safety values, err (m,) containment errors, filter modes, torques,
+        and the followers' positions q (m, d) for the smallest distance between two of them."""
         self.ticks += 1
+        if q is not None and self._pairs[0].size:
+            gaps = q[self._pairs[0]] - q[self._pairs[1]]
+            self.min_pair_distance = min(self.min_pair_distance, float(np.sqrt(np.einsum("ij,ij->i", gaps, gaps).min())))
         below = s < self.min_s
         self.min_s = np.where(below, s, self.min_s)
         self.min_s_t = np.where(below, t, self.min_s_t)
@@ -121,6 +128,7 @@ class Metrics:
                 "modes": dict(self.modes),
             },
             "tau_max": self.tau_max,
+            "min_pair_distance": float(self.min_pair_distance) if np.isfinite(self.min_pair_distance) else None,
             "timing_us": {
                 "control_step": percentiles(self.step_ns),
                 "qp_solve": percentiles(self.qp_ns),

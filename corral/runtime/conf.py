@@ -1,0 +1,205 @@
+"""What every node's command line shares: :class:`RunOptions`, :class:`NodeConf`, scenario loading.
+
+The world, leader and agent nodes take the same options (the launcher passes them
+through with :func:`node_args`), load the scenario the same way
+(:func:`load_node_scenario`: overrides applied, or the launcher's resolved
+``.json``), and log and profile the same way (:func:`setup_logging`, :func:`profiled`).
+:class:`RunOptions` are the options of a run that the launcher and every node share;
+the launcher's own options add to them (``corral.launcher.LaunchConf``).
+
+Configuration order: command line > environment > scenario > default
+(:mod:`corral.runtime.settings`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import tomllib
+from dataclasses import dataclass, field
+from typing import Callable
+
+import msgspec
+
+from netem.link import Impairments
+from wire.overrides import with_overrides
+from wire.scenario import Scenario, ScenarioError, load_scenario
+
+from .bus import BusConf, add_bus_arguments, bus_conf_from_args
+from .settings import Settings, resolve
+
+__all__ = ["RunOptions", "NodeConf", "add_node_arguments", "node_conf_from_args", "node_args", "load_node_scenario",
+           "setup_logging", "profiled", "DEFAULT_WAIT_TIMEOUT_S"]
+
+# the bus layer's logger, the name these lines had before the split (log filters keyed on it keep working)
+log = logging.getLogger("corral.bus")
+
+DEFAULT_WAIT_TIMEOUT_S = 20.0
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Options of a run shared by the launcher and every node.
+
+    Attributes
+    ----------
+    clock : str
+        ``lockstep`` or ``realtime``.
+    speed : float
+        Realtime clock: simulated seconds per wall second.
+    wait_timeout_s : float
+        Longest a node waits for one input before it fails loudly (lockstep) or for the start.
+    loss, duplicate, reorder, jitter_ms : float
+        Extra netem impairments (seeded) on every link.
+    """
+
+    clock: str = "lockstep"
+    speed: float = 1.0
+    wait_timeout_s: float = DEFAULT_WAIT_TIMEOUT_S
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    jitter_ms: float = 0.0
+
+    def impairments(self) -> Impairments:
+        return Impairments(loss=self.loss, duplicate=self.duplicate, reorder=self.reorder,
+                           jitter_s=self.jitter_ms / 1e3)
+
+
+@dataclass(frozen=True)
+class NodeConf:
+    """Configuration of one world, leader or agent node.
+
+    Attributes
+    ----------
+    scenario : str
+        Scenario TOML path (``duration_s``/``seed``/``filter``/``barrier`` override it), or the
+        ``.json`` the launcher writes: the exact resolved scenario every node of a run shares.
+    run_id : str
+        Key prefix chunk of the run (``corral/<run_id>/...``).
+    bus : BusConf
+        How to join the bus.
+    options : RunOptions
+        Clock, waits and impairments of the run.
+    validate : bool
+        Run the scenario's semantic checks (the launcher did them once: ``--prevalidated``).
+    report_dir : str, optional
+        Also write the end-of-run report there.
+    """
+
+    scenario: str
+    run_id: str
+    bus: BusConf
+    options: RunOptions = field(default_factory=RunOptions)
+    duration_s: float | None = None
+    seed: int | None = None
+    filter: str | None = None
+    barrier: str | None = None
+    validate: bool = True
+    report_dir: str | None = None
+
+
+def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """The options of :class:`RunOptions` (defaults None: the environment or the default decides)."""
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default=None,
+                   help="lockstep (deterministic, as fast as possible) or realtime (wall-clock loops)")
+    p.add_argument("--speed", type=float, default=None, help="realtime: simulated seconds per wall second")
+    p.add_argument("--wait-timeout", type=float, default=None, help="seconds to wait for an input before failing")
+    p.add_argument("--loss", type=float, default=0.0, help="netem: loss probability per message")
+    p.add_argument("--duplicate", type=float, default=0.0, help="netem: duplication probability")
+    p.add_argument("--reorder", type=float, default=0.0, help="netem: reordering probability")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
+
+
+def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions:
+    """:class:`RunOptions` from the command line, then the environment, then the defaults."""
+    d = RunOptions()
+    return RunOptions(
+        clock=resolve(args.clock, env.clock, None, d.clock), speed=float(resolve(args.speed, env.speed, None, d.speed)),
+        wait_timeout_s=float(resolve(args.wait_timeout, env.wait_timeout_s, None, d.wait_timeout_s)),
+        loss=float(args.loss), duplicate=float(args.duplicate), reorder=float(args.reorder),
+        jitter_ms=float(args.jitter_ms),
+    )
+
+
+def add_node_arguments(p: argparse.ArgumentParser) -> None:
+    """The options every node takes (the launcher passes them through)."""
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--run-id", required=True, help="run id: key prefix corral/<run-id>/")
+    add_run_arguments(p)
+    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--filter", default=None)
+    p.add_argument("--barrier", default=None)
+    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--report-dir", default=None, help="also write the end-of-run report to DIR/<process>.msgpack")
+    p.add_argument("--prevalidated", action="store_true",
+                   help="skip the scenario's semantic checks (the launcher already ran them)")
+    add_bus_arguments(p)
+
+
+def node_conf_from_args(args: argparse.Namespace, env: Settings) -> NodeConf:
+    return NodeConf(
+        scenario=args.scenario, run_id=args.run_id, bus=bus_conf_from_args(args),
+        options=run_options_from_args(args, env), duration_s=args.duration, seed=args.seed, filter=args.filter,
+        barrier=args.barrier, validate=not args.prevalidated, report_dir=args.report_dir,
+    )
+
+
+def node_args(conf: NodeConf) -> list[str]:
+    """The command-line options that give a node ``conf`` (minus the bus options)."""
+    o = conf.options
+    out = [conf.scenario, "--run-id", conf.run_id, "--clock", o.clock, "--speed", repr(o.speed),
+           "--wait-timeout", repr(o.wait_timeout_s)]
+    for flag, value in (("--duration", conf.duration_s), ("--seed", conf.seed), ("--filter", conf.filter),
+                        ("--barrier", conf.barrier)):
+        if value is not None:
+            out += [flag, str(value)]
+    for flag, value in (("--loss", o.loss), ("--duplicate", o.duplicate), ("--reorder", o.reorder),
+                        ("--jitter-ms", o.jitter_ms)):
+        if value:
+            out += [flag, repr(value)]
+    if not conf.validate:
+        out.append("--prevalidated")
+    if conf.report_dir:
+        out += ["--report-dir", conf.report_dir]
+    return out
+
+
+def load_node_scenario(conf: NodeConf) -> Scenario:
+    """The node's scenario with the overrides applied (raises :class:`ScenarioError`, one line)."""
+    if conf.scenario.endswith(".json"):  # a scenario resolved (overrides applied, validated) by the launcher
+        try:
+            with open(conf.scenario, "rb") as f:
+                sc = msgspec.json.decode(f.read(), type=Scenario)
+        except (OSError, msgspec.DecodeError) as exc:
+            raise ScenarioError(f"{conf.scenario}: {exc}") from None
+    elif conf.validate:
+        sc = load_scenario(conf.scenario)
+    else:  # decoded and typed, but the (slow) semantic checks were done once by the launcher
+        try:
+            with open(conf.scenario, "rb") as f:
+                sc = msgspec.convert(tomllib.load(f), Scenario, strict=True)
+        except (OSError, tomllib.TOMLDecodeError, msgspec.ValidationError) as exc:
+            raise ScenarioError(f"{conf.scenario}: {exc}") from None
+    return with_overrides(sc, duration_s=conf.duration_s, seed=conf.seed, filter=conf.filter, barrier=conf.barrier)
+
+
+def profiled(proc: str, fn: Callable[[], int], env: Settings) -> int:
+    """Run ``fn``; under cProfile when ``proc`` is in ``CORRAL_PROFILE`` (stats to ``CORRAL_PROFILE_DIR``)."""
+    if proc not in env.profile:
+        return fn()
+    import cProfile
+
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(fn)
+    finally:
+        path = os.path.join(env.profile_dir or ".", f"{proc}.prof")
+        prof.dump_stats(path)
+        log.info("profile written to %s", path)
+
+
+def setup_logging(level: str, proc: str) -> None:
+    logging.basicConfig(level=level.upper(), format=f"%(asctime)s %(levelname)s {proc} %(name)s: %(message)s")

@@ -1,0 +1,99 @@
+"""The base of every process loop: drain the inbound queue, obey stop/abort, notice the world leave.
+
+:class:`NodeLoop` is what the agent, leader and world loops have in common: a
+:class:`~corral.runtime.node.Node` (taken as an argument, so a test can pass one on a
+:class:`~corral.runtime.memory.MemoryHub`), the tick it is at, and the handling of the
+run's control messages.  Subclasses implement :meth:`NodeLoop.handle` for their own
+subscriptions.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Callable, NoReturn
+
+from wire.messages import CtlMsg
+
+from .node import Node, Stop
+
+__all__ = ["NodeLoop", "outcome", "WORLD_GONE_GRACE_S"]
+
+log = logging.getLogger("corral.runtime")
+
+#: after the world's token vanished: how long a stop/abort queued behind it (on another subscription) may take
+WORLD_GONE_GRACE_S = 1.0
+
+
+class NodeLoop:
+    """A process's loop on its node: ``drain`` dispatches to ``handle``; stop/abort raise :class:`Stop`."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.k = 0  # the tick this loop is at (reports, control messages)
+
+    def handle(self, tag: str, key: str, data: bytes) -> None:
+        """Dispatch one inbound sample (decoding happens here, on the loop thread)."""
+        raise NotImplementedError
+
+    def drain(self, timeout_s: float) -> None:
+        """Handle everything queued, waiting up to ``timeout_s`` for the first item."""
+        inb = self.node.inbound
+        item = inb.get(timeout_s)
+        while item is not None:
+            self.handle(*item)
+            item = inb.get(0)
+
+    def handle_ctl(self, key: str, data: bytes) -> CtlMsg | None:
+        """Decode a control message; ``stop``/``abort`` raise :class:`Stop` (exit status 0: the run ended)."""
+        msg = self.node.codec.decode(data, CtlMsg, key)
+        if msg is not None and msg.what in ("stop", "abort"):
+            raise Stop(f"{msg.what} from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
+        return msg
+
+    def world_gone(self) -> NoReturn:
+        """The world's token vanished: a stop/abort may still be queued behind it (another subscription);
+        take it (:class:`Stop` 0), else fail (:class:`Stop` 1)."""
+        deadline = time.monotonic() + WORLD_GONE_GRACE_S
+        while (left := deadline - time.monotonic()) > 0:
+            item = self.node.inbound.get(left)
+            if item is not None and item[0] == "ctl":
+                self.handle_ctl(item[1], item[2])
+        raise Stop("the world's liveliness token is gone", 1)
+
+    def is_world_gone(self, tag: str, key: str, data: bytes) -> bool:
+        return tag == "alive" and data == b"-" and key.rsplit("/", 1)[-1] == "world"
+
+    def linger_until_stop(self, timeout_s: float) -> bool:
+        """After the last tick: keep serving (token alive) until the world says stop; True if it did.
+
+        Others may still need this node's last messages, and the world must not see its token
+        vanish before the stop.
+        """
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            item = self.node.inbound.get(0.1)
+            if item is None:
+                continue
+            tag, key, data = item
+            if self.is_world_gone(tag, key, data):
+                return False
+            if tag == "ctl":
+                try:
+                    self.handle_ctl(key, data)
+                except Stop:
+                    return True
+                continue
+            self.handle(tag, key, data)
+        log.warning("%s: no stop from the world within %.0f s after the last tick", self.node.proc, timeout_s)
+        return False
+
+
+def outcome(body: Callable[[], None]) -> tuple[str, str, int]:
+    """Run a loop's ``body``: ``("ok", "", 0)``, or from the :class:`Stop` it raised
+    ``("aborted", reason, 0)`` (the run was stopped: this node did its part) or ``("failed", reason, code)``."""
+    try:
+        body()
+    except Stop as stop:
+        return ("aborted" if stop.code == 0 else "failed"), stop.reason, stop.code
+    return "ok", "", 0
