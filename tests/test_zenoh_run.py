@@ -136,6 +136,20 @@ def test_lockstep_digest_equals_inproc(lockstep_2s) -> None:
     assert_no_orphans(summary)
 
 
+@pytest.mark.timeout(300)
+def test_lockstep_recording_is_bit_identical_to_inproc(tmp_path) -> None:
+    """20 simulated seconds: the world process and the in-process runner share one tick core, so
+    timeseries.npz has the same keys and the same bits (not only the same digest)."""
+    summary = run(tmp_path, 20.0)
+    assert summary is not None, (tmp_path / "logs" / "world.log").read_text()
+    ref = run_inproc(scenario(20.0)).series
+    got = np.load(tmp_path / "timeseries.npz")
+    assert sorted(got.files) == sorted(ref)
+    for key, want in ref.items():
+        assert got[key].dtype == want.dtype and np.array_equal(got[key], want), key
+    assert len(got["t"]) == round(20.0 / scenario(20.0).run.control_period_s) // 10
+
+
 @pytest.mark.timeout(180)
 def test_two_lockstep_runs_same_digest(lockstep_2s, tmp_path) -> None:
     again = run(tmp_path, 2.0)

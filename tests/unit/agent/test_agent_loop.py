@@ -1,0 +1,69 @@
+"""agent.loop.AgentLoop on an in-memory bus: stale inputs, the world leaving, stop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from agent.loop import AgentLoop
+from corral.runtime.conf import RunOptions
+from corral.runtime.memory import MemoryHub
+from corral.runtime.node import Node, Stop
+from wire.messages import TickMsg
+from wire.overrides import with_overrides
+from wire.scenario import load_scenario
+
+PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
+
+
+def setup(wait_s: float = 0.3) -> tuple[AgentLoop, Node, MemoryHub]:
+    sc = with_overrides(load_scenario(PAPER), duration_s=1.0)
+    hub = MemoryHub()
+    world = Node("world", "t", hub.bus("world"))
+    world.declare_alive()
+    node = Node("agent-1", "t", hub.bus("agent-1"))
+    loop = AgentLoop(node, sc, 1, RunOptions(wait_timeout_s=wait_s))
+    return loop, world, hub
+
+
+def tick(world: Node, k: int, loop: AgentLoop) -> None:
+    m, d = len(loop.sc.follower), loop.dof
+    q = [list(f.q0) for f in loop.sc.follower]
+    world.put(world.keys.tick, TickMsg(world.hdr(k), k * loop.dt, q, [[0.0] * d] * m, [[0.0] * d] * 6,
+                                       [[0.0] * d] * 6, [[0.0] * d] * 6))
+
+
+def test_lockstep_fails_loudly_naming_the_silent_in_neighbours() -> None:
+    loop, world, _ = setup()
+    tick(world, 0, loop)
+    tick(world, 1, loop)
+    with pytest.raises(Stop) as exc:
+        loop._run_lockstep()
+    msg = exc.value.reason
+    assert exc.value.code == 1 and "tick 1" in msg and "no state from in-neighbour" in msg
+    assert all(str(n) in msg for n in loop.inbox.neighbours)
+
+
+def test_no_measurement_is_a_named_failure() -> None:
+    loop, _, _ = setup()
+    with pytest.raises(Stop) as exc:
+        loop._run_lockstep()
+    assert exc.value.code == 1 and "no measurement for tick 0" in exc.value.reason
+
+
+def test_world_gone_fails_but_a_queued_stop_wins() -> None:
+    loop, world, hub = setup()
+    world.bus.close()  # the world's process vanished: its token goes
+    with pytest.raises(Stop) as exc:
+        loop.drain(1.0)
+    assert exc.value.code == 1 and "liveliness token is gone" in exc.value.reason
+
+    loop, world, hub = setup()
+    world.bus.close()  # the token's disappearance overtakes the world's stop (another subscription)
+    Node("world", "t", hub.bus("world-late")).ctl("stop")
+    order = [key for key, _ in hub.log if key.endswith("/ctl/world")]
+    assert order == ["corral/t/ctl/world"]  # only the stop; the token went before it (no put)
+    with pytest.raises(Stop) as exc:
+        loop.drain(1.0)
+    assert exc.value.code == 0 and "stop from world" in exc.value.reason

@@ -1,0 +1,129 @@
+"""The house's layers, checked on the source: every ``import`` (module level, in functions, under
+TYPE_CHECKING) of every project module.  No cycle anywhere, and no edge against the layer order
+wire <- netem <- corral.runtime <- agent <- world <- corral (application)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("wire", "netem", "agent", "world", "corral")
+
+#: layer rank of a module (lower layers never import higher ones)
+RANKS = (("wire", 0), ("netem", 1), ("corral.runtime", 2), ("agent", 3), ("world", 4), ("corral", 5))
+#: what the world may take from the agent package: the model structure and the geometry of the truth
+WORLD_MAY_IMPORT_FROM_AGENT = {"agent.models", "agent.barriers", "agent.graph"}
+
+
+def rank(module: str) -> int:
+    for prefix, r in RANKS:
+        if module == prefix or module.startswith(prefix + "."):
+            return r
+    raise KeyError(module)
+
+
+def project_modules() -> dict[str, Path]:
+    mods = {}
+    for pkg in PACKAGES:
+        for path in (ROOT / pkg).rglob("*.py"):
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            mods[".".join(parts)] = path
+    return mods
+
+
+def imports_of(module: str, path: Path, known: set[str]) -> set[str]:
+    """Project modules imported anywhere in ``path`` (relative imports resolved; ``from pkg import sub``
+    counts as importing ``pkg.sub`` when that is a module)."""
+    tree = ast.parse(path.read_text(), str(path))
+    is_pkg = path.name == "__init__.py"
+    base = module.split(".") if is_pkg else module.split(".")[:-1]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                anchor = base[: len(base) - (node.level - 1)]
+                target = ".".join(anchor + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            names = [target] + [f"{target}.{a.name}" for a in node.names]
+        else:
+            continue
+        for name in names:
+            if name in known:
+                out.add(name)
+    out.discard(module)
+    return out
+
+
+def graph() -> dict[str, set[str]]:
+    mods = project_modules()
+    known = set(mods)
+    return {m: imports_of(m, p, known) for m, p in mods.items()}
+
+
+def find_cycle(g: dict[str, set[str]]) -> list[str] | None:
+    colour: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        colour[m] = 1
+        stack.append(m)
+        for n in sorted(g.get(m, ())):
+            if colour.get(n) == 1:
+                return stack[stack.index(n):] + [n]
+            if n not in colour and (c := visit(n)):
+                return c
+        stack.pop()
+        colour[m] = 2
+        return None
+
+    for m in sorted(g):
+        if m not in colour and (c := visit(m)):
+            return c
+    return None
+
+
+def test_the_walker_sees_function_level_and_relative_imports(tmp_path) -> None:
+    """The checker itself: an import inside a function and a relative one are edges."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("def f():\n    from .b import g\n    import pkg.c\n")
+    known = {"pkg", "pkg.a", "pkg.b", "pkg.c"}
+    assert imports_of("pkg.a", pkg / "a.py", known) == {"pkg.b", "pkg.c"}
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_no_import_cycle() -> None:
+    cycle = find_cycle(graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_layers_point_one_way() -> None:
+    bad = []
+    for m, deps in graph().items():
+        for d in deps:
+            if d in ("corral",):  # the application package's namespace itself (empty __init__)
+                continue
+            if rank(d) > rank(m):
+                bad.append(f"{m} -> {d}")
+            if m.startswith("agent") and d.startswith("world"):
+                bad.append(f"{m} -> {d} (the agent never imports the world)")
+            if m.startswith("world") and d.startswith("agent.") and d not in WORLD_MAY_IMPORT_FROM_AGENT:
+                bad.append(f"{m} -> {d} (the world takes only the model structure and geometry)")
+    assert not bad, "forbidden edges:\n" + "\n".join(sorted(bad))
+
+
+@pytest.mark.parametrize("module", ["corral.runtime", "agent", "world"])
+def test_runtime_agent_world_take_nothing_else_of_corral(module: str) -> None:
+    bad = sorted(f"{m} -> {d}" for m, deps in graph().items() if m == module or m.startswith(module + ".")
+                 for d in deps if d.startswith("corral") and not d.startswith("corral.runtime"))
+    assert not bad, "\n".join(bad)

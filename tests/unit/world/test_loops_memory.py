@@ -1,0 +1,183 @@
+"""The process loops (world, leaders, agents, supervision) on an in-memory bus: no Zenoh, no processes.
+
+Every loop runs in a thread of this test on one :class:`corral.runtime.memory.MemoryHub`, through
+the same entry points (``run_world``, ``run_leaders``, ``run_agent``) the processes use.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from agent.node import run_agent
+from corral.inproc import run_inproc
+from corral.runtime.bus import BusConf
+from corral.runtime.conf import NodeConf, RunOptions
+from corral.runtime.memory import MemoryHub
+from corral.runtime.metrics import digest_of
+from wire.codec import Codec
+from wire.keys import agent_proc
+from wire.messages import CtlMsg, ReportMsg, TickMsg
+from wire.overrides import with_overrides
+from wire.scenario import Scenario, load_scenario
+from world.leaders import run_leaders
+from world.node import run_world
+from world.supervision import ABORTED_LOST
+
+ROOT = Path(__file__).resolve().parents[3]
+PAPER = ROOT / "scenarios" / "paper.toml"
+JOIN_S = 120.0
+
+
+def small(duration_s: float = 1.0) -> Scenario:
+    return with_overrides(load_scenario(PAPER), duration_s=duration_s)
+
+
+class Swarm:
+    """Every node of a run as a thread on one hub; ``codes`` holds each one's exit status."""
+
+    def __init__(self, sc: Scenario, tmp: Path, opts: RunOptions = RunOptions(wait_timeout_s=5.0)) -> None:
+        self.sc, self.tmp = sc, tmp
+        path = tmp / "scenario.resolved.json"
+        path.write_bytes(msgspec.json.encode(sc))
+        self.conf = NodeConf(scenario=str(path), run_id="mem", bus=BusConf(), options=opts, validate=False,
+                             report_dir=str(tmp / "reports"))
+        self.hub = MemoryHub()
+        self.buses = {}
+        self.codes: dict[str, int] = {}
+        self.threads: list[threading.Thread] = []
+
+    def _start(self, name: str, fn) -> None:  # noqa: ANN001
+        bus = self.buses[name] = self.hub.bus(name)
+
+        def body() -> None:
+            try:
+                self.codes[name] = fn(bus)
+            finally:
+                bus.close()  # the process is gone: its tokens vanish
+
+        t = threading.Thread(target=body, name=name, daemon=True)
+        self.threads.append(t)
+        t.start()
+
+    def start(self, skip: tuple[str, ...] = ()) -> None:
+        sc, conf = self.sc, self.conf
+        expect = [agent_proc(f) for f in sc.follower_ids] + ["leaders"]
+        self._start("world", lambda b: run_world(conf, sc, expect, self.tmp, bus=b))
+        self._start("leaders", lambda b: run_leaders(conf, sc, sc.leader_ids, bus=b))
+        for fid in sc.follower_ids:
+            if agent_proc(fid) not in skip:
+                self._start(agent_proc(fid), lambda b, fid=fid: run_agent(conf, fid, bus=b))
+
+    def join(self) -> None:
+        for t in self.threads:
+            t.join(JOIN_S)
+            assert not t.is_alive(), f"{t.name} did not finish within {JOIN_S} s"
+
+    def wait_tick(self, k: int, timeout_s: float = 30.0) -> None:
+        """Block until the world has published tick ``k`` (pings on the tick key do not count)."""
+        seen = threading.Event()
+        codec = Codec()
+
+        def on_tick(key: str, data: bytes) -> None:
+            msg = codec.decode(data, (TickMsg, CtlMsg), key)
+            if isinstance(msg, TickMsg) and msg.hdr.seq >= k:
+                seen.set()
+
+        sub = self.hub.bus("watch").subscribe("corral/mem/world/tick", on_tick)
+        try:
+            assert seen.wait(timeout_s), f"no tick {k} within {timeout_s} s"
+        finally:
+            sub.undeclare()
+
+    def reports(self) -> dict[str, ReportMsg]:
+        codec = Codec(max_bytes=64 << 20)
+        out = {}
+        for p in (self.tmp / "reports").glob("*.msgpack"):
+            rep = codec.decode(p.read_bytes(), ReportMsg, str(p))
+            assert rep is not None
+            out[rep.proc] = rep
+        return out
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory) -> tuple[Swarm, dict]:
+    sc = small(1.0)
+    swarm = Swarm(sc, tmp_path_factory.mktemp("mem"))
+    swarm.start()
+    swarm.join()
+    return swarm, run_inproc(sc).summary
+
+
+def test_lockstep_on_the_memory_bus_is_the_inproc_run(lockstep_run) -> None:
+    swarm, ref = lockstep_run
+    assert all(code == 0 for code in swarm.codes.values()), swarm.codes
+    reps = swarm.reports()
+    world = reps["world"]
+    agents = [reps[agent_proc(f)] for f in swarm.sc.follower_ids]
+    digest = digest_of(np.asarray(world.final_q), np.asarray(world.final_dq),
+                       *[np.asarray(a.state_vector) for a in agents])
+    assert digest == ref["digest"]
+    assert world.body["violations"] == ref["violations"]
+
+
+def test_lockstep_recording_is_the_inproc_recording(lockstep_run, tmp_path) -> None:
+    """The one tick core: the world's timeseries.npz has the in-process keys and bits."""
+    swarm, _ = lockstep_run
+    mem = np.load(swarm.tmp / "timeseries.npz")
+    ref = run_inproc(swarm.sc).series
+    assert sorted(mem.files) == sorted(ref)
+    for key in ref:
+        assert np.array_equal(mem[key], ref[key]), key
+
+
+def test_handshake_waits_for_every_expected_process(tmp_path) -> None:
+    """A world whose expected processes never show up does not start: it fails naming them all."""
+    sc = small(0.2)
+    swarm = Swarm(sc, tmp_path, RunOptions(wait_timeout_s=0.3))
+    expect = [agent_proc(f) for f in sc.follower_ids] + ["leaders"]
+    swarm._start("world", lambda b: run_world(swarm.conf, sc, expect, tmp_path, bus=b))
+    swarm.join()
+    assert swarm.codes["world"] == 1
+    world = swarm.reports()["world"]
+    assert world.status == "failed" and "not ready" in world.reason
+    assert all(name in world.reason for name in expect)
+    assert world.body["ticks_done"] == 0
+
+
+def test_a_lost_follower_is_braked_then_the_lockstep_run_aborts(tmp_path) -> None:
+    sc = small(4.0)
+    swarm = Swarm(sc, tmp_path, RunOptions(wait_timeout_s=3.0))
+    victim = agent_proc(sc.follower_ids[0])
+    swarm.start()
+    swarm.wait_tick(20)  # then the victim's process vanishes (its token goes, its puts stop)
+    swarm.buses[victim].close()
+    swarm.join()
+    assert swarm.codes["world"] == ABORTED_LOST
+    world = swarm.reports()["world"]
+    assert world.status == "aborted" and victim in world.reason
+    assert world.body["safe_behaviour"]["brake_ticks"] >= 1
+    assert str(sc.follower_ids[0]) in world.body["safe_behaviour"]["lost"]
+    # everybody else leaves with 0 (stopped by the abort), not by a timeout
+    others = {n: c for n, c in swarm.codes.items() if n not in ("world", victim)}
+    assert all(c == 0 for c in others.values()), others
+
+
+def test_an_abort_stops_every_loop_with_status_zero(tmp_path) -> None:
+    from corral.runtime.node import Node
+
+    sc = small(30.0)
+    swarm = Swarm(sc, tmp_path)
+    swarm.start()
+    launcher = Node("launcher", "mem", swarm.hub.bus("launcher"))
+    swarm.wait_tick(5)
+    launcher.ctl("abort", "test says stop")
+    swarm.join()
+    assert all(c == 0 for c in swarm.codes.values()), swarm.codes
+    reps = swarm.reports()
+    assert reps["world"].status == "aborted" and "test says stop" in reps["world"].reason
+    assert reps["world"].body["ticks_done"] < round(30.0 / sc.run.control_period_s)
