@@ -19,7 +19,7 @@ from typing import Iterator
 import psutil
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEMO = ROOT / "deploy" / "netns_demo.py"
 
 pytestmark = pytest.mark.netns

@@ -15,7 +15,7 @@ from corral.record.frames import McapFrameSink  # noqa: E402
 from corral.replay_cli import main as replay_main  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")

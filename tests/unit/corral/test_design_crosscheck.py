@@ -24,7 +24,7 @@ from netem.schedule import DelaySchedule
 from wire.expr import Expr
 from wire.scenario import load_scenario
 
-PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 
 
 @pytest.fixture(scope="module")

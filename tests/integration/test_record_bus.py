@@ -17,7 +17,7 @@ from wire.codec import encode, header  # noqa: E402
 from wire.messages import CmdMsg, CtlMsg, StateMsg, TickMsg  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_key_types() -> None:

@@ -32,7 +32,7 @@ from corral.record.frames import (
 )
 from wire.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 SCENARIO = ROOT / "scenarios" / "paper.toml"
 
 

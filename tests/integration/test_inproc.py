@@ -14,7 +14,7 @@ import pytest
 from corral.inproc import Swarm, run_inproc
 from wire.scenario import Scenario, load_scenario
 
-CROSSING = Path(__file__).parent / "data" / "crossing.toml"
+CROSSING = Path(__file__).resolve().parents[1] / "data" / "crossing.toml"
 
 
 def crossing(**safety: object) -> Scenario:

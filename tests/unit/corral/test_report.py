@@ -12,7 +12,7 @@ from corral.compare_cli import main as compare_main
 from corral.report.figures import snapshot_instants, snapshot_windows
 from corral.report_cli import main as report_main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 SCENARIO = ROOT / "scenarios" / "paper.toml"
 
 

@@ -20,7 +20,7 @@ from corral.viz.geometry import circle, clip_halfplane_boundary, convex_hull, wo
 from corral.viz.rerun_sink import barrier_labels  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 SCENARIO = ROOT / "scenarios" / "paper.toml"
 
 

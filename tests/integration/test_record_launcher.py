@@ -14,7 +14,7 @@ pytest.importorskip("zenoh")
 from corral.record.recover import read_mcap  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CROSSING = ROOT / "tests" / "data" / "crossing.toml"
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from corral.runtime.bus import free_port
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper.toml"
 CLI = [sys.executable, "-m", "corral.cli"]
 

@@ -11,7 +11,7 @@ from wire.bounds import rate_bound, value_bound
 from wire.expr import Expr
 from wire.scenario import load_scenario
 
-PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 
 
 @pytest.fixture(scope="module")

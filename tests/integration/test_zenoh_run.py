@@ -29,7 +29,7 @@ from wire.keys import Keys
 from wire.messages import CtlMsg, Header, StateMsg
 from wire.scenario import Scenario, load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper.toml"
 
 

@@ -12,7 +12,7 @@ from agent.models import Planar2
 from wire.scenario import load_scenario
 from world.core import World
 
-PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 
 
 def _world(substeps: int, dt: float = 0.02) -> World:

@@ -12,7 +12,7 @@ from corral.design import paper
 from corral.design.core import leader_residual
 from wire.scenario import load_scenario
 
-PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 RNG = np.random.default_rng(11)
 
 
