@@ -18,8 +18,14 @@ import os
 import sys
 
 from corral.runtime.bus import Bus
-from corral.runtime.conf import NodeConf, add_node_arguments, load_node_scenario, node_conf_from_args, profiled, \
-    setup_logging
+from corral.runtime.conf import (
+    NodeConf,
+    add_node_arguments,
+    load_node_scenario,
+    node_conf_from_args,
+    profiled,
+    setup_logging,
+)
 from corral.runtime.loop import outcome
 from corral.runtime.node import Node, Stop, install_signal_handlers
 from corral.runtime.process import node_bus, prepare_process

@@ -10,6 +10,8 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from wire.jsonsafe import json_safe
+
 __all__ = ["write_run", "print_summary"]
 
 
@@ -17,20 +19,12 @@ def write_run(out: Path, summary: dict, series: dict[str, np.ndarray], scenario_
     """Write summary.json, timeseries.npz and the resolved scenario copy into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True, default=_jsonable))
+    tmp.write_text(json.dumps(json_safe(summary), indent=2, sort_keys=True, allow_nan=False))
     tmp.replace(out / "summary.json")
     if series:
         np.savez_compressed(out / "timeseries.npz", **series)
     if scenario_path is not None and scenario_path.resolve() != (out / "scenario.toml").resolve():
         shutil.copyfile(scenario_path, out / "scenario.toml")
-
-
-def _jsonable(x: object) -> object:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def _fmt(x: object, digits: int = 4) -> str:

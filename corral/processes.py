@@ -10,6 +10,7 @@ exit, SIGTERM, then SIGKILL (:func:`shutdown`).
 from __future__ import annotations
 
 import ctypes
+import logging
 import os
 import signal
 import subprocess
@@ -19,6 +20,8 @@ from pathlib import Path
 from typing import IO, Callable
 
 __all__ = ["Child", "shutdown", "die_with_parent", "GRACE_S", "TERM_S"]
+
+log = logging.getLogger("corral.launcher")
 
 GRACE_S = 5.0  # after abort: time for children to report and exit before SIGTERM
 TERM_S = 3.0  # after SIGTERM, before SIGKILL
@@ -97,8 +100,8 @@ def shutdown(kids: list[Child], abort: Callable[[], None], pump: Callable[[], No
     """
     try:
         abort()
-    except Exception:  # the session may be gone already
-        pass
+    except Exception as exc:  # whatever the bus says, the signals below must still be sent
+        log.warning("abort on the bus failed (%s); escalating with signals", exc)
     for sig, wait_s in ((None, GRACE_S), (signal.SIGTERM, TERM_S), (signal.SIGKILL, TERM_S)):
         if sig is not None:
             for c in kids:

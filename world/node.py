@@ -19,8 +19,14 @@ from pathlib import Path
 from typing import Callable, Protocol
 
 from corral.runtime.bus import Bus
-from corral.runtime.conf import NodeConf, add_node_arguments, load_node_scenario, node_conf_from_args, profiled, \
-    setup_logging
+from corral.runtime.conf import (
+    NodeConf,
+    add_node_arguments,
+    load_node_scenario,
+    node_conf_from_args,
+    profiled,
+    setup_logging,
+)
 from corral.runtime.node import Node, Stop, install_signal_handlers
 from corral.runtime.process import node_bus, prepare_process
 from corral.runtime.settings import Settings

@@ -16,6 +16,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from wire.jsonsafe import json_safe
+
 __all__ = ["main", "replace_gains"]
 
 _TABLE = re.compile(r"^\s*\[\s*([A-Za-z0-9_.\-\"]+)\s*\]\s*(#.*)?$")
@@ -47,21 +49,6 @@ def replace_gains(text: str, sigma: float, lam: float) -> str:
     if missing:
         raise ValueError(f"[control] has no {', '.join(sorted(missing))} line")
     return "".join(lines)
-
-
-def _clean(x: Any) -> Any:
-    """JSON-safe copy: numpy scalars to float, non-finite floats to None."""
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, bool) or x is None or isinstance(x, (int, str)):
-        return x
-    try:
-        f = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    return f if math.isfinite(f) else None
 
 
 def _floor4(x: float | None) -> float | None:
@@ -178,7 +165,7 @@ def main(argv: list[str]) -> int:
         written = args.write
         r["written"] = {"path": args.write, "sigma": s, "lambda": l}
     if args.json:
-        print(json.dumps(_clean(r), allow_nan=False))
+        print(json.dumps(json_safe(r), allow_nan=False))
     else:
         _print_human(r, written)
     return 0

@@ -32,6 +32,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+import zenoh
 
 from wire.scenario import Scenario
 
@@ -142,8 +143,8 @@ class BusRecorder:
         for handle in (self._token, self._sub):
             try:
                 handle.undeclare()
-            except Exception:  # session already closed
-                pass
+            except zenoh.ZError as exc:  # the session is closed already: nothing left to undeclare
+                log.debug("undeclare: %s", exc)
         stats = self.recorder.close().as_dict()
         stats.update(self.codec.counts())
         stats["skipped_keys"] = self.skipped

@@ -24,6 +24,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from wire.jsonsafe import json_safe
 from wire.scenario import Scenario
 
 from .mcap_recorder import McapRecorder, Msg, json_schema
@@ -113,20 +114,9 @@ _SCHEMAS = {
 }
 
 
-def _json_safe(x: object) -> object:
-    """Builtins with non-finite floats as strings ("inf", "-inf", "nan"): JSON has no infinities."""
-    if isinstance(x, float) and not np.isfinite(x):
-        return str(x)
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
-
 def scenario_builtins(sc: Scenario) -> dict:
     """The scenario as JSON-safe builtins (read back with :func:`scenario_from_builtins`)."""
-    return _json_safe(msgspec.to_builtins(sc))  # type: ignore[return-value]
+    return json_safe(msgspec.to_builtins(sc))  # type: ignore[return-value]
 
 
 def scenario_from_builtins(data: dict) -> Scenario:

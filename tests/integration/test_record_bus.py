@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh")
-from corral.runtime.bus import BusConf, free_port, open_session  # noqa: E402
 from corral.record.bus_recorder import BusRecorder, frames_from_bus, recorder_command, wire_type_for_key  # noqa: E402
 from corral.record.recover import read_mcap  # noqa: E402
+from corral.runtime.bus import BusConf, free_port, open_session  # noqa: E402
 from wire.codec import encode, header  # noqa: E402
 from wire.messages import CmdMsg, CtlMsg, StateMsg, TickMsg  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402

@@ -18,15 +18,15 @@ import psutil
 import pytest
 import zenoh
 
-from corral.runtime.bus import BusConf, free_port, open_session
 from corral.inproc import run_inproc
 from corral.launcher import LaunchConf, launch
+from corral.runtime.bus import BusConf, free_port, open_session
 from corral.runtime.conf import RunOptions
-from wire.overrides import with_overrides
 from netem.schedule import due_tick
 from wire.codec import Codec, encode
 from wire.keys import Keys
 from wire.messages import CtlMsg, Header, StateMsg
+from wire.overrides import with_overrides
 from wire.scenario import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]

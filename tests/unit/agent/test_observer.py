@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from agent.uncertainty import DisturbanceObserver, GPResidual, parameter_grid, worst_case_bound
 from agent.models import Planar2
+from agent.uncertainty import DisturbanceObserver, GPResidual, parameter_grid, worst_case_bound
 
 
 @pytest.mark.parametrize("amp, omega, offset", [(2.0, 0.5, 1.0), (0.5, 3.0, -4.0), (5.0, 0.1, 0.0)])

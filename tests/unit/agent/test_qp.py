@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import clarabel
 import numpy as np
+import piqp
 import pytest
 from scipy import sparse
-
-import piqp
 
 from agent.qp import STATUS_NAMES, SafetyQP
 

@@ -7,10 +7,10 @@ import random
 
 import pytest
 
-from netem.topology import build_links
 from netem.link import Impairments, Inbox
 from netem.node import DelayLine
 from netem.schedule import due_tick
+from netem.topology import build_links
 from wire.scenario import load_scenario
 
 
