@@ -9,6 +9,7 @@ SUBCOMMANDS = {
     "design": ("corral.design.cli", "Certify control gains against the scenario's delays (LMI)."),
     "agent": ("agent.node", "Run one follower agent node by hand (Zenoh)."),
     "world": ("corral.world_cli", "Run the world node by hand (Zenoh)."),
+    "router": ("corral.runtime.router", "Run the Zenoh router a run's nodes connect to (by hand, or several hosts)."),
     "replay": ("corral.replay_cli", "Replay DIR/recording.mcap into Rerun or onto the bus."),
     "report": ("corral.report_cli", "Write the paper-figure PNGs and a markdown summary for a run."),
     "compare": ("corral.compare_cli", "Compare several runs in one table and one set of plots."),

@@ -53,6 +53,9 @@ __all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "run_zenoh_cli
 log = logging.getLogger("corral.launcher")
 
 RECORDER = "recorder"  # the bus recorder's process name (and liveliness token corral/<run>/alive/recorder)
+ROUTER = "router"  # the Zenoh router of --bus router
+#: processes that are infrastructure, not nodes: no report, not in summary["processes"]
+SERVICES = (RECORDER, ROUTER)
 RECORDER_WAIT_S = 10.0  # after the others exited: time for the recorder to finish recording.mcap by itself
 AGENT_NICE = 5  # realtime: agents yield the CPU to the world (CORRAL_AGENT_NICE)
 
@@ -67,6 +70,7 @@ class LaunchConf:
     viewer: str = "none"
     viewer_url: str | None = None
     agent_nice: int = AGENT_NICE
+    bus: str = "router"  # router: every node a client of one router process; peer: a mesh of peers
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -74,6 +78,9 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("zenoh transport")
     add_run_arguments(g)
     g.add_argument("--timeout", type=float, default=None, help="abort the run after this many wall seconds")
+    g.add_argument("--bus", choices=["router", "peer"], default="router",
+                   help="router: the launcher starts a Zenoh router and every node is its client (default); "
+                   "peer: the nodes form a mesh of peers around the world")
 
 
 def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
@@ -83,28 +90,35 @@ def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
         timeout_s=resolve(args.timeout, env.timeout_s, None, None),
         log_level=resolve(None, env.node_log_level, None, "INFO"),
         viewer=args.viewer or "none", viewer_url=args.viewer_url,
-        agent_nice=resolve(None, env.agent_nice, None, AGENT_NICE),
+        agent_nice=resolve(None, env.agent_nice, None, AGENT_NICE), bus=args.bus,
     )
 
 
-def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, level: str, viewer: list[str],
-              agent_nice: int) -> list[Child]:
+def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchConf, viewer: list[str]) -> list[Child]:
     py = [sys.executable, "-m", "corral.cli"]
-    base = node_args(nconf) + ["--log-level", level]
-    world_ep = f"tcp/127.0.0.1:{port}"
+    base = node_args(nconf) + ["--log-level", conf.log_level]
+    endpoint = f"tcp/127.0.0.1:{port}"
     logs = out / "logs"
+    kids = []
+    if conf.bus == "router":  # the router listens; every node, the world included, is its client
+        kids.append(Child(ROUTER, py + ["router", "--listen", endpoint, "--log-level", conf.log_level],
+                          logs / f"{ROUTER}.log"))
+        world_bus = node_bus = ["--mode", "client", "--connect", endpoint]
+    else:  # the world listens; the others are peers that connect to it and find each other by gossip
+        world_bus = ["--listen", endpoint]
+        node_bus = ["--listen", "tcp/127.0.0.1:0", "--connect", endpoint]
     # the world waits for the recorder's liveliness token before tick 0, so recording.mcap misses nothing
-    kids = [Child("world", py + ["world"] + base + ["--listen", world_ep, "--out", str(out), "--expect-alive", RECORDER,
-                                                    "--no-mcap"] + viewer, logs / "world.log")]
-    kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, world_ep, level)
+    kids.append(Child("world", py + ["world"] + base + world_bus + ["--out", str(out), "--expect-alive", RECORDER,
+                                                                   "--no-mcap"] + viewer, logs / "world.log"))
+    rec_bus = ["--mode", "client"] if conf.bus == "router" else []
+    kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, endpoint, conf.log_level) + rec_bus
                       + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)], logs / f"{RECORDER}.log"))
-    peer = ["--listen", "tcp/127.0.0.1:0", "--connect", world_ep]
-    kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + peer, logs / "leaders.log"))
+    kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + node_bus, logs / "leaders.log"))
     for f in sc.follower:
         name = agent_proc(f.id)
         # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade
-        nice = agent_nice if nconf.options.clock == "realtime" else 0
-        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + peer, logs / f"{name}.log", nice=nice))
+        nice = conf.agent_nice if nconf.options.clock == "realtime" else 0
+        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + node_bus, logs / f"{name}.log", nice=nice))
     return kids
 
 
@@ -144,19 +158,24 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     n = n_ticks(sc)
     timeout_s = conf.timeout_s or (90.0 + (2.0 * sc.run.duration_s if opts.clock == "lockstep"
                                            else 1.5 * sc.run.duration_s / opts.speed))
-    bus = open_bus(BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+    viewer = ["--viewer", conf.viewer] + (["--viewer-url", conf.viewer_url] if conf.viewer_url else [])
+    kids = _children(sc, nconf, port, out, conf, viewer)
+    t_start = time.monotonic()
+    if kids[0].name == ROUTER:  # a client's session opens only once its router answers
+        kids[0].start()
+    bus = open_bus(BusConf(mode="client" if conf.bus == "router" else "peer", listen=(),
+                           connect=(f"tcp/127.0.0.1:{port}",)))
     node = Node("launcher", run_id, bus, max_bytes=64 << 20)
     node.inbound.subscribe(node.keys.all_reports, "report")
     node.inbound.subscribe(node.keys.ctl("world"), "ctl")
-    viewer = ["--viewer", conf.viewer] + (["--viewer-url", conf.viewer_url] if conf.viewer_url else [])
-    kids = _children(sc, nconf, port, out, conf.log_level, viewer, conf.agent_nice)
     st = RunState()
     failure = ""
-    t_start = time.monotonic()
     try:
         for c in kids:
-            c.start()
-        log.info("run %s: %d processes, world on 127.0.0.1:%d", run_id, len(kids), port)
+            if c.proc is None:
+                c.start()
+        log.info("run %s: %d processes, %s on 127.0.0.1:%d", run_id, len(kids),
+                 "router" if conf.bus == "router" else "world", port)
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
                       TimeElapsedColumn(), TimeRemainingColumn(), disable=quiet, transient=False) as bar:
             task = bar.add_task(f"zenoh {opts.clock} {len(kids)} procs", total=n)
@@ -169,13 +188,14 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                 # the recorder is fatal only before tick 0 (the world would wait for it); later, a warning
                 crashed = [c for c in kids if c.poll() not in (None, 0) and not (c.name == "world" and st.world_abort)
                            and not (c.name == RECORDER and st.started)]
+                crashed += [c for c in kids if c.name == ROUTER and c.poll() is not None and c not in crashed]
                 if crashed:
                     first = min(crashed, key=lambda c: c.ended_at)
                     failure = f"{first.name} (pid {first.proc.pid if first.proc else '?'}) {first.cause()}"
                     if first.name.startswith("agent-"):
                         _await_world(node, st, kids, first.name)
                     break
-                if all(c.poll() is not None for c in kids if c.name != RECORDER):
+                if all(c.poll() is not None for c in kids if c.name not in SERVICES):
                     break
                 if st.world_abort:
                     failure = f"run aborted by {st.world_abort}"
@@ -192,11 +212,12 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
             while time.monotonic() < deadline and rec.poll() is None:
                 st.pump(node)
         # a normal end (failure ""): everybody has usually exited already, so this returns at once
-        shutdown(kids, lambda: node.ctl("abort", failure), lambda: st.pump(node))
+        shutdown([c for c in kids if c.name != ROUTER], lambda: node.ctl("abort", failure), lambda: st.pump(node))
         # reports published just before a child exited may still be in flight
         deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline and len(st.reports) < len(kids) - 1:  # the recorder does not report
+        while time.monotonic() < deadline and len(st.reports) < sum(1 for c in kids if c.name not in SERVICES):
             st.pump(node)
+        shutdown([c for c in kids if c.name == ROUTER], lambda: None, lambda: time.sleep(0.02), grace_s=0.0)
     finally:
         node.close()
         bus.close()
@@ -210,7 +231,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         rec_warning = f"bus recorder {rec.cause()}: {out / 'recording.mcap'} may be incomplete " \
                       f"(log: {rec.log_path})"
         log.warning("%s", rec_warning)  # non-fatal: the run's status stays that of the nodes
-    nodes = [c for c in kids if c.name != RECORDER]
+    nodes = [c for c in kids if c.name not in SERVICES]
     if not failure:
         bad = [c for c in nodes if c.rc != 0]
         if bad:
@@ -223,6 +244,9 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     summary["recorder"] = {"rc": rec.rc, "exit": rec.cause(), "pid": rec.proc.pid if rec.proc else None,
                            "path": str(out / "recording.mcap"), "warning": rec_warning}
     summary["run_id"] = run_id
+    router = next((c for c in kids if c.name == ROUTER), None)
+    summary["bus"] = {"mode": conf.bus, "endpoint": f"tcp/127.0.0.1:{port}",
+                      "router": None if router is None else {"rc": router.rc, "exit": router.cause()}}
     write_run(out, summary, {}, Path(scenario_path))
     write_delays(out, st.reports)
     if failure:

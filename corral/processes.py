@@ -92,17 +92,18 @@ class Child:
 
 
 
-def shutdown(kids: list[Child], abort: Callable[[], None], pump: Callable[[], None]) -> None:
+def shutdown(kids: list[Child], abort: Callable[[], None], pump: Callable[[], None], grace_s: float = GRACE_S) -> None:
     """Abort on the bus, then SIGTERM, then SIGKILL, each with a bounded wait.
 
     ``abort()`` publishes the abort; ``pump()`` handles at most one bus message (waiting
-    briefly), so that reports keep arriving while the children wind down.
+    briefly), so that reports keep arriving while the children wind down; ``grace_s``: how long
+    they may take to exit by themselves before SIGTERM (0 for a service that only stops on a signal).
     """
     try:
         abort()
     except Exception as exc:  # whatever the bus says, the signals below must still be sent
         log.warning("abort on the bus failed (%s); escalating with signals", exc)
-    for sig, wait_s in ((None, GRACE_S), (signal.SIGTERM, TERM_S), (signal.SIGKILL, TERM_S)):
+    for sig, wait_s in ((None, grace_s), (signal.SIGTERM, TERM_S), (signal.SIGKILL, TERM_S)):
         if sig is not None:
             for c in kids:
                 c.signal_group(sig)
