@@ -27,12 +27,14 @@ nearest own sample).  The loop jitter is the delay from ``t0 + k P`` to the step
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from corral.runtime.clock import TickClock, collect_in_slack, pause_gc
 from corral.runtime.conf import RunOptions
 from corral.runtime.loop import NodeLoop
 from corral.runtime.metrics import percentiles
@@ -246,29 +248,33 @@ class AgentLoop(NodeLoop):
         tick k): later is a deadline miss.  A loop that falls behind takes the newest
         measurement and skips the ticks in between (counted as misses too).
         """
-        period = self.dt / self.conf.speed
+        clock = TickClock(t0_wall, self.dt / self.conf.speed)
         last = -1
         timeout = self.conf.wait_timeout_s
-        while last < self.n - 1:
-            t_wait = time.monotonic()
-            while self.tick is None or self.tick.hdr.seq <= last:
-                self.drain(0.05)
-                if time.monotonic() - t_wait > timeout:
-                    raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
-            self.drain(0)  # take the newest measurement if several are queued
-            tick = self.tick
-            k = tick.hdr.seq
-            now = time.time()
-            self.c.jitter_ns.append(int((now - (t0_wall + k * period)) * 1e9))
-            if k > last + 1 and last >= 0:
-                self.c.skipped += k - last - 1
-                self.c.deadline_misses += k - last - 1
-                self.ctrl.hold_history(last, k)
-            self.k = k
-            self.c.step_ns.append(self._step(k, tick))
-            if time.time() > t0_wall + (k + 1) * period:
-                self.c.deadline_misses += 1
-            last = k
+        pause_gc()
+        try:
+            while last < self.n - 1:
+                t_wait = time.monotonic()
+                while self.tick is None or self.tick.hdr.seq <= last:
+                    self.drain(0.05)
+                    if time.monotonic() - t_wait > timeout:
+                        raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
+                self.drain(0)  # take the newest measurement if several are queued
+                tick = self.tick
+                k = tick.hdr.seq
+                self.c.jitter_ns.append(int(clock.late_s(k) * 1e9))
+                if k > last + 1 and last >= 0:
+                    self.c.skipped += k - last - 1
+                    self.c.deadline_misses += k - last - 1
+                    self.ctrl.hold_history(last, k)
+                self.k = k
+                self.c.step_ns.append(self._step(k, tick))
+                if clock.late_s(k + 1) > 0:
+                    self.c.deadline_misses += 1
+                last = k
+                collect_in_slack(clock.deadline(k + 1))
+        finally:
+            gc.enable()
 
     # -- the end ---------------------------------------------------------------------------
     def report(self, status: str, reason: str = "") -> ReportMsg:

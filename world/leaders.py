@@ -12,12 +12,14 @@ arrives, in realtime at ``t0 + k P`` by its own wall clock.
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 
 import numpy as np
 
 from corral.runtime.bus import Bus
+from corral.runtime.clock import TickClock, collect_in_slack, pause_gc
 from corral.runtime.conf import NodeConf, RunOptions
 from corral.runtime.loop import NodeLoop, outcome
 from corral.runtime.metrics import percentiles
@@ -101,20 +103,22 @@ class LeaderLoop(NodeLoop):
                 self.k = k
                 self.publish(k)
         else:
-            period = self.dt / self.conf.speed
-            k = 0
-            while k < self.n:
-                wake = start.t0_wall + k * period
-                while (left := wake - time.time()) > 0:
-                    self.drain(left)
-                self.jitter_ns.append(int((time.time() - wake) * 1e9))
-                self.k = k
-                self.publish(k)
-                done = time.time()
-                k += 1
-                if done > start.t0_wall + k * period:
-                    self.deadline_misses += 1
-                    k = max(k, int((done - start.t0_wall) / period) + 1)
+            clock = TickClock(start.t0_wall, self.dt / self.conf.speed)
+            pause_gc()
+            try:
+                k = 0
+                while k < self.n:
+                    self.serve_until(clock.deadline(k))
+                    self.jitter_ns.append(int(clock.late_s(k) * 1e9))
+                    self.k = k
+                    self.publish(k)
+                    k += 1
+                    if clock.late_s(k) > 0:  # published after the next tick was due: skip to the current one
+                        self.deadline_misses += 1
+                        k = max(k, clock.tick_now() + 1)
+                    collect_in_slack(clock.deadline(k))
+            finally:
+                gc.enable()
         # stay until the world stops the run (agents may still need our last states)
         self.linger_until_stop(self.conf.wait_timeout_s)
 

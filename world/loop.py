@@ -24,6 +24,7 @@ brake, the realtime command watchdog, the lockstep abort) are
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from pathlib import Path
@@ -32,6 +33,7 @@ from typing import Callable
 import numpy as np
 
 from agent.barriers import safety_terms
+from corral.runtime.clock import TickClock, collect_in_slack, pause_gc
 from corral.runtime.conf import RunOptions
 from corral.runtime.loop import NodeLoop
 from corral.runtime.metrics import percentiles
@@ -226,24 +228,29 @@ class WorldLoop(NodeLoop):
             self.sup.check_lockstep(k)  # a lost follower: abort once its plant has been braked
 
     def run_realtime(self, t_start: float) -> None:
-        period = self.dt / self.conf.speed
+        """Tick k is due at ``t0 + k P`` (absolute, monotonic); the garbage collector runs in the slack."""
+        clock = TickClock(t_start, self.dt / self.conf.speed)
+        period = clock.period_s
         self.loop_t0 = time.perf_counter()
         lp, ob = None, None
-        for k in range(self.n + 1):
-            self.k = k
-            wake = t_start + k * period
-            while (left := wake - time.time()) > 0:
-                self.drain(left)
-            self.drain(0)
-            late = time.time() - wake
-            self.jitter_ns.append(int(late * 1e9))
-            if late > period:
-                self.deadline_misses += 1
-            if lp is not None and ob is not None:
-                self.close_tick(k - 1, lp, ob, exact=False)
-                self.progress(k)
-            if k < self.n:
-                lp, ob = self.publish_tick(k)
+        pause_gc()
+        try:
+            for k in range(self.n + 1):
+                self.k = k
+                self.serve_until(clock.deadline(k))
+                self.drain(0)
+                late = clock.late_s(k)
+                self.jitter_ns.append(int(late * 1e9))
+                if late > period:
+                    self.deadline_misses += 1
+                if lp is not None and ob is not None:
+                    self.close_tick(k - 1, lp, ob, exact=False)
+                    self.progress(k)
+                if k < self.n:
+                    lp, ob = self.publish_tick(k)
+                    collect_in_slack(clock.deadline(k + 1))
+        finally:
+            gc.enable()
 
     # -- the end -------------------------------------------------------------------------
     def linger(self, timeout_s: float = 10.0) -> None:

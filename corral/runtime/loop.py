@@ -44,6 +44,11 @@ class NodeLoop:
             self.handle(*item)
             item = inb.get(0)
 
+    def serve_until(self, deadline_mono: float) -> None:
+        """Handle inbound samples as they come until the monotonic time ``deadline_mono``."""
+        while (left := deadline_mono - time.monotonic()) > 0:
+            self.drain(left)
+
     def handle_ctl(self, key: str, data: bytes) -> CtlMsg | None:
         """Decode a control message; ``stop``/``abort`` raise :class:`Stop` (exit status 0: the run ended)."""
         msg = self.node.codec.decode(data, CtlMsg, key)

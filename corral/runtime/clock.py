@@ -1,0 +1,80 @@
+"""A node's real-time clock: absolute deadlines ``t0 + k P`` on the monotonic clock, and the
+process hygiene a fixed-rate loop needs (the collector out of the loop, an optional RT policy).
+
+The run's start ``t0`` is a wall-clock time (the world sends it with ``start``, every
+process shares it); each node converts it once to its own monotonic clock, so a wall
+clock step (NTP) during the run cannot move a deadline, and deadlines never drift:
+tick k's is computed from k, not from the previous wake-up.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import time
+from typing import Callable
+
+__all__ = ["TickClock", "pause_gc", "collect_in_slack", "set_realtime_priority", "GC_SLACK_S"]
+
+log = logging.getLogger("corral.runtime")
+
+#: a young-generation collection costs well under this; only collect when at least this much is left
+GC_SLACK_S = 0.003
+
+
+class TickClock:
+    """Deadlines of a fixed-rate loop that started at wall time ``t0_wall`` with period ``period_s``.
+
+    ``wall`` and ``mono`` are the clocks (injected in tests).
+    """
+
+    def __init__(self, t0_wall: float, period_s: float, wall: Callable[[], float] = time.time,
+                 mono: Callable[[], float] = time.monotonic) -> None:
+        self.period_s = period_s
+        self.mono = mono
+        self.t0_mono = mono() + (t0_wall - wall())
+
+    def deadline(self, k: int) -> float:
+        """Monotonic time at which tick ``k`` is due."""
+        return self.t0_mono + k * self.period_s
+
+    def late_s(self, k: int) -> float:
+        """How late it is now for tick ``k`` (negative: early)."""
+        return self.mono() - self.deadline(k)
+
+    def tick_now(self) -> int:
+        """The last tick whose deadline has passed."""
+        return int((self.mono() - self.t0_mono) // self.period_s)
+
+
+def pause_gc() -> None:
+    """Move everything allocated during start-up out of the collector's way (``gc.freeze``) and
+    stop automatic collections: the loop collects the young generation itself, in its slack."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+
+
+def collect_in_slack(deadline_mono: float) -> bool:
+    """Collect the young generation if at least :data:`GC_SLACK_S` remain before ``deadline_mono``."""
+    if deadline_mono - time.monotonic() < GC_SLACK_S:
+        return False
+    gc.collect(0)
+    return True
+
+
+def set_realtime_priority(priority: int) -> str:
+    """Ask for ``SCHED_FIFO`` at ``priority`` (0: leave the policy alone); returns what the process got.
+
+    Never fails: without the privilege (or on a system without the call) it logs a warning and
+    the loop runs under the normal policy.
+    """
+    if priority <= 0:
+        return "SCHED_OTHER"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, PermissionError, OSError) as exc:
+        log.warning("SCHED_FIFO %d not granted (%s): running under the normal policy", priority, exc)
+        return "SCHED_OTHER"
+    return f"SCHED_FIFO:{priority}"

@@ -1,0 +1,45 @@
+"""corral.runtime.clock: absolute deadlines on the monotonic clock, garbage collection in the slack."""
+
+from __future__ import annotations
+
+import gc
+import time
+
+from corral.runtime.clock import GC_SLACK_S, TickClock, collect_in_slack, pause_gc, set_realtime_priority
+
+
+class FakeClocks:
+    def __init__(self, wall: float, mono: float) -> None:
+        self.w, self.m = wall, mono
+
+    def wall(self) -> float:
+        return self.w
+
+    def mono(self) -> float:
+        return self.m
+
+
+def test_deadlines_are_absolute_and_immune_to_wall_clock_steps() -> None:
+    c = FakeClocks(wall=1000.0, mono=5.0)
+    clock = TickClock(t0_wall=1000.5, period_s=0.02, wall=c.wall, mono=c.mono)
+    assert clock.deadline(0) == 5.5 and abs(clock.deadline(100) - 7.5) < 1e-12
+    c.w += 3600.0  # an NTP step of the wall clock after the start changes nothing
+    c.m = 5.5 + 0.02 * 10 + 0.001
+    assert abs(clock.late_s(10) - 0.001) < 1e-12
+    assert clock.tick_now() == 10
+    assert clock.late_s(11) < 0
+
+
+def test_collect_only_with_slack() -> None:
+    pause_gc()
+    try:
+        assert not gc.isenabled()
+        assert collect_in_slack(time.monotonic() + 10 * GC_SLACK_S)
+        assert not collect_in_slack(time.monotonic() + 0.1 * GC_SLACK_S)
+    finally:
+        gc.enable()
+        gc.unfreeze()
+
+
+def test_realtime_priority_zero_leaves_the_policy() -> None:
+    assert set_realtime_priority(0) == "SCHED_OTHER"
