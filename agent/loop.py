@@ -225,6 +225,7 @@ class AgentLoop(NodeLoop):
         start = self.node.wait_start(self.handle, self._ready, self._probe, self.conf.wait_timeout_s * 3,
                                      self._reply_ready)
         log.info("agent %d: start (%s clock, %d ticks)", self.id, self.conf.clock, self.n)
+        self.mark_loop_start()
         if self.conf.clock == "lockstep":
             self._run_lockstep()
         else:
@@ -296,6 +297,6 @@ class AgentLoop(NodeLoop):
         }
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
                  "step_p50_us": step["p50"], "step_p99_us": step["p99"], "wait_s": c.waits_s, **line.stats.as_dict()}
-        stats = {k: float(v) for k, v in stats.items() if np.isfinite(v)}
+        stats = {k: float(v) for k, v in {**stats, **self.process_stats()}.items() if np.isfinite(v)}
         return ReportMsg(node.hdr(len(c.step_ns)), agent_proc(self.id), "agent", status, reason, counters, stats,
                          self.ctrl.state_vector().tolist(), delays=line.records[:3000])

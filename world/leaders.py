@@ -89,6 +89,7 @@ class LeaderLoop(NodeLoop):
 
     def run(self) -> None:
         start = self.node.wait_start(self.handle, lambda: True, self._probe, self.conf.wait_timeout_s * 3)
+        self.mark_loop_start()
         if self.conf.clock == "lockstep":
             for k in range(self.n):
                 t0 = time.monotonic()
@@ -129,7 +130,7 @@ class LeaderLoop(NodeLoop):
         counters = {"sent": sent, "published_state": node.published["StateMsg"], "deadline_misses": self.deadline_misses,
                     "rejected": node.codec.total_rejected, **node.codec.counts()}
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"]}
-        stats = {k: float(v) for k, v in stats.items() if np.isfinite(v)}
+        stats = {k: float(v) for k, v in {**stats, **self.process_stats()}.items() if np.isfinite(v)}
         return ReportMsg(node.hdr(self.seq), proc, "leaders", status, reason, counters, stats)
 
 

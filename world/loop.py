@@ -151,6 +151,7 @@ class WorldLoop(NodeLoop):
                 raise Stop(f"world: not ready within {timeout:g} s: {', '.join(self.sup.missing())}", 1)
         lead_s = 0.0 if self.conf.clock == "lockstep" else 0.2
         t_start = time.time() + lead_s
+        self.mark_loop_start()
         self.node.ctl("start", t0_wall=t_start, value=self.n)
         log.info("start: %d ticks, %s clock, %d processes ready after %.2f s", self.n, self.conf.clock,
                  len(self.sup.ready), time.monotonic() - t0)
@@ -278,7 +279,7 @@ class WorldLoop(NodeLoop):
         tick = percentiles(self.tick_ns)
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
                  "tick_min_us": tick["min"], "tick_p50_us": tick["p50"], "tick_p99_us": tick["p99"],
-                 "loop_wall_s": time.perf_counter() - self.loop_t0 if self.loop_t0 else 0.0}
+                 "loop_wall_s": time.perf_counter() - self.loop_t0 if self.loop_t0 else 0.0, **self.process_stats()}
         return ReportMsg(node.hdr(self.k), "world", "world", status, reason, counters,
                          {k: float(v) for k, v in stats.items() if np.isfinite(v)}, [], self.world.q.tolist(),
                          self.world.dq.tolist(), [], json_safe(summary))

@@ -10,6 +10,7 @@ subscriptions.
 from __future__ import annotations
 
 import logging
+import resource
 import time
 from typing import Callable, NoReturn
 
@@ -31,6 +32,7 @@ class NodeLoop:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.k = 0  # the tick this loop is at (reports, control messages)
+        self._ru_start: resource.struct_rusage | None = None
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         """Dispatch one inbound sample (decoding happens here, on the loop thread)."""
@@ -43,6 +45,23 @@ class NodeLoop:
         while item is not None:
             self.handle(*item)
             item = inb.get(0)
+
+    def mark_loop_start(self) -> None:
+        """Tick 0 is next: what the process uses from here on is the loop's (``loop_*`` in :meth:`process_stats`)."""
+        self._ru_start = resource.getrusage(resource.RUSAGE_SELF)
+
+    def process_stats(self) -> dict[str, float]:
+        """This process's resource use (every thread): CPU seconds and voluntary / involuntary context
+        switches in all and since :meth:`mark_loop_start`, peak RSS."""
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        out = {"cpu_s": ru.ru_utime + ru.ru_stime, "ctx_voluntary": float(ru.ru_nvcsw),
+               "ctx_involuntary": float(ru.ru_nivcsw), "rss_max_mb": ru.ru_maxrss / 1024.0}
+        if self._ru_start is not None:
+            r0 = self._ru_start
+            out["loop_cpu_s"] = out["cpu_s"] - (r0.ru_utime + r0.ru_stime)
+            out["loop_ctx_voluntary"] = float(ru.ru_nvcsw - r0.ru_nvcsw)
+            out["loop_ctx_involuntary"] = float(ru.ru_nivcsw - r0.ru_nivcsw)
+        return out
 
     def serve_until(self, deadline_mono: float) -> None:
         """Handle inbound samples as they come until the monotonic time ``deadline_mono``."""
