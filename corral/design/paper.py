@@ -102,6 +102,27 @@ def gamma_bar(X: int, gamma: float, phi: float, m: int = 1) -> PaperCheck:
     return PaperCheck(feasible, reason if not feasible else f"feasible ({status})", status, 5 * n)
 
 
+def theta_bar_schur(L: np.ndarray, sigma: float, lam: float, X: int, gamma: float, phi: float,
+                    P1, P2, P3, Q1, Q2, literal: bool = False, bmat=np.block):  # noqa: ANN001
+    """The Schur form [[Theta_a + phi G' P3 G, [Q1'; Q2']], [., -P3 / phi]] of Theta-bar's class block.
+
+    Works on numbers (``bmat=np.block``: evaluate it for given matrices) and on cvxpy variables
+    (``bmat=cp.bmat``: the LMI of :func:`theta_bar`), so the LMI the solver sees and the matrix a
+    test evaluates are the same construction.
+    """
+    A = block_A(L.shape[0])
+    B = block_B(L, sigma, lam)
+    q11 = Q1.T + Q2 if literal else Q1.T + Q1
+    T11 = A.T @ P1 + P1 @ A + P2 + q11
+    T12 = X * (P1 @ B) - Q1.T + Q2
+    T22 = (gamma - 1.0) * P2 - Q2.T - Q2
+    G = np.hstack([A, X * B])
+    Th = bmat([[T11, T12], [T12.T, T22]])
+    Th = (Th + Th.T) / 2 + phi * (G.T @ P3 @ G)
+    M = bmat([[Th, bmat([[Q1.T], [Q2.T]])], [bmat([[Q1, Q2]]), -P3 / phi]])
+    return (M + M.T) / 2
+
+
 def theta_bar(
     L: np.ndarray, sigma: float, lam: float, X: int, gamma: float, phi: float, literal: bool = False
 ) -> PaperCheck:
@@ -120,20 +141,9 @@ def theta_bar(
     """
     m = L.shape[0]
     n = 2 * m
-    A = block_A(m)
-    B = block_B(L, sigma, lam)
     P1, P2, P3 = _sym(n, "P1"), _sym(n, "P2"), _sym(n, "P3")
     Q1, Q2 = cp.Variable((n, n), name="Q1"), cp.Variable((n, n), name="Q2")
-    q11 = Q1.T + Q2 if literal else Q1.T + Q1
-    T11 = A.T @ P1 + P1 @ A + P2 + q11
-    T12 = X * (P1 @ B) - Q1.T + Q2
-    T22 = (gamma - 1.0) * P2 - Q2.T - Q2
-    G = np.hstack([A, X * B])
-    Th = cp.bmat([[T11, T12], [T12.T, T22]])
-    Th = (Th + Th.T) / 2 + phi * (G.T @ P3 @ G)
-    QQ = cp.vstack([Q1.T, Q2.T])
-    M = cp.bmat([[Th, QQ], [QQ.T, -P3 / phi]])
-    M = (M + M.T) / 2
+    M = theta_bar_schur(L, sigma, lam, X, gamma, phi, P1, P2, P3, Q1, Q2, literal, bmat=cp.bmat)
     cons = [-M >> EPS * np.eye(3 * n)] + [P >> EPS * np.eye(n) for P in (P1, P2, P3)]
     status = _solve(cons)
     feasible = status == "optimal"

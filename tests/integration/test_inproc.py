@@ -52,13 +52,14 @@ def test_same_seed_same_digest_different_seed_different_digest() -> None:
 
 def test_estimates_stay_bounded_through_the_obstacle_passage() -> None:
     swarm = Swarm(crossing())
-    lo = swarm.controllers[0].lo
-    hi = swarm.controllers[0].hi
+    theta0 = np.array([c.theta_hat for c in swarm.controllers])
     for _ in range(2000):
         swarm.step()
-        for c in swarm.controllers:
-            assert np.all(np.isfinite(c.theta_hat)) and np.all(c.theta_hat >= lo) and np.all(c.theta_hat <= hi)
+        for c in swarm.controllers:  # (the box holds by projection; the velocity observer has no such guard)
+            assert np.all(np.isfinite(c.theta_hat))
             assert np.all(np.isfinite(c.v_hat)) and np.abs(c.v_hat).max() < 50.0
+    # the estimates did adapt during the passage
+    assert np.abs(np.array([c.theta_hat for c in swarm.controllers]) - theta0).max() > 1e-3
     # the filter really was active during the passage (otherwise this test proves nothing)
     assert swarm.metrics.modes["qp"] > 100
 

@@ -9,7 +9,7 @@ import msgspec
 import numpy as np
 import pytest
 
-zenoh = pytest.importorskip("zenoh")
+import zenoh
 from corral.record.bus_recorder import BusRecorder, frames_from_bus, recorder_command, wire_type_for_key  # noqa: E402
 from corral.record.recover import read_mcap  # noqa: E402
 from corral.runtime.bus import BusConf, free_port, open_session  # noqa: E402

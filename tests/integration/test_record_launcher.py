@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("zenoh")
+import zenoh  # noqa: F401  (a declared dependency: an import error must fail, not skip)
 from corral.record.recover import read_mcap  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 

@@ -179,7 +179,9 @@ def test_realtime_speed_10_keeps_s_positive(tmp_path) -> None:
     assert summary["clock"] == "realtime" and summary["steps"] == round(3.0 / scenario(3.0).run.control_period_s)
     assert summary["violations"] == 0, summary["violating_pairs"]
     assert summary["min_s"]["overall"] > 0
-    assert summary["deadline_misses"] >= 0 and summary["loop_jitter_us"]["p99_max"] is not None
+    # the run-level count is the sum of every process's own count
+    per_proc = sum(p["counters"].get("deadline_misses", 0) for p in summary["processes"].values())
+    assert summary["deadline_misses"] == per_proc and summary["loop_jitter_us"]["p99_max"] is not None
     assert_no_orphans(summary)
 
 

@@ -89,7 +89,7 @@ def test_certified_gains_converge_in_simulation(paper) -> None:
     """sigma = lambda = 0.95 c*/phi is certified; (22) with H = 0 must converge under the scenario's delays."""
     sc, g, b, c_star, scheds = paper
     k = 0.95 * c_star / b.phi
-    assert certify(g.L1_classes, k * b.phi, b.gamma).feasible or k * b.phi <= c_star
+    assert certify(g.L1_classes, k * b.phi, b.gamma).feasible  # below the certified bound c*: certified
     dt, t_end = 0.01, 80.0
     delays = delay_grid(scheds, t_end, dt)
     rng = np.random.default_rng(3)

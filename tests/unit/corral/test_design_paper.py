@@ -44,33 +44,31 @@ def test_gamma_bar_infeasible() -> None:
     assert not paper.gamma_bar(2, 0.0, 0.1, m=2).feasible
 
 
-def test_pi_bar_block_11_analytic_and_infeasible() -> None:
-    for _ in range(5):
-        P6, P7 = _spd(4), _spd(4)
-        assert np.linalg.eigvalsh(0.5**2 * P6 + 0.5**4 / 4 * P7).min() > 0
-    assert not paper.pi_bar(8, 0.275, 0.5, 0.52, 0.86).feasible
+def test_pi_bar_infeasible_for_every_delay_and_class_count() -> None:
+    """The obstruction (the (1,1) block phi^2 P6 + phi^4/4 P7 > 0) does not depend on phi or X."""
+    for X, phi in ((1, 0.05), (8, 0.5), (3, 2.0)):
+        check = paper.pi_bar(X, 0.275, phi, 0.52, 0.86)
+        assert not check.feasible and "(1,1) block" in check.reason
 
 
 def test_theta_bar_kernel_vector_analytic(graph) -> None:
-    """For singular L_1a, [x; x] with x = [u; 0], L_1a u = 0 makes the Schur form >= 0 for any P, Q."""
+    """For singular L_1a, [x; x] with x = [u; 0], L_1a u = 0: the project's Schur form of Theta-bar
+    (the matrix its LMI constrains) satisfies z'Mz = gamma x'P2 x + phi |P3^-1/2 (Q1 + Q2) x|^2 >= 0
+    for any P, Q -- so Theta-bar < 0 is infeasible."""
     sc, g = graph
     m, X, gam, phi = g.m, len(g.L1_classes), 0.275, 0.5
-    A = paper.block_A(m)
     for L in g.L1_classes:
         assert np.linalg.matrix_rank(L) < m  # every class of Section V is singular
         u = np.linalg.svd(L)[2][-1]
         assert np.allclose(L @ u, 0)
         x = np.concatenate([u, np.zeros(m)])
-        B = paper.block_B(L, 0.52, 0.86)
         P1, P2, P3 = _spd(2 * m), _spd(2 * m), _spd(2 * m)
         Q1, Q2 = RNG.standard_normal((2 * m, 2 * m)), RNG.standard_normal((2 * m, 2 * m))
-        T11 = A.T @ P1 + P1 @ A + P2 + Q1.T + Q1
-        T12 = X * P1 @ B - Q1.T + Q2
-        T22 = (gam - 1) * P2 - Q2.T - Q2
-        G = np.hstack([A, X * B])
-        QQ = np.vstack([Q1.T, Q2.T])
-        M = np.block([[T11, T12], [T12.T, T22]]) + phi * G.T @ P3 @ G + phi * QQ @ np.linalg.solve(P3, QQ.T)
-        z = np.concatenate([x, x])
+        M = paper.theta_bar_schur(L, 0.52, 0.86, X, gam, phi, P1, P2, P3, Q1, Q2)
+        # the Schur complement's quadratic form in [x; x; w] minimised over w: w = (P3/phi)^-1 (Q1 + Q2)' ... ;
+        # along [x; x; w*] with w* = phi P3^-1 (Q1 + Q2) x it equals the closed form above
+        w = phi * np.linalg.solve(P3, (Q1 + Q2) @ x)
+        z = np.concatenate([x, x, w])
         expected = gam * x @ P2 @ x + phi * (Q1 + Q2) @ x @ np.linalg.solve(P3, (Q1 + Q2) @ x)
         assert z @ M @ z == pytest.approx(expected, rel=1e-9, abs=1e-9)
         assert z @ M @ z >= 0

@@ -102,7 +102,7 @@ def test_frame_sink_channels_schemas_and_counts(sc, tmp_path: Path) -> None:
 
 
 def test_rerun_opens_the_recording(sc, tmp_path: Path) -> None:
-    rchunk = pytest.importorskip("rerun.chunk")
+    import rerun.chunk as rchunk
     sink = McapFrameSink(sc, tmp_path, "rid")
     for f in synthetic_frames(sc, n=5):
         sink.frame(f)

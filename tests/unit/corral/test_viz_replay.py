@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rerun")
+import rerun  # noqa: F401  (a declared dependency)
 from rerun.chunk import RrdReader  # noqa: E402
 
 from corral.record.frames import McapFrameSink  # noqa: E402

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-rr = pytest.importorskip("rerun")
+import rerun as rr
 from rerun.chunk import RrdReader  # noqa: E402
 
 from corral.viz import APPLICATION_ID, TIMELINE, RerunSink, open_sink, recording_id_for  # noqa: E402
