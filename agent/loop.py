@@ -243,27 +243,40 @@ class AgentLoop(NodeLoop):
             self.c.step_ns.append(self._step(k, self.tick))
 
     def _run_realtime(self, t0_wall: float) -> None:
-        """Step on each new measurement; the world's tick k is scheduled at ``t0 + k P``.
+        """A fixed-rate loop; the world's tick k is published at ``t0 + k P``.
 
-        The command for k is due before ``t0 + (k + 1) P`` (when the world integrates
-        tick k): later is a deadline miss.  A loop that falls behind takes the newest
-        measurement and skips the ticks in between (counted as misses too).
+        ``agent_phase = "spread"`` (default): this follower's slot is ``t0 + k P + phi_i``, the
+        followers' phases spread over the middle of the period (``phase_s``), so that they do not
+        all wake on the same message and queue for the same cores; it steps with the newest
+        measurement it holds (waiting, bounded by the command deadline, if tick k's is not there
+        yet).  ``"tick"``: it steps as soon as each measurement arrives.  The command for k is due
+        before ``t0 + (k + 1) P`` (when the world integrates tick k): later is a deadline miss.  A
+        loop that falls behind takes the newest measurement and skips the ticks in between
+        (counted as misses too).  Jitter: the delay from the slot (or from ``t0 + k P``) to the step.
         """
         clock = TickClock(t0_wall, self.dt / self.conf.speed)
+        spread = self.conf.agent_phase == "spread"
+        phase = self.phase_s(clock.period_s) if spread else 0.0
         last = -1
         timeout = self.conf.wait_timeout_s
         pause_gc()
         try:
             while last < self.n - 1:
+                if spread:  # sleep to this follower's slot of the next tick (or of the current one, if behind)
+                    k_next = max(last + 1, clock.tick_now())
+                    self.serve_until(clock.deadline(k_next) + phase)
                 t_wait = time.monotonic()
-                while self.tick is None or self.tick.hdr.seq <= last:
-                    self.drain(0.05)
+                while self.tick is None or self.tick.hdr.seq <= last or (spread and self.tick.hdr.seq < k_next):
+                    self.drain(0.002 if spread else 0.05)
+                    if spread and self.tick is not None and self.tick.hdr.seq > last \
+                            and clock.late_s(k_next + 1) > -0.25 * clock.period_s:
+                        break  # tick k_next's measurement is late: step with the newest one held
                     if time.monotonic() - t_wait > timeout:
                         raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
                 self.drain(0)  # take the newest measurement if several are queued
                 tick = self.tick
                 k = tick.hdr.seq
-                self.c.jitter_ns.append(int(clock.late_s(k) * 1e9))
+                self.c.jitter_ns.append(int((clock.late_s(k) - phase) * 1e9))
                 if k > last + 1 and last >= 0:
                     self.c.skipped += k - last - 1
                     self.c.deadline_misses += k - last - 1
@@ -273,9 +286,14 @@ class AgentLoop(NodeLoop):
                 if clock.late_s(k + 1) > 0:
                     self.c.deadline_misses += 1
                 last = k
-                collect_in_slack(clock.deadline(k + 1))
+                collect_in_slack(clock.deadline(k + 1) + phase)
         finally:
             gc.enable()
+
+    def phase_s(self, period_s: float) -> float:
+        """This follower's slot after the world's tick: the followers spread over [0.2, 0.7] P."""
+        m = len(self.sc.follower)
+        return period_s * (0.2 + 0.5 * (self.index / (m - 1) if m > 1 else 0.0))
 
     # -- the end ---------------------------------------------------------------------------
     def report(self, status: str, reason: str = "") -> ReportMsg:

@@ -52,6 +52,9 @@ class RunOptions:
         Longest a node waits for one input before it fails loudly (lockstep) or for the start.
     loss, duplicate, reorder, jitter_ms : float
         Extra netem impairments (seeded) on every link.
+    agent_phase : str
+        Realtime: ``spread`` (each follower steps in its own slot of the period) or ``tick``
+        (every follower steps when the world's measurement arrives).
     """
 
     clock: str = "lockstep"
@@ -61,6 +64,7 @@ class RunOptions:
     duplicate: float = 0.0
     reorder: float = 0.0
     jitter_ms: float = 0.0
+    agent_phase: str = "spread"
 
     def impairments(self) -> Impairments:
         return Impairments(loss=self.loss, duplicate=self.duplicate, reorder=self.reorder,
@@ -110,6 +114,8 @@ def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
     p.add_argument("--duplicate", type=float, default=0.0, help="netem: duplication probability")
     p.add_argument("--reorder", type=float, default=0.0, help="netem: reordering probability")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
+    p.add_argument("--agent-phase", choices=["spread", "tick"], default="spread",
+                   help="realtime: followers step in their own slot of the period (spread) or all on the tick")
 
 
 def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions:
@@ -119,7 +125,7 @@ def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions
         clock=resolve(args.clock, env.clock, None, d.clock), speed=float(resolve(args.speed, env.speed, None, d.speed)),
         wait_timeout_s=float(resolve(args.wait_timeout, env.wait_timeout_s, None, d.wait_timeout_s)),
         loss=float(args.loss), duplicate=float(args.duplicate), reorder=float(args.reorder),
-        jitter_ms=float(args.jitter_ms),
+        jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase,
     )
 
 
@@ -160,6 +166,8 @@ def node_args(conf: NodeConf) -> list[str]:
                         ("--jitter-ms", o.jitter_ms)):
         if value:
             out += [flag, repr(value)]
+    if o.agent_phase != RunOptions.agent_phase:
+        out += ["--agent-phase", o.agent_phase]
     if not conf.validate:
         out.append("--prevalidated")
     if conf.report_dir:

@@ -67,3 +67,16 @@ def test_world_gone_fails_but_a_queued_stop_wins() -> None:
     with pytest.raises(Stop) as exc:
         loop.drain(1.0)
     assert exc.value.code == 0 and "stop from world" in exc.value.reason
+
+
+def test_realtime_slots_spread_the_followers_over_the_middle_of_the_period() -> None:
+    """Every follower has its own slot in [0.2, 0.7] P, all different, in follower order."""
+    loop, _, _ = setup()
+    sc = loop.sc
+    period = 0.02
+    slots = []
+    for fid in sc.follower_ids:
+        other = AgentLoop(Node(f"agent-{fid}", "t", MemoryHub().bus()), sc, fid, RunOptions())
+        slots.append(other.phase_s(period))
+    assert slots == sorted(slots) and len(set(slots)) == len(slots)
+    assert abs(slots[0] - 0.2 * period) < 1e-15 and abs(slots[-1] - 0.7 * period) < 1e-15
