@@ -97,6 +97,13 @@ class Watcher:
         self.session.close()
 
 
+def agent_process(run_id: str, agent_id: int) -> psutil.Process:
+    """The OS process of follower ``agent_id`` in run ``run_id`` (found by its command line)."""
+    return next(p for p in psutil.process_iter(["cmdline"])
+                if run_id in (p.info["cmdline"] or []) and "agent" in p.info["cmdline"]
+                and p.info["cmdline"][p.info["cmdline"].index("--id") + 1] == str(agent_id))
+
+
 def in_thread(fn, *args, **kw) -> tuple[threading.Thread, dict]:
     box: dict = {}
 
@@ -227,10 +234,7 @@ def test_killed_agent_is_named_braked_and_everyone_else_exits(tmp_path, capfd) -
     w = Watcher(run_id, port)
     try:
         w.wait_tick(200, 90.0)
-        victim = next(p for p in psutil.process_iter(["cmdline"])
-                      if run_id in (p.info["cmdline"] or []) and "agent" in p.info["cmdline"]
-                      and p.info["cmdline"][p.info["cmdline"].index("--id") + 1] == "3")
-        victim.kill()
+        agent_process(run_id, 3).kill()
     finally:
         th.join(90)
         w.close()
@@ -290,10 +294,7 @@ def test_killed_agent_realtime_world_brakes_until_stopped(tmp_path, capfd) -> No
     w = Watcher(run_id, port)
     try:
         w.wait_tick(200, 90.0)
-        victim = next(p for p in psutil.process_iter(["cmdline"])
-                      if run_id in (p.info["cmdline"] or []) and "agent" in p.info["cmdline"]
-                      and p.info["cmdline"][p.info["cmdline"].index("--id") + 1] == "3")
-        victim.kill()
+        agent_process(run_id, 3).kill()
     finally:
         th.join(120)
         w.close()
