@@ -2,10 +2,10 @@
 
 Per tick k the world publishes ``TickMsg`` (every follower's measured q, dq and
 the obstacles' p, v, a at t = k dt), collects the followers' ``CmdMsg`` for k,
-feeds the run metrics (:class:`corral.metrics.Metrics`, the same accumulator as
-the in-process run) and integrates the plants over [t, t + dt] with the torques
-held (:meth:`world.core.World.advance` on the same stacked float64 array as the
-in-process run, so the lockstep digest agrees bit for bit).
+closes the tick with :class:`world.tick.TickCore` (targets, errors, metrics, recording:
+the same code as the in-process run) and integrates the plants over [t, t + dt] with the
+torques held (:meth:`world.core.World.advance` on the same stacked float64 array as the
+in-process run, so the lockstep digest and ``timeseries.npz`` agree bit for bit).
 
 ``lockstep``: it waits for every command of tick k (bounded) before advancing.
 ``realtime``: it wakes at ``t0 + k P`` (P = dt / speed), integrates the last
