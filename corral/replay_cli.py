@@ -5,7 +5,8 @@
   as a live run; ``--viewer spawn|connect`` streams to a viewer, and the
   ``.rrd`` is always written next to the recording (``recording.rrd``).
 * ``--bus``: republish the recorded wire messages on Zenoh under their keys,
-  paced by their log (simulation) time divided by ``--speed``.
+  paced by their log (simulation) time divided by ``--speed``: the recorded msgpack
+  bytes as they are (a recording of an older version, JSON, is re-encoded).
 
 A recording cut off by SIGKILL is replayed up to its last complete chunk.
 """
@@ -43,15 +44,14 @@ def replay_to_rerun(mcap: Path, viewer: str = "none", url: str | None = None, rr
     dict
         ``frames``, ``rrd``, ``complete`` (the recording was finished), ``messages``.
     """
-    from corral.record.bus_recorder import frames_from_bus
+    from corral.record.bus_reader import frames_from_bus, is_bus_recording
     from corral.record.frames import frames_from_recovered, scenario_from_recovered
     from corral.record.recover import read_mcap
     from corral.viz.rerun_sink import RerunSink
 
     rec = read_mcap(mcap)
     sc, info = scenario_from_recovered(rec)
-    bus = any(rec.schemas[c.schema_id].name.startswith("corral.wire.") for c in rec.channels.values()
-              if c.schema_id in rec.schemas)
+    bus = is_bus_recording(rec)
     frames = frames_from_bus(rec, sc, every) if bus else frames_from_recovered(rec, sc)
     rrd = rrd or mcap.with_suffix(".rrd")
     rid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"corral-replay:{info.get('recording_id', '')}:{mcap.resolve()}"))
@@ -65,26 +65,23 @@ def replay_to_rerun(mcap: Path, viewer: str = "none", url: str | None = None, rr
 
 def replay_to_bus(mcap: Path, args: argparse.Namespace) -> int:
     """Republish the wire messages of ``mcap`` on Zenoh; returns the exit status."""
-    import msgspec
-
+    from corral.record.bus_reader import WireDecoder, is_wire_channel
+    from corral.record.recover import read_mcap
     from corral.runtime.bus import bus_conf_from_args, open_session
     from wire.codec import encode
-    from wire.messages import Message
-
-    from corral.record.recover import read_mcap
 
     rec = read_mcap(mcap)
-    wire = [m for m in rec.messages
-            if rec.schemas.get(rec.channels[m.channel_id].schema_id) is not None
-            and rec.schemas[rec.channels[m.channel_id].schema_id].name.startswith("corral.wire.")]
+    wire = [m for m in rec.messages if is_wire_channel(rec, m.channel_id)]
     if not wire:
         print(f"corral replay: {mcap} holds no bus messages (an in-process recording); nothing to republish",
               file=sys.stderr)
         return 2
     wire.sort(key=lambda m: (m.log_time, m.publish_time))
+    dec = WireDecoder()
     session = open_session(bus_conf_from_args(args))
     try:
         pubs: dict[str, object] = {}
+        sent = 0
         t0_wall, t0_log = time.monotonic(), wire[0].log_time
         for m in wire:
             topic = rec.channels[m.channel_id].topic
@@ -92,11 +89,20 @@ def replay_to_bus(mcap: Path, args: argparse.Namespace) -> int:
             delay = due - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+            encoding = rec.channels[m.channel_id].message_encoding
+            if encoding == "msgpack":
+                data = m.data  # the wire bytes as recorded
+            else:  # a JSON recording of an older version
+                msg = dec.decode(encoding, m.data, topic)
+                if msg is None:
+                    continue
+                data = encode(msg)
             pub = pubs.get(topic)
             if pub is None:
                 pub = pubs[topic] = session.declare_publisher(topic)
-            pub.put(encode(msgspec.json.decode(m.data, type=Message)))  # type: ignore[attr-defined]
-        print(f"republished {len(wire)} messages on {len(pubs)} keys")
+            pub.put(data)  # type: ignore[attr-defined]
+            sent += 1
+        print(f"republished {sent} messages on {len(pubs)} keys")
     finally:
         session.close()
     return 0

@@ -1,13 +1,30 @@
 """The bus recorder node: subscribe to ``corral/<run>/**`` and write ``DIR/recording.mcap``.
 
-Every key becomes one MCAP channel whose JSON schema is that of its wire message
-type (``msgspec.json.schema`` of :mod:`wire.messages`), encoding ``json``.  The
-Zenoh callback only queues the raw payload; decoding (:class:`wire.codec.Codec`,
-msgpack) and re-encoding as JSON happen on the recorder's writer thread, so a slow
-disk drops (and counts) messages instead of stalling the bus.
+Every key becomes one MCAP channel, message encoding ``msgpack``: the payload bytes
+are written exactly as they came off the bus (no decode, no re-encode).  The
+channel's schema (encoding ``jsonschema``, name ``corral.wire.<Type>``) is
+``msgspec.json.schema`` of its :mod:`wire.messages` type, which describes the
+msgpack value as well (a msgspec struct has the same shape in both: a map with the
+``kind`` tag first, the header an array ``[sender, incarnation, seq, t_send]``).
+A reader turns the bytes into messages with :mod:`wire.codec` after the run
+(:mod:`corral.record.bus_reader`).
 
-Log time is the simulation time of the message (``TickMsg.t_s``, else
-``hdr.seq * dt``), publish time the sender's wall clock ``hdr.t_send``.
+The Zenoh callback only queues the raw payload.  The writer thread reads the
+header only (:class:`WirePeek`: the kind, the header, ``t_s`` of a tick and
+``what`` of a ctl message; msgspec skips the vectors without building them),
+for the log time -- the simulation time of the message (``TickMsg.t_s``, else
+``hdr.seq * dt``) -- and the publish time, the sender's wall clock ``hdr.t_send``.
+A payload that is not msgpack, not a message, or of a kind not carried on its key
+(the handshake's probes on the command keys) is counted and not written; full
+validation is the reader's (:class:`wire.codec.Codec`).
+
+Decimation (``--decimate KEY=N``, :func:`parse_decimate`) keeps, on the matching
+keys (Zenoh key expressions relative to ``corral/<run>/``), the messages whose
+``hdr.seq`` is a multiple of N -- aligned across keys, so every kept tick has all
+its messages.  What was skipped is counted per rule and stated in the file's
+``corral.bus`` metadata record and in the metadata (``decimate``) of each
+decimated channel.  :data:`DEFAULT_DECIMATE` is what keeps a 900 s paper run
+under 60 MB; ``--decimate none`` records every message.
 
 Run by hand (or by the launcher)::
 
@@ -16,55 +33,71 @@ Run by hand (or by the launcher)::
 It declares the liveliness token ``corral/<run>/alive/recorder`` once subscribed (a
 launcher waits for it before starting the run) and stops on SIGINT/SIGTERM, or
 shortly after a ``ctl`` stop/abort message.
-:func:`frames_from_bus` rebuilds the run's frames from such a recording (for replay).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import threading
 import time
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import msgspec
-import numpy as np
 import zenoh
 
+from wire.keys import key_matches
+from wire.messages import Header
 from wire.scenario import Scenario
 
+from .bus_reader import WIRE_SCHEMA_PREFIX, frames_from_bus, wire_type_for_key
 from .mcap_recorder import McapRecorder, Msg, json_schema
-from .recover import Recovered
 
-__all__ = ["BusRecorder", "wire_type_for_key", "frames_from_bus", "recorder_command", "main", "WIRE_SCHEMA_PREFIX"]
+__all__ = ["BusRecorder", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command", "parse_decimate",
+           "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES"]
 
 log = logging.getLogger("corral.record.bus")
 
-WIRE_SCHEMA_PREFIX = "corral.wire."
+#: The recorder's default decimation: the agents' and leaders' state messages at every
+#: 10th tick (the replay cadence; the world's tick carries the followers' true q, dq at
+#: every recorded tick), commands and world ticks at every 2nd.  Estimated 900 s paper
+#: run over Zenoh: ~48 MB instead of ~118 MB for every message (docs/observability.md).
+DEFAULT_DECIMATE: tuple[str, ...] = ("agent/*/state=10", "leader/*/state=10", "agent/*/cmd=2", "world/tick=2")
+
+#: size limit of one recorded payload (end-of-run reports of long runs carry every delay sample)
+RECORD_MAX_BYTES = 256 << 20
 
 
-def wire_type_for_key(key: str) -> type | None:
-    """The wire message type carried on ``key`` (None for keys the recorder skips)."""
-    from wire.messages import CmdMsg, CtlMsg, ReportMsg, StateMsg, TickMsg
+class WirePeek(msgspec.Struct):
+    """What the recorder reads of a wire message: the tag, the header, and the two fields
+    it needs (every other field is skipped by the decoder, not built)."""
 
-    parts = key.split("/")
-    if len(parts) < 3:
-        return None
-    tail = parts[2:]
-    if tail[0] in ("agent", "leader") and tail[-1] == "state":
-        return StateMsg
-    if tail[0] == "agent" and tail[-1] == "cmd":
-        return CmdMsg
-    if tail == ["world", "tick"]:
-        return TickMsg
-    if tail[0] == "ctl":
-        return CtlMsg
-    if tail[0] == "report":
-        return ReportMsg
-    return None
+    kind: str
+    hdr: Header
+    t_s: float = 0.0
+    what: str = ""
+
+
+def parse_decimate(rules: Sequence[str]) -> list[tuple[str, int]]:
+    """``["agent/*/state=10", ...]`` -> ``[("agent/*/state", 10), ...]`` (ValueError on bad input).
+
+    Each item may hold several comma-separated rules; ``none`` (alone) means no decimation.
+    """
+    out: list[tuple[str, int]] = []
+    items = [r.strip() for rule in rules for r in rule.split(",") if r.strip()]
+    if items == ["none"]:
+        return out
+    for item in items:
+        expr, sep, n = item.rpartition("=")
+        if not sep or not expr or not n.strip().isdigit() or int(n) < 1:
+            raise ValueError(f"--decimate {item!r}: expected KEY=N with a key expression and an integer N >= 1")
+        out.append((expr.strip().strip("/"), int(n)))
+    return out
 
 
 class BusRecorder:
@@ -80,22 +113,30 @@ class BusRecorder:
         Control period (log time of tick-stamped messages = seq * dt).
     scenario : Scenario or None
         Stored as the ``corral/<run>/meta/scenario`` message (replay needs it).
+    decimate : sequence of (key expression, N)
+        Keep only every N-th tick (``hdr.seq % N == 0``) on the matching keys (relative
+        to ``corral/<run>/``; the first matching rule wins).  Default: none.
     recorder_kw : dict
         Passed to :class:`McapRecorder`.
     """
 
     def __init__(self, session: Any, run_id: str, out: Path, dt: float, scenario: Scenario | None = None,
-                 **recorder_kw: Any) -> None:
+                 decimate: Sequence[tuple[str, int]] = (), **recorder_kw: Any) -> None:
         from wire.codec import Codec
 
         self.run_id = run_id
         self.dt = float(dt)
-        self.codec = Codec()
+        self.prefix = f"corral/{run_id}/"
+        self.codec = Codec(max_bytes=RECORD_MAX_BYTES)  # its counters; the writer thread only peeks
+        self._peek = msgspec.msgpack.Decoder(WirePeek)
+        self.decimate = [(str(e), int(n)) for e, n in decimate]
+        self.decimated = {f"{e}={n}": 0 for e, n in self.decimate}  # skipped per rule (writer thread)
         self.recorder = McapRecorder(Path(out) / "recording.mcap", **recorder_kw)
         self.stop_seen = threading.Event()
         self.received = 0
         self.skipped = 0
         self.other_kind = 0
+        self._routes: dict[str, tuple[str, int, str] | None] = {}
         if scenario is not None:
             from corral.viz.rerun_sink import barrier_labels, recording_id_for
 
@@ -107,36 +148,78 @@ class BusRecorder:
                 run=run_id, recording_id=recording_id_for(out), barriers=barrier_labels(scenario),
                 delay_classes=[dc.name or f"class{i}" for i, dc in enumerate(scenario.delay_class)],
                 scenario=scenario_builtins(scenario)), 0)
+        self.recorder.add_metadata("corral.bus", self._bus_metadata)
         self._sub = session.declare_subscriber(f"corral/{run_id}/**", self._on_sample)
         # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
         self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
 
-    def _on_sample(self, sample: Any) -> None:
-        key = str(sample.key_expr)
+    def _route(self, key: str) -> tuple[str, int, str] | None:
+        """(expected kind tag, decimation N, rule) of ``key``, declaring its channel; None: not recorded."""
         typ = wire_type_for_key(key)
         if typ is None:
+            return None
+        rel = key[len(self.prefix):] if key.startswith(self.prefix) else key
+        n, rule = 1, ""
+        for expr, every in self.decimate:
+            if key_matches(expr, rel):
+                n, rule = every, f"{expr}={every}"
+                break
+        meta = {"decimate": str(n)} if n > 1 else {}
+        self.recorder.add_channel(key, WIRE_SCHEMA_PREFIX + typ.__name__, json_schema(typ), meta,
+                                  message_encoding="msgpack")
+        return typ.__struct_config__.tag, n, rule
+
+    def _on_sample(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        try:
+            route = self._routes[key]
+        except KeyError:
+            route = self._routes[key] = self._route(key)
+        if route is None:
             self.skipped += 1
             return
         self.received += 1
-        if not self.recorder.has_channel(key):
-            self.recorder.add_channel(key, WIRE_SCHEMA_PREFIX + typ.__name__, json_schema(typ))
-        data = sample.payload.to_bytes()
-        self.recorder.submit(lambda: self._convert(key, typ, data), 1)
+        self.recorder.submit(partial(self._stamp, key, route, sample.payload.to_bytes()), 1)
 
-    def _convert(self, key: str, typ: type, data: bytes) -> list[Msg]:
-        """Decode on the writer thread; re-encode as JSON with sim-time / send-time stamps."""
-        from wire.messages import CtlMsg, TickMsg
-
-        msg = self.codec.decode(data, where=key)
-        if msg is None:
+    def _stamp(self, key: str, route: tuple[str, int, str], data: bytes) -> list[Msg]:
+        """On the writer thread: read the header, decide, and pass the bytes on unchanged."""
+        codec = self.codec
+        if len(data) > codec.max_bytes:
+            codec.reject("oversize", key)
             return []
-        if not isinstance(msg, typ):  # e.g. the handshake's ctl probes on the cmd keys: not part of the record
+        try:
+            head = self._peek.decode(data)
+        except msgspec.ValidationError:
+            codec.reject("schema", key)
+            return []
+        except msgspec.DecodeError:
+            codec.reject("malformed", key)
+            return []
+        kind, n, rule = route
+        if head.kind != kind:  # e.g. the handshake's ctl probes on the cmd keys: not part of the record
             self.other_kind += 1
             return []
-        log_ns = int(round((msg.t_s if isinstance(msg, TickMsg) else msg.hdr.seq * self.dt) * 1e9))
-        if isinstance(msg, CtlMsg) and msg.what in ("stop", "abort"):
+        hdr = head.hdr
+        if not (math.isfinite(hdr.t_send) and math.isfinite(head.t_s)):
+            codec.reject("nonfinite", key)
+            return []
+        codec.accepted += 1
+        if kind == "ctl" and head.what in ("stop", "abort"):
             self.stop_seen.set()
-        return [(key, msgspec.json.encode(msg), max(log_ns, 0), int(msg.hdr.t_send * 1e9))]
+        if n > 1 and hdr.seq % n:
+            self.decimated[rule] += 1
+            return []
+        log_ns = int(round((head.t_s if kind == "tick" else hdr.seq * self.dt) * 1e9))
+        return [(key, data, max(log_ns, 0), max(int(hdr.t_send * 1e9), 0))]
+
+    def _bus_metadata(self) -> dict[str, str]:
+        """The ``corral.bus`` metadata record (built on the writer thread, after the last message)."""
+        out = {"run": self.run_id, "dt": repr(self.dt), "message_encoding": "msgpack",
+               "decimate": ",".join(f"{e}={n}" for e, n in self.decimate) or "none"}
+        out.update({f"decimated[{rule}]": str(k) for rule, k in self.decimated.items()})
+        out.update({k: str(v) for k, v in self.codec.counts().items()})
+        out["skipped_other_kind"] = str(self.other_kind)
+        return out
 
     def close(self) -> dict[str, int]:
         """Stop listening, finish the file; returns the counters."""
@@ -149,62 +232,12 @@ class BusRecorder:
         stats.update(self.codec.counts())
         stats["skipped_keys"] = self.skipped
         stats["skipped_other_kind"] = self.other_kind
+        stats["decimated"] = sum(self.decimated.values())
         return stats
 
 
-def frames_from_bus(rec: Recovered, sc: Scenario, every: int = 10) -> list[dict]:
-    """Frames (every ``every`` ticks) from a bus recording: world ticks, commands, leader states."""
-    from agent.graph import build_graph
-
-    W = build_graph(sc).containment_matrix()
-    fidx = {fid: i for i, fid in enumerate(sc.follower_ids)}
-    lidx = {lid: j for j, lid in enumerate(sc.leader_ids)}
-    m, d = len(fidx), sc.dof
-    ticks: dict[int, dict] = {}
-    leaders: dict[int, np.ndarray] = {}
-    for msg in rec.messages:
-        topic = rec.topic_of(msg)
-        typ = wire_type_for_key(topic)
-        if typ is None:
-            continue
-        body = msgspec.json.decode(msg.data)
-        seq = int(body["hdr"][2])
-        if seq % every:
-            continue
-        f = ticks.setdefault(seq, {"tau": np.zeros((m, d)), "mode": np.zeros(m, bool), "s": None})
-        kind = body.get("kind")
-        if kind == "tick":
-            f["t"], f["q"], f["dq"] = float(body["t_s"]), np.asarray(body["q"], float), np.asarray(body["dq"], float)
-            f["obstacles"] = np.asarray(body["ob_p"], float).reshape(-1, d)
-        elif kind == "cmd" and body["agent_id"] in fidx:
-            i = fidx[body["agent_id"]]
-            f["tau"][i] = body["tau"]
-            f["mode"][i] = body["mode"] in ("qp", "slack", "brake")
-            f.setdefault("fallback", np.zeros(m, bool))[i] = body["mode"] == "brake"
-            if f["s"] is None:
-                f["s"] = np.full((m, len(body["s"])), np.nan)
-            f["s"][i] = body["s"]
-        elif kind == "state" and body["agent_id"] in lidx:
-            leaders.setdefault(seq, np.full((len(lidx), d), np.nan))[lidx[body["agent_id"]]] = body["q"]
-    frames = []
-    for seq in sorted(ticks):
-        f = ticks[seq]
-        if "q" not in f:
-            continue
-        lp = leaders.get(seq)
-        if lp is not None and not np.isnan(lp).any():
-            f["leaders"] = lp
-            f["target"] = W @ lp
-            f["err"] = np.linalg.norm(f["q"] - f["target"], axis=1)
-        else:
-            f["err"] = np.zeros(m)
-        if f["s"] is None:
-            f["s"] = np.zeros((m, 0))
-        frames.append(f)
-    return frames
-
-
-def recorder_command(run_id: str, out: Path | str, connect: str, log_level: str = "INFO") -> list[str]:
+def recorder_command(run_id: str, out: Path | str, connect: str, log_level: str = "INFO", *,
+                     decimate: Sequence[str] | None = None) -> list[str]:
     """The argv a launcher runs to record ``corral/<run_id>/**`` into ``out/recording.mcap``.
 
     Parameters
@@ -215,6 +248,9 @@ def recorder_command(run_id: str, out: Path | str, connect: str, log_level: str 
     connect : str
         Zenoh endpoint of the world, e.g. ``tcp/127.0.0.1:7447``.
     log_level : str
+    decimate : sequence of str or None
+        ``KEY=N`` rules (see :func:`parse_decimate`; ``["none"]`` records every message);
+        None: the recorder's :data:`DEFAULT_DECIMATE`.
 
     Returns
     -------
@@ -223,8 +259,11 @@ def recorder_command(run_id: str, out: Path | str, connect: str, log_level: str 
         ``corral/<run_id>/alive/recorder``; it exits by itself about 1 s after the
         world's ``ctl`` stop (or on SIGTERM).
     """
-    return [sys.executable, "-m", "corral.record.bus_recorder", "--run", run_id, "--out", str(out),
+    argv = [sys.executable, "-m", "corral.record.bus_recorder", "--run", run_id, "--out", str(out),
             "--connect", connect, "--log-level", log_level]
+    for rule in decimate or ():
+        argv += ["--decimate", rule]
+    return argv
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -236,6 +275,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="scenario (TOML, or the launcher's resolved JSON) stored in the recording "
                    "(default: OUT/scenario.toml)")
     p.add_argument("--dt", type=float, help="control period (default: the scenario's)")
+    p.add_argument("--decimate", action="append", metavar="KEY=N",
+                   help="keep every N-th tick (hdr.seq %% N == 0) of the keys matching KEY (a key expression "
+                        "relative to corral/<run>/, e.g. 'agent/*/state=10'; repeatable or comma-separated; "
+                        f"'none' records everything; default: {','.join(DEFAULT_DECIMATE)})")
     p.add_argument("--max-s", type=float, default=None, help="stop after this many wall seconds")
     p.add_argument("--log-level", default="INFO")
     add_bus_arguments(p)
@@ -244,6 +287,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        decimate = parse_decimate(args.decimate if args.decimate is not None else DEFAULT_DECIMATE)
+    except ValueError as exc:
+        print(f"bus_recorder: {exc}", file=sys.stderr)
+        return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     from corral.runtime.bus import bus_conf_from_args, open_session
     from wire.scenario import ScenarioError, load_scenario
@@ -270,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
     session = open_session(bus_conf_from_args(args))
-    rec = BusRecorder(session, args.run, out, dt, sc)
+    rec = BusRecorder(session, args.run, out, dt, sc, decimate=decimate)
     t0 = time.monotonic()
     while not done.wait(0.2):
         if rec.stop_seen.is_set():

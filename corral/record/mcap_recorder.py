@@ -6,8 +6,10 @@ Producers (the control loop's frame hook, a Zenoh subscriber callback) call
 than the producers) the item is dropped and counted -- the producer never waits.
 
 The writer thread owns the :class:`mcap.writer.Writer`: it encodes payloads
-(JSON via msgspec), registers channels declared with :meth:`add_channel`
-(one channel per key, a JSON schema each) and closes a chunk at least every
+that are not bytes yet (JSON via msgspec; bytes are written unchanged), registers
+channels declared with :meth:`add_channel` (one channel per key, a JSON schema
+each, message encoding ``json`` or, for the bus recorder's wire bytes,
+``msgpack``) and closes a chunk at least every
 ``flush_interval_s`` seconds, so a process killed with SIGKILL leaves a file
 readable up to its last complete chunk (see :mod:`corral.record.recover`).
 
@@ -122,11 +124,11 @@ class McapRecorder:
         self._q: queue.Queue = queue.Queue(maxsize=queue_size)
         self._lock = threading.Lock()
         self._count_lock = threading.Lock()
-        self._pending: list[tuple[str, str, bytes, dict[str, str]]] = []
+        self._pending: list[tuple[str, str, bytes, dict[str, str], str]] = []
         self._topics: set[str] = set()
         self._channel_ids: dict[str, int] = {}
         self._schema_ids: dict[tuple[str, bytes], int] = {}
-        self._metadata: list[tuple[str, dict[str, str]]] = []
+        self._metadata: list[tuple[str, dict[str, str] | Callable[[], dict]]] = []
         self._flush_interval = float(flush_interval_s)
         self._poll = min(float(poll_s), self._flush_interval)
         self._wake = threading.Event()
@@ -143,7 +145,8 @@ class McapRecorder:
         self._thread.start()
 
     # ------------------------------------------------------------------ producers
-    def add_channel(self, topic: str, schema_name: str, schema: dict | bytes, metadata: dict[str, str] | None = None) -> None:
+    def add_channel(self, topic: str, schema_name: str, schema: dict | bytes, metadata: dict[str, str] | None = None,
+                    message_encoding: str = "json") -> None:
         """Declare ``topic`` with a JSON schema (idempotent; safe from any thread).
 
         Parameters
@@ -155,23 +158,31 @@ class McapRecorder:
             A JSON schema (dict) or its encoded bytes.
         metadata : dict or None
             Channel metadata.
+        message_encoding : {"json", "msgpack"}
+            How the channel's payloads are encoded (MCAP well-known message encodings);
+            ``msgpack`` payloads must be given as bytes.  The schema (``jsonschema``)
+            describes both: a msgspec struct has the same shape in JSON and msgpack.
         """
         data = schema if isinstance(schema, bytes) else json.dumps(schema, sort_keys=True).encode()
         with self._lock:
             if topic in self._topics:
                 return
             self._topics.add(topic)
-            self._pending.append((topic, schema_name, data, dict(metadata or {})))
+            self._pending.append((topic, schema_name, data, dict(metadata or {}), message_encoding))
 
     def has_channel(self, topic: str) -> bool:
         """Whether ``topic`` was declared."""
         with self._lock:
             return topic in self._topics
 
-    def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        """A metadata record, written by the writer thread before the file is finished."""
+    def add_metadata(self, name: str, data: dict | Callable[[], dict]) -> None:
+        """A metadata record, written by the writer thread before the file is finished.
+
+        ``data`` may be a callable: it is called on the writer thread after the last
+        message was written (for counters that the writer thread itself keeps).
+        """
         with self._lock:
-            self._metadata.append((name, {str(k): str(v) for k, v in data.items()}))
+            self._metadata.append((name, data if callable(data) else {str(k): str(v) for k, v in data.items()}))
 
     def publish(self, topic: str, payload: Any, log_time_ns: int, publish_time_ns: int | None = None) -> bool:
         """Queue one message; returns False (and counts a drop) when the queue is full."""
@@ -229,14 +240,14 @@ class McapRecorder:
     def _register_pending(self) -> None:
         with self._lock:
             pending, self._pending = self._pending, []
-        for topic, name, data, meta in pending:
+        for topic, name, data, meta, encoding in pending:
             key = (name, data)
             sid = self._schema_ids.get(key)
             if sid is None:
                 sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
                 self._schema_ids[key] = sid
             self._channel_ids[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid, metadata=meta)
+                topic=topic, message_encoding=encoding, schema_id=sid, metadata=meta)
 
     def _write(self, msgs: Iterable[Msg]) -> None:
         for topic, payload, log_ns, pub_ns in msgs:
@@ -283,6 +294,12 @@ class McapRecorder:
         with self._lock:
             metadata, self._metadata = self._metadata, []
         for name, data in metadata:
+            if callable(data):
+                try:
+                    data = {str(k): str(v) for k, v in data().items()}
+                except Exception:
+                    log.exception("mcap: metadata %s could not be built", name)
+                    continue
             self._writer.add_metadata(name, data)
         self._writer.add_metadata("corral.recorder", {k: str(v) for k, v in self.stats.as_dict().items()})
         self._writer.finish()

@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("zenoh")
+from corral.record.bus_reader import wire_type_for_key  # noqa: E402
 from corral.record.recover import read_mcap  # noqa: E402
+from wire.codec import Codec  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,15 +43,34 @@ def test_zenoh_run_writes_bus_recording(tmp_path: Path) -> None:
     counts = Counter(rec.channels[m.channel_id].topic for m in rec.messages)
     prefix = f"corral/{summary['run_id']}"
     sc = load_scenario(CROSSING)
-    assert counts[f"{prefix}/world/tick"] == steps, counts
+    channels = {c.topic: c for c in rec.channels.values()}
+    codec = Codec()
+
+    def seqs_of(topic: str) -> tuple[list[int], int]:
+        """hdr.seq of every recorded message on ``topic`` and the channel's decimation N."""
+        ch = channels[topic]
+        assert ch.message_encoding == "msgpack"
+        msgs = [codec.decode(m.data) for m in rec.messages if m.channel_id == ch.id]
+        assert all(isinstance(msg, wire_type_for_key(topic)) for msg in msgs), topic
+        return [msg.hdr.seq for msg in msgs], int(ch.metadata.get("decimate", "1"))
+
+    # every tick the (default) decimation keeps, exactly once; agents' states at least once per kept tick
+    seqs, n = seqs_of(f"{prefix}/world/tick")
+    assert seqs == list(range(0, steps, n))
     for fid in sc.follower_ids:
-        assert counts[f"{prefix}/agent/{fid}/state"] >= steps, counts
-        assert counts[f"{prefix}/agent/{fid}/cmd"] == steps, counts
+        seqs, n = seqs_of(f"{prefix}/agent/{fid}/cmd")
+        assert sorted(seqs) == list(range(0, steps, n)), fid
+        seqs, n = seqs_of(f"{prefix}/agent/{fid}/state")
+        assert set(range(0, steps, n)) <= set(seqs) and all(k % n == 0 for k in seqs), fid
     for lid in sc.leader_ids:
         topic = f"{prefix}/leader/{lid}/state"
-        bodies = [json.loads(m.data) for m in rec.messages if rec.channels[m.channel_id].topic == topic]
-        seqs = {b["hdr"][2] for b in bodies if b["kind"] == "state"}  # hdr = [sender, incarnation, seq, t_send]
-        assert set(range(steps)) <= seqs, f"{topic}: missing seqs {sorted(set(range(steps)) - seqs)[:20]}"
+        seqs, n = seqs_of(topic)
+        missing = set(range(0, steps, n)) - set(seqs)
+        assert not missing, f"{topic}: missing seqs {sorted(missing)[:20]}"
+    bus = rec.metadata["corral.bus"]
+    assert bus["message_encoding"] == "msgpack"
+    assert sum(int(v) for k, v in bus.items() if k.startswith("decimated[")) > 0  # the default decimates, and says so
+    assert codec.total_rejected == 0
     assert counts[f"{prefix}/meta/scenario"] == 1
     assert counts[f"{prefix}/ctl/world"] >= 2  # start ... stop
     # every key the recorder wrote belongs to this run
