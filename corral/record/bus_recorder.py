@@ -58,7 +58,7 @@ from wire.scenario import Scenario
 from .bus_reader import WIRE_SCHEMA_PREFIX, frames_from_bus, wire_type_for_key
 from .mcap_recorder import McapRecorder, Msg, json_schema
 
-__all__ = ["BusRecorder", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command", "parse_decimate",
+__all__ = ["BusRecorder", "WireStamper", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command", "parse_decimate",
            "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES"]
 
 log = logging.getLogger("corral.record.bus")
@@ -100,89 +100,57 @@ def parse_decimate(rules: Sequence[str]) -> list[tuple[str, int]]:
     return out
 
 
-class BusRecorder:
-    """Record every message of run ``run_id`` from a Zenoh session.
+class WireStamper:
+    """The recorder's work on one payload, without I/O: which channel, whether to keep it, its times.
 
     Parameters
     ----------
-    session : zenoh.Session
     run_id : str
-    out : Path
-        ``out / "recording.mcap"`` is written.
     dt : float
         Control period (log time of tick-stamped messages = seq * dt).
-    scenario : Scenario or None
-        Stored as the ``corral/<run>/meta/scenario`` message (replay needs it).
     decimate : sequence of (key expression, N)
         Keep only every N-th tick (``hdr.seq % N == 0``) on the matching keys (relative
-        to ``corral/<run>/``; the first matching rule wins).  Default: none.
-    recorder_kw : dict
-        Passed to :class:`McapRecorder`.
+        to ``corral/<run>/``; the first matching rule wins).
+
+    Attributes
+    ----------
+    codec : wire.codec.Codec
+        Its counters (``rejected_*``, ``accepted``); the stamper only reads headers.
+    decimated : dict
+        Messages skipped per rule (``"KEY=N"``).
+    other_kind : int
+        Messages of a kind not carried on their key (the handshake's probes).
+    stop_seen : threading.Event
+        Set by a ``ctl`` stop or abort.
     """
 
-    def __init__(self, session: Any, run_id: str, out: Path, dt: float, scenario: Scenario | None = None,
-                 decimate: Sequence[tuple[str, int]] = (), **recorder_kw: Any) -> None:
+    def __init__(self, run_id: str, dt: float, decimate: Sequence[tuple[str, int]] = ()) -> None:
         from wire.codec import Codec
 
         self.run_id = run_id
         self.dt = float(dt)
         self.prefix = f"corral/{run_id}/"
-        self.codec = Codec(max_bytes=RECORD_MAX_BYTES)  # its counters; the writer thread only peeks
+        self.codec = Codec(max_bytes=RECORD_MAX_BYTES)
         self._peek = msgspec.msgpack.Decoder(WirePeek)
         self.decimate = [(str(e), int(n)) for e, n in decimate]
-        self.decimated = {f"{e}={n}": 0 for e, n in self.decimate}  # skipped per rule (writer thread)
-        self.recorder = McapRecorder(Path(out) / "recording.mcap", **recorder_kw)
-        self.stop_seen = threading.Event()
-        self.received = 0
-        self.skipped = 0
+        self.decimated = {f"{e}={n}": 0 for e, n in self.decimate}
         self.other_kind = 0
-        self._routes: dict[str, tuple[str, int, str] | None] = {}
-        if scenario is not None:
-            from corral.viz.rerun_sink import barrier_labels, recording_id_for
+        self.stop_seen = threading.Event()
 
-            from .frames import ScenarioInfo, scenario_builtins
-
-            topic = f"corral/{run_id}/meta/scenario"
-            self.recorder.add_channel(topic, "corral.ScenarioInfo", json_schema(ScenarioInfo))
-            self.recorder.publish(topic, ScenarioInfo(
-                run=run_id, recording_id=recording_id_for(out), barriers=barrier_labels(scenario),
-                delay_classes=[dc.name or f"class{i}" for i, dc in enumerate(scenario.delay_class)],
-                scenario=scenario_builtins(scenario)), 0)
-        self.recorder.add_metadata("corral.bus", self._bus_metadata)
-        self._sub = session.declare_subscriber(f"corral/{run_id}/**", self._on_sample)
-        # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
-        self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
-
-    def _route(self, key: str) -> tuple[str, int, str] | None:
-        """(expected kind tag, decimation N, rule) of ``key``, declaring its channel; None: not recorded."""
+    def route(self, key: str) -> tuple[type, str, int, str] | None:
+        """(wire type, its kind tag, decimation N, rule) of ``key``; None: not recorded."""
         typ = wire_type_for_key(key)
         if typ is None:
             return None
         rel = key[len(self.prefix):] if key.startswith(self.prefix) else key
-        n, rule = 1, ""
         for expr, every in self.decimate:
             if key_matches(expr, rel):
-                n, rule = every, f"{expr}={every}"
-                break
-        meta = {"decimate": str(n)} if n > 1 else {}
-        self.recorder.add_channel(key, WIRE_SCHEMA_PREFIX + typ.__name__, json_schema(typ), meta,
-                                  message_encoding="msgpack")
-        return typ.__struct_config__.tag, n, rule
+                return typ, typ.__struct_config__.tag, every, f"{expr}={every}"
+        return typ, typ.__struct_config__.tag, 1, ""
 
-    def _on_sample(self, sample: Any) -> None:
-        key = str(sample.key_expr)
-        try:
-            route = self._routes[key]
-        except KeyError:
-            route = self._routes[key] = self._route(key)
-        if route is None:
-            self.skipped += 1
-            return
-        self.received += 1
-        self.recorder.submit(partial(self._stamp, key, route, sample.payload.to_bytes()), 1)
-
-    def _stamp(self, key: str, route: tuple[str, int, str], data: bytes) -> list[Msg]:
-        """On the writer thread: read the header, decide, and pass the bytes on unchanged."""
+    def stamp(self, key: str, route: tuple[type, str, int, str], data: bytes) -> list[Msg]:
+        """``[(key, data, log_ns, publish_ns)]`` with ``data`` unchanged, or ``[]`` (rejected, other kind,
+        decimated: counted).  Reads the header only."""
         codec = self.codec
         if len(data) > codec.max_bytes:
             codec.reject("oversize", key)
@@ -195,7 +163,7 @@ class BusRecorder:
         except msgspec.DecodeError:
             codec.reject("malformed", key)
             return []
-        kind, n, rule = route
+        _typ, kind, n, rule = route
         if head.kind != kind:  # e.g. the handshake's ctl probes on the cmd keys: not part of the record
             self.other_kind += 1
             return []
@@ -212,14 +180,81 @@ class BusRecorder:
         log_ns = int(round((head.t_s if kind == "tick" else hdr.seq * self.dt) * 1e9))
         return [(key, data, max(log_ns, 0), max(int(hdr.t_send * 1e9), 0))]
 
-    def _bus_metadata(self) -> dict[str, str]:
-        """The ``corral.bus`` metadata record (built on the writer thread, after the last message)."""
+    def metadata(self) -> dict[str, str]:
+        """The ``corral.bus`` metadata record: format, decimation and what it skipped, the counters."""
         out = {"run": self.run_id, "dt": repr(self.dt), "message_encoding": "msgpack",
                "decimate": ",".join(f"{e}={n}" for e, n in self.decimate) or "none"}
         out.update({f"decimated[{rule}]": str(k) for rule, k in self.decimated.items()})
         out.update({k: str(v) for k, v in self.codec.counts().items()})
         out["skipped_other_kind"] = str(self.other_kind)
         return out
+
+
+class BusRecorder:
+    """Record every message of run ``run_id`` from a Zenoh session.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    run_id : str
+    out : Path
+        ``out / "recording.mcap"`` is written.
+    dt : float
+        Control period (log time of tick-stamped messages = seq * dt).
+    scenario : Scenario or None
+        Stored as the ``corral/<run>/meta/scenario`` message (replay needs it).
+    decimate : sequence of (key expression, N)
+        See :class:`WireStamper`.  Default: none (every message).
+    recorder_kw : dict
+        Passed to :class:`McapRecorder`.
+    """
+
+    def __init__(self, session: Any, run_id: str, out: Path, dt: float, scenario: Scenario | None = None,
+                 decimate: Sequence[tuple[str, int]] = (), **recorder_kw: Any) -> None:
+        self.run_id = run_id
+        self.stamper = WireStamper(run_id, dt, decimate)
+        self.stop_seen = self.stamper.stop_seen
+        self.recorder = McapRecorder(Path(out) / "recording.mcap", **recorder_kw)
+        self.received = 0
+        self.skipped = 0
+        self._routes: dict[str, tuple[type, str, int, str] | None] = {}
+        if scenario is not None:
+            from corral.viz.rerun_sink import barrier_labels, recording_id_for
+
+            from .frames import ScenarioInfo, scenario_builtins
+
+            topic = f"corral/{run_id}/meta/scenario"
+            self.recorder.add_channel(topic, "corral.ScenarioInfo", json_schema(ScenarioInfo))
+            self.recorder.publish(topic, ScenarioInfo(
+                run=run_id, recording_id=recording_id_for(out), barriers=barrier_labels(scenario),
+                delay_classes=[dc.name or f"class{i}" for i, dc in enumerate(scenario.delay_class)],
+                scenario=scenario_builtins(scenario)), 0)
+        # built on the writer thread after the last message, so the counts are final
+        self.recorder.add_metadata("corral.bus", self.stamper.metadata)
+        self._sub = session.declare_subscriber(f"corral/{run_id}/**", self._on_sample)
+        # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
+        self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
+
+    def _route(self, key: str) -> tuple[type, str, int, str] | None:
+        route = self.stamper.route(key)
+        if route is not None:
+            typ, _kind, n, _rule = route
+            self.recorder.add_channel(key, WIRE_SCHEMA_PREFIX + typ.__name__, json_schema(typ),
+                                      {"decimate": str(n)} if n > 1 else {}, message_encoding="msgpack")
+        return route
+
+    def _on_sample(self, sample: Any) -> None:
+        """The Zenoh callback: the payload's bytes go into the queue; the writer thread does the rest."""
+        key = str(sample.key_expr)
+        try:
+            route = self._routes[key]
+        except KeyError:
+            route = self._routes[key] = self._route(key)
+        if route is None:
+            self.skipped += 1
+            return
+        self.received += 1
+        self.recorder.submit(partial(self.stamper.stamp, key, route, sample.payload.to_bytes()), 1)
 
     def close(self) -> dict[str, int]:
         """Stop listening, finish the file; returns the counters."""
@@ -229,10 +264,10 @@ class BusRecorder:
             except zenoh.ZError as exc:  # the session is closed already: nothing left to undeclare
                 log.debug("undeclare: %s", exc)
         stats = self.recorder.close().as_dict()
-        stats.update(self.codec.counts())
+        stats.update(self.stamper.codec.counts())
         stats["skipped_keys"] = self.skipped
-        stats["skipped_other_kind"] = self.other_kind
-        stats["decimated"] = sum(self.decimated.values())
+        stats["skipped_other_kind"] = self.stamper.other_kind
+        stats["decimated"] = sum(self.stamper.decimated.values())
         return stats
 
 
