@@ -15,6 +15,14 @@ every repeat.  Table 2: the writer thread's whole job per message (that step,
 min / median over repeats, and the file's bytes per recorded message, with the
 size of a 900 s paper run at 25 messages per tick (45 000 ticks).
 
+``--zenoh``: the recorder as its own process (``recorder_command``), fed over Zenoh
+on loopback by a publisher process that puts the payloads tick by tick at
+``--rate`` ticks per second; its CPU time (user + sys, from ``wait4``) minus that of
+the same recorder left idle for the same wall time, per received message.  Every
+``--tree DIR`` (a checkout, e.g. ``git archive 379fc32 | tar -x -C /tmp/old``) runs
+its own recorder, interleaved over the repeats, so before and after are measured
+in one session.  Default: this tree, with ``--decimate none`` and with the default.
+
 Payloads: paper-scenario-shaped messages (per tick: a world tick, 10 commands, 10
 follower states, 4 leader states; random float64 values, which compress like the
 real ones), or ``--recording DIR/recording.mcap`` (the payloads of a real bus
@@ -23,6 +31,7 @@ recording, either format).
 Usage::
 
     .venv/bin/python bench/bench_recorder.py [--ticks 2000] [--repeats 5] [--recording R.mcap] [--json out.json]
+    .venv/bin/python bench/bench_recorder.py --zenoh [--tree /tmp/old --tree .] [--rate 250] --recording R.mcap
 """
 
 from __future__ import annotations
@@ -186,20 +195,142 @@ def bench(payloads: list[tuple[str, bytes]], repeats: int) -> list[dict]:
     return rows
 
 
+PUBLISHER = r"""
+import sys, time
+import msgspec
+sys.path.insert(0, sys.argv[1])
+from corral.runtime.bus import BusConf, open_session
+payloads = msgspec.msgpack.decode(open(sys.argv[3], "rb").read())
+rate = float(sys.argv[4])
+s = open_session(BusConf(listen=(), connect=(sys.argv[2],)))
+pubs = {}
+for key, _ in payloads:
+    if key not in pubs:
+        pubs[key] = s.declare_publisher(key)
+time.sleep(1.0)
+t0, k = time.monotonic(), 0
+for key, data in payloads:
+    if key.endswith("/world/tick"):  # pace by ticks
+        k += 1
+        delay = t0 + k / rate - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    pubs[key].put(data)
+time.sleep(0.5)
+s.put(payloads[0][0].split("/")[0] + "/b/ctl/world", msgspec.msgpack.encode(
+    {"kind": "ctl", "hdr": ["world", 0, 0, time.time()], "what": "stop"}))
+time.sleep(0.3)
+s.close()
+"""
+
+
+def recorder_process(tree: Path, payloads: list[tuple[str, bytes]], rate: float, decimate: list[str] | None,
+                     idle: bool) -> tuple[float, float, int]:
+    """(CPU s, wall s, messages written) of one recorder process of ``tree`` fed by a publisher process."""
+    import os
+    import subprocess
+    import tempfile
+
+    from corral.runtime.bus import BusConf, free_port, open_session
+
+    with tempfile.TemporaryDirectory() as d:
+        out, blob = Path(d) / "run", Path(d) / "payloads.msgpack"
+        out.mkdir()
+        (out / "scenario.toml").write_text((ROOT / "scenarios" / "paper.toml").read_text())
+        blob.write_bytes(msgspec.msgpack.encode(payloads))
+        port = free_port()
+        hub = open_session(BusConf(listen=(f"tcp/127.0.0.1:{port}",)))  # what the recorder connects to
+        try:
+            argv = [sys.executable, "-m", "corral.record.bus_recorder", "--run", "b", "--out", str(out),
+                    "--connect", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"]
+            for rule in decimate or ():
+                argv += ["--decimate", rule]
+            env = dict(os.environ, PYTHONPATH=str(tree))
+            t0 = time.monotonic()
+            rec = subprocess.Popen(argv if not idle else argv + ["--max-s", str(len(payloads) / 25 / rate + 2.8)],
+                                   cwd=tree, env=env)
+            deadline = time.time() + 30
+            while time.time() < deadline and not any(
+                    r.ok is not None for r in hub.liveliness().get("corral/b/alive/recorder", timeout=0.5)):
+                time.sleep(0.05)
+            if not idle:
+                pub = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(ROOT), f"tcp/127.0.0.1:{port}", str(blob),
+                                        str(rate)], cwd=ROOT)
+                pub.wait(timeout=600)
+            _pid, _status, ru = os.wait4(rec.pid, 0)
+            rec.returncode = 0
+            wall = time.monotonic() - t0
+        finally:
+            hub.close()
+        from corral.record.recover import read_mcap
+
+        written = len(read_mcap(out / "recording.mcap").messages)
+        return ru.ru_utime + ru.ru_stime, wall, written
+
+
+def bench_zenoh(trees: list[Path], payloads: list[tuple[str, bytes]], rate: float, repeats: int) -> list[dict]:
+    """Recorder process CPU per received message, for every tree (and this tree with and without decimation)."""
+    variants: list[tuple[str, Path, list[str] | None]] = []
+    for tree in trees:
+        if (tree / "corral" / "record" / "bus_reader.py").is_file():  # a tree with --decimate
+            variants += [(f"{tree} --decimate none", tree, ["none"]), (f"{tree} (default decimation)", tree, None)]
+        else:
+            variants.append((f"{tree}", tree, None))
+    cpu: dict[str, list[float]] = {v[0]: [] for v in variants}
+    idle: dict[str, list[float]] = {v[0]: [] for v in variants}
+    written: dict[str, int] = {}
+    for _ in range(repeats):
+        for name, tree, dec in variants:
+            c, _w, n = recorder_process(tree, payloads, rate, dec, idle=False)
+            ci, _wi, _ = recorder_process(tree, payloads, rate, dec, idle=True)
+            cpu[name].append(c)
+            idle[name].append(ci)
+            written[name] = n
+    n_in = len(payloads)
+    base = variants[0][0]
+    base_per = statistics.median(c - i for c, i in zip(cpu[base], idle[base])) / n_in
+    rows = []
+    for name, _tree, _dec in variants:
+        per = sorted((c - i) / n_in * 1e6 for c, i in zip(cpu[name], idle[name]))
+        rows.append({"variant": name, "cpu_s_median": statistics.median(cpu[name]),
+                     "idle_cpu_s_median": statistics.median(idle[name]), "us_per_msg_min": per[0],
+                     "us_per_msg_median": statistics.median(per), "ratio": statistics.median(per) / (base_per * 1e6),
+                     "written": written[name], "received": n_in})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--ticks", type=int, default=2000, help="synthetic ticks (25 messages each; default 2000)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--recording", help="take the payloads from this bus recording instead")
     p.add_argument("--json", help="also write the results here")
+    p.add_argument("--zenoh", action="store_true", help="measure recorder processes fed over Zenoh instead")
+    p.add_argument("--tree", action="append", help="--zenoh: a checkout whose recorder to run (repeatable)")
+    p.add_argument("--rate", type=float, default=250.0, help="--zenoh: ticks per second of the publisher")
     args = p.parse_args(argv)
     from rich.console import Console
     from rich.table import Table
 
     payloads = from_recording(Path(args.recording)) if args.recording else paper_like(args.ticks)
     src = args.recording or f"{args.ticks} paper-like ticks"
-    rows = bench(payloads, args.repeats)
     console = Console(width=160)
+    if args.zenoh:
+        trees = [Path(t).resolve() for t in (args.tree or [str(ROOT)])]
+        zrows = bench_zenoh(trees, payloads, args.rate, args.repeats)
+        tz = Table(title=f"recorder process over Zenoh: {len(payloads):,} messages of {src} at {args.rate:g} ticks/s, "
+                         f"{args.repeats} repeats (CPU minus an idle recorder's)")
+        for col in ("variant", "CPU s", "idle CPU s", "us/msg min", "us/msg median", "ratio", "written"):
+            tz.add_column(col, justify="left" if col == "variant" else "right")
+        for r in zrows:
+            tz.add_row(r["variant"], f"{r['cpu_s_median']:.2f}", f"{r['idle_cpu_s_median']:.2f}",
+                       f"{r['us_per_msg_min']:.1f}", f"{r['us_per_msg_median']:.1f}", f"{r['ratio']:.3f}",
+                       f"{r['written']:,}")
+        console.print(tz)
+        if args.json:
+            Path(args.json).write_text(json.dumps({"source": src, "zenoh": zrows}, indent=2))
+        return 0
+    rows = bench(payloads, args.repeats)
     t1 = Table(title=f"recorder per-message step on the writer thread ({len(payloads):,} payloads of {src}, "
                      f"{args.repeats} repeats)")
     for col in ("variant", "min us", "median us", "p99 us", "median ratio"):

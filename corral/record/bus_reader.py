@@ -6,12 +6,14 @@ per key with a ``corral.wire.<Type>`` schema.  Its message encoding is
 re-encoding) or ``json`` (recordings of older versions); :func:`wire_messages`
 decodes both into :mod:`wire.messages` structs, after the run, with the same
 validation as a node (:class:`wire.codec.Codec`: rejected payloads are counted
-and skipped).
+and skipped).  :func:`to_json` (``python -m corral.record.bus_reader IN --json OUT``)
+writes a JSON copy after the run, for viewers that do not read msgpack.
 """
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from typing import Iterator
 
 import msgspec
@@ -24,7 +26,7 @@ from wire.scenario import Scenario
 from .recover import Recovered
 
 __all__ = ["WIRE_SCHEMA_PREFIX", "wire_type_for_key", "is_wire_channel", "is_bus_recording", "wire_messages",
-           "WireDecoder", "frames_from_bus"]
+           "WireDecoder", "frames_from_bus", "to_json"]
 
 log = logging.getLogger("corral.record.bus")
 
@@ -161,3 +163,62 @@ def frames_from_bus(rec: Recovered, sc: Scenario, every: int = 10) -> list[dict]
             f["s"] = np.zeros((m, 0))
         frames.append(f)
     return frames
+
+
+def to_json(src: Path | str, dst: Path | str) -> int:
+    """Convert a bus recording to JSON messages (after the run; for viewers that do not read msgpack).
+
+    Every wire channel becomes message encoding ``json`` with the same schema, topic,
+    metadata and times; payloads the codec rejects are left out; other channels are
+    copied.  Returns the number of messages written.
+    """
+    from mcap.writer import Writer
+
+    from .recover import read_mcap
+
+    rec, dec = read_mcap(src), WireDecoder()
+    n = 0
+    with open(dst, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="corral-to-json")
+        sids = {sid: w.register_schema(name=s.name, encoding=s.encoding, data=s.data) for sid, s in rec.schemas.items()}
+        cids = {cid: w.register_channel(topic=c.topic, message_encoding="json" if is_wire_channel(rec, cid)
+                                        else c.message_encoding, schema_id=sids.get(c.schema_id, 0),
+                                        metadata=dict(c.metadata)) for cid, c in rec.channels.items()}
+        for m in rec.messages:
+            ch = rec.channels[m.channel_id]
+            data = m.data
+            if is_wire_channel(rec, m.channel_id):
+                msg = dec.decode(ch.message_encoding, m.data, ch.topic)
+                if msg is None:
+                    continue
+                data = msgspec.json.encode(msg)
+            w.add_message(channel_id=cids[m.channel_id], log_time=m.log_time, data=data, publish_time=m.publish_time,
+                          sequence=m.sequence)
+            n += 1
+        for name, meta in rec.metadata.items():
+            w.add_metadata(name, meta)
+        w.add_metadata("corral.to_json", {"source": str(src), "complete": str(rec.complete)})
+        w.finish()
+    return n
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m corral.record.bus_reader IN.mcap --json OUT.mcap``."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m corral.record.bus_reader", description=to_json.__doc__.split("\n")[0])
+    p.add_argument("recording", help="a bus recording (DIR/recording.mcap)")
+    p.add_argument("--json", required=True, metavar="OUT", help="the JSON copy to write")
+    args = p.parse_args(argv)
+    if not Path(args.recording).is_file():
+        print(f"bus_reader: {args.recording}: no such file", file=sys.stderr)
+        return 2
+    n = to_json(args.recording, args.json)
+    print(f"wrote {n} messages -> {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

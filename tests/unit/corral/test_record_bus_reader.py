@@ -106,3 +106,17 @@ def test_rejected_payloads_are_skipped_and_counted(old: Recovered, tmp_path: Pat
         n_after = sum(1 for _ in wire_messages(new))
     assert n_after == n_before - 1
     assert "1 payloads rejected" in caplog.text
+
+
+def test_to_json_after_the_run_keeps_every_message(old: Recovered, tmp_path: Path) -> None:
+    from corral.record.bus_reader import main as reader_main
+
+    new = as_msgpack_recording(old, tmp_path / "recording.mcap")
+    assert reader_main([str(tmp_path / "recording.mcap"), "--json", str(tmp_path / "copy.mcap")]) == 0
+    back = read_mcap(tmp_path / "copy.mcap")
+    assert back.complete
+    assert {c.message_encoding for c in back.channels.values()} == {"json"}
+    assert [(t, m) for t, m, _r in wire_messages(back)] == [(t, m) for t, m, _r in wire_messages(new)]
+    # the JSON copy holds what the old recorder wrote, byte for byte
+    assert [m.data for m in back.messages] == [m.data for m in old.messages]
+    assert [(m.log_time, m.publish_time) for m in back.messages] == [(m.log_time, m.publish_time) for m in old.messages]
