@@ -37,7 +37,7 @@ def replay_to_rerun(mcap: Path, viewer: str = "none", url: str | None = None, rr
     rrd : Path or None
         Output file (default: next to the recording, ``<stem>.rrd``).
     every : int
-        Tick stride for bus recordings (which carry every tick).
+        Tick stride for bus recordings (a multiple of their channels' decimation).
 
     Returns
     -------
@@ -115,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stream to a spawned viewer, to --viewer-url, or none (the .rrd is written anyway)")
     p.add_argument("--viewer-url", default=None, help="Rerun gRPC URL for --viewer connect")
     p.add_argument("--out", default=None, help="the .rrd to write (default: next to the recording)")
-    p.add_argument("--every", type=int, default=10, help="tick stride for bus recordings (default 10)")
+    p.add_argument("--every", type=int, default=10,
+                   help="tick stride for bus recordings (default 10; a multiple of the recording's decimation)")
     p.add_argument("--bus", action="store_true", help="republish the recorded messages on Zenoh instead")
     p.add_argument("--speed", type=float, default=1.0, help="--bus: replay speed factor (default 1 = realtime)")
     p.add_argument("--log-level", default="WARNING")
