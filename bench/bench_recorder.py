@@ -187,7 +187,8 @@ def bench(payloads: list[tuple[str, bytes]], repeats: int) -> list[dict]:
         rows.append({
             "variant": name, "stamp_us_min": float(allp.min()), "stamp_us_median": float(np.median(allp)),
             "stamp_us_p99": float(np.percentile(allp, 99)), "stamp_ratio": float(np.median(allp)) * 1e3 / base_med,
-            "writer_cpu_us_min": min(cpu[name]) / n * 1e6, "writer_cpu_us_median": statistics.median(cpu[name]) / n * 1e6,
+            "writer_cpu_us_min": min(cpu[name]) / n * 1e6,
+            "writer_cpu_us_median": statistics.median(cpu[name]) / n * 1e6,
             "writer_cpu_ratio": statistics.median(cpu[name]) / base_cpu, "messages_in": n, "written": written,
             "file_MB": nbytes / 1e6, "bytes_per_input_msg": nbytes / n,
             "MB_900s": nbytes / n * 25 * TICKS_900S / 1e6,

@@ -58,15 +58,15 @@ from wire.scenario import Scenario
 from .bus_reader import WIRE_SCHEMA_PREFIX, frames_from_bus, wire_type_for_key
 from .mcap_recorder import McapRecorder, Msg, json_schema
 
-__all__ = ["BusRecorder", "WireStamper", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command", "parse_decimate",
-           "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES"]
+__all__ = ["BusRecorder", "WireStamper", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command",
+           "parse_decimate", "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES"]
 
 log = logging.getLogger("corral.record.bus")
 
 #: The recorder's default decimation: the agents' and leaders' state messages at every
 #: 10th tick (the replay cadence; the world's tick carries the followers' true q, dq at
 #: every recorded tick), commands and world ticks at every 2nd.  Estimated 900 s paper
-#: run over Zenoh: ~48 MB instead of ~118 MB for every message (docs/observability.md).
+#: run over Zenoh: ~49 MB instead of ~117 MB for every message (docs/observability.md).
 DEFAULT_DECIMATE: tuple[str, ...] = ("agent/*/state=10", "leader/*/state=10", "agent/*/cmd=2", "world/tick=2")
 
 #: size limit of one recorded payload (end-of-run reports of long runs carry every delay sample)
