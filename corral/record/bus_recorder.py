@@ -59,7 +59,7 @@ from .bus_reader import WIRE_SCHEMA_PREFIX, frames_from_bus, wire_type_for_key
 from .mcap_recorder import McapRecorder, Msg, json_schema
 
 __all__ = ["BusRecorder", "WireStamper", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command",
-           "parse_decimate", "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES"]
+           "parse_decimate", "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES", "BUS_QUEUE_SIZE"]
 
 log = logging.getLogger("corral.record.bus")
 
@@ -71,6 +71,11 @@ DEFAULT_DECIMATE: tuple[str, ...] = ("agent/*/state=10", "leader/*/state=10", "a
 
 #: size limit of one recorded payload (end-of-run reports of long runs carry every delay sample)
 RECORD_MAX_BYTES = 256 << 20
+
+#: queue items (one per received message) the writer thread may fall behind by: ~20 s of a
+#: paper run (~3 k messages/s) -- a 900 s run on the loaded 2-core box dropped 4 382
+#: messages in one burst with McapRecorder's default of 4096 (items are ~300 B each)
+BUS_QUEUE_SIZE = 1 << 16
 
 
 class WirePeek(msgspec.Struct):
@@ -206,11 +211,12 @@ class BusRecorder:
     decimate : sequence of (key expression, N)
         See :class:`WireStamper`.  Default: none (every message).
     recorder_kw : dict
-        Passed to :class:`McapRecorder`.
+        Passed to :class:`McapRecorder` (``queue_size`` default :data:`BUS_QUEUE_SIZE`).
     """
 
     def __init__(self, session: Any, run_id: str, out: Path, dt: float, scenario: Scenario | None = None,
                  decimate: Sequence[tuple[str, int]] = (), **recorder_kw: Any) -> None:
+        recorder_kw.setdefault("queue_size", BUS_QUEUE_SIZE)
         self.run_id = run_id
         self.stamper = WireStamper(run_id, dt, decimate)
         self.stop_seen = self.stamper.stop_seen
