@@ -10,7 +10,8 @@
 2. MCAP throughput: FollowerState-sized JSON messages through :class:`McapRecorder`
    (producer rate, and end-to-end rate until the file is closed).
 3. Bus recorder: msgpack ``CmdMsg`` samples through the recorder's callback
-   (cost per callback) and decode + JSON + write (end-to-end rate).
+   (cost per callback) and header peek + write of the bytes (end-to-end rate);
+   before/after figures of the recorder are in ``bench/bench_recorder.py``.
 
 Usage::
 
@@ -152,7 +153,7 @@ class _Sample:
 
 
 def bench_bus(n: int) -> dict:
-    """Bus recorder: msgpack CmdMsg samples -> decode + JSON + MCAP (callback cost and end-to-end rate)."""
+    """Bus recorder: msgpack CmdMsg samples -> header peek + MCAP, bytes unchanged (callback cost, end-to-end rate)."""
     from corral.record.bus_recorder import BusRecorder
     from wire.codec import encode, header
     from wire.messages import CmdMsg
@@ -201,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     t2.add_row(*[f"{v:,.1f}" if isinstance(v, float) else f"{v:,}" for v in m.values()])
     console.print(t2)
     b = bench_bus(min(args.messages, 100_000))
-    t3 = Table(title="bus recorder (Zenoh callback -> codec decode -> JSON -> MCAP), CmdMsg samples")
+    t3 = Table(title="bus recorder (Zenoh callback -> header peek -> MCAP, msgpack bytes), CmdMsg samples")
     for k in b:
         t3.add_column(k, justify="right")
     t3.add_row(*[f"{v:,.1f}" if isinstance(v, float) else f"{v:,}" for v in b.values()])
