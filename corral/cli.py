@@ -12,6 +12,7 @@ SUBCOMMANDS = {
     "replay": ("corral.replay_cli", "Replay DIR/recording.mcap into Rerun or onto the bus."),
     "report": ("corral.report_cli", "Write the paper-figure PNGs and a markdown summary for a run."),
     "compare": ("corral.compare_cli", "Compare several runs in one table and one set of plots."),
+    "check": ("corral.check_cli", "Derived safety margins and the passages they close, before a run."),
 }
 
 

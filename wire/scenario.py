@@ -42,6 +42,7 @@ __all__ = [
 
 FilterName = Literal["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
 BarrierName = Literal["paper", "ecbf"]
+MarginsMode = Literal["derived", "fixed"]
 ModelKind = Literal["planar2", "pointmass"]
 
 #: degrees of freedom and parameter count of each model kind
@@ -90,8 +91,11 @@ class Safety(_Base):
     delta: float = 0.1
     iota: float = 30.0
     k1: float = 5.0
-    #: ECBF gains: s'' + alpha1 s' + alpha0 s >= 0 (poles of s^2 + alpha1 s + alpha0)
-    ecbf_alpha: list[float] = msgspec.field(default_factory=lambda: [1.0, 2.0])
+    #: ECBF gains: h'' + alpha1 h' + alpha0 h >= 0 (poles of s^2 + alpha1 s + alpha0, must be real)
+    ecbf_alpha: list[float] = msgspec.field(default_factory=lambda: [2.0, 1.0])
+    #: "derived": observer and sampling margins computed from the scenario (agent/margins.py);
+    #: "fixed": the paper's N(t) = eps0 e^{-k1 t} + l_delta / k1 with the two keys below
+    margins: MarginsMode = "derived"
     #: Lipschitz (rate) bound l of Delta used in N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55)
     l_delta: float = 1.0
     #: bound on the initial observer error |eps(0)|
@@ -108,6 +112,12 @@ class Safety(_Base):
     gp_noise: float = 1.0e-2
     #: OB-CBF: bound the torque dependence of Delta (input sensitivity over param_bounds)
     input_robust: bool = False
+    #: follower radius r: pairwise rows keep every two followers >= 2 r apart (0 = off)
+    agent_radius: float = 0.0
+    #: speed cap per component that makes the neighbours' motion bounded (0 = 4 x leaders' speed)
+    speed_max: float = 0.0
+    #: deadlock detection and resolution (a detour around the binding barrier)
+    deadlock: bool = True
 
 
 class Leader(_Base):
@@ -249,6 +259,11 @@ def _validate(sc: Scenario, source: str) -> None:
         _finite(source, f"safety.{key}", getattr(s, key), nonneg=True)
     if len(s.ecbf_alpha) != 2 or not all(math.isfinite(a) and a > 0 for a in s.ecbf_alpha):
         raise _fail(source, "safety.ecbf_alpha", "must be two positive numbers [alpha1, alpha0]")
+    if s.ecbf_alpha[0] ** 2 < 4.0 * s.ecbf_alpha[1]:
+        raise _fail(source, "safety.ecbf_alpha", f"{s.ecbf_alpha} has complex poles (needs alpha1^2 >= 4 alpha0): "
+                    "h'' + alpha1 h' + alpha0 h >= 0 would let h overshoot below 0")
+    for key in ("agent_radius", "speed_max"):
+        _finite(source, f"safety.{key}", getattr(s, key), nonneg=True)
     if s.gp_window < 2:
         raise _fail(source, "safety.gp_window", "must be >= 2")
 
@@ -271,6 +286,12 @@ def _validate(sc: Scenario, source: str) -> None:
             raise _fail(source, f"{key}.q0", f"needs {d} numbers, got {len(fo.q0)}")
         for j, v in enumerate(fo.q0):
             _finite(source, f"{key}.q0[{j}]", v)
+        if s.agent_radius > 0:
+            for k2, other in enumerate(sc.follower[:i]):
+                gap = math.dist(fo.q0, other.q0)
+                if gap < 2.0 * s.agent_radius:
+                    raise _fail(source, f"{key}.q0", f"{gap:.4g} from follower {other.id} (follower[{k2}]), "
+                                f"closer than 2 * safety.agent_radius = {2.0 * s.agent_radius:g}")
         if fo.dq0 is not None:
             if len(fo.dq0) != d:
                 raise _fail(source, f"{key}.dq0", f"needs {d} numbers, got {len(fo.dq0)}")

@@ -1,0 +1,178 @@
+"""The pre-run check: margins at the reference motion, closed passages, feasibility.
+
+See :func:`agent.margins.check_scenario` (the public entry) and docs/safety.md.
+Reference motion: a follower contained in the leaders' hull moves at the
+leaders' largest speed ``v_ref``; its torque moves by ``K sigma v_ref T`` per
+period (one neighbour sample arriving shifts (7) by sigma times the neighbour's
+displacement, and (11) multiplies it by K).  The standoff of a barrier is where
+the ECBF with margin ``m`` holds a follower at rest: ``h = m / alpha0``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from wire.expr import Expr
+from wire.scenario import Scenario
+
+from .margins import (Passage, ScenarioCheck, delay_bound, leader_speed, model_bounds, obstacle_motion,
+                      sampling_margin, state_rate)
+from .models import make_model
+
+__all__ = ["run_check", "reference_margins"]
+
+
+def _nominals(sc: Scenario) -> np.ndarray:
+    from .setup import nominal_parameters
+
+    return nominal_parameters(sc)
+
+
+def reference_margins(sc: Scenario) -> tuple[dict[str, float], np.ndarray, dict]:
+    """Named margins at the reference motion, the standoff per barrier, and the raw bounds."""
+    nominals = _nominals(sc)
+    model = make_model(sc.model.kind)
+    if sc.model.param_bounds is None:
+        box = np.stack([nominals.min(axis=0), nominals.max(axis=0)], axis=1)
+        box = np.stack([np.minimum(box[:, 0], sc.model.true_params), np.maximum(box[:, 1], sc.model.true_params)], axis=1)
+    else:
+        box = np.asarray(sc.model.param_bounds, float)
+    mb = model_bounds(model, box, nominals)
+    mo = obstacle_motion(sc)
+    T = sc.run.control_period_s
+    c, s = sc.control, sc.safety
+    a1, a0 = s.ecbf_alpha
+    v_ref = leader_speed(sc)
+    tau_ref = c.tau_max * math.sqrt(sc.dof)  # conservative |tau| for the E terms
+    dtau_ref = c.K * c.sigma * v_ref * T
+    acc_ref = mb.minv_max * (tau_ref + mb.C2 * v_ref ** 2 + mb.G0)
+    # jerk of q under held torque: d/dt M^{-1}(tau - h) at the reference speed
+    jerk_q = mb.dE2 * v_ref * tau_ref + mb.dB3 * v_ref ** 3 + 2.0 * mb.B2 * v_ref * acc_ref
+    no, nc = len(sc.obstacle), len(sc.constraint)
+    radii = np.array([ob.radius for ob in sc.obstacle] + [math.inf] * nc)
+    rel = v_ref + np.concatenate([mo.speed, np.zeros(nc)])
+    ob_acc = np.concatenate([mo.accel, np.zeros(nc)])
+    ob_jerk = np.concatenate([mo.jerk, np.zeros(nc)])
+    # at the standoff, the distance to an obstacle's centre is at least its radius
+    nu, J = sampling_margin(T, a1, a0, rel, radii, 0.0, 0.0, ob_acc, ob_jerk)
+    turn = np.where(np.isfinite(radii), rel / np.where(np.isfinite(radii), radii, 1.0), 0.0)
+    # observer bound in steady tracking: the fixed point of ObserverBound.advance
+    L = state_rate(mb, v_ref, 0.0, 0.0, turn)
+    k1 = s.k1
+    N_ss = (mb.W * dtau_ref + T * L + 0.5 * k1 * T * T * J) / max(1.0 - abs(1.0 - k1 * T), 1e-12)
+    standoff = (N_ss + nu) / a0
+    margins = {
+        "observer_W_per_torque": mb.W,
+        "observer_bound_ref": float(N_ss.max()) if N_ss.size else 0.0,
+        "sampling_margin_ref": float(nu.max()) if nu.size else 0.0,
+        "standoff_max_units": float(standoff.max()) if standoff.size else 0.0,
+        "leader_speed_units_per_s": v_ref,
+        "obstacle_speed_max_units_per_s": float(mo.speed.max()) if no else 0.0,
+        "obstacle_accel_max_units_per_s2": float(mo.accel.max()) if no else 0.0,
+        "delay_bound_phi_s": delay_bound(sc),
+        "accel_authority_min_units_per_s2": mb.minv_min * c.tau_max,
+        "control_period_s": T,
+    }
+    if s.agent_radius > 0:
+        vmax = s.speed_max if s.speed_max > 0 else 4.0 * v_ref
+        phi = margins["delay_bound_phi_s"]
+        margins["pair_radius_units"] = 2.0 * s.agent_radius
+        margins["pair_delay_margin_units"] = 2.0 * math.sqrt(sc.dof) * vmax * phi
+        margins["speed_max_units_per_s"] = vmax
+    return margins, standoff, {"mb": mb, "mo": mo}
+
+
+def _obstacle_paths(sc: Scenario, ts: np.ndarray) -> np.ndarray:
+    """(no, len(ts), d) centres."""
+    return np.stack([np.stack([Expr(e).jet_array(ts)[0] for e in ob.position], axis=1) for ob in sc.obstacle]) \
+        if sc.obstacle else np.zeros((0, ts.size, sc.dof))
+
+
+def _fmt_con(sc: Scenario, j: int) -> str:
+    con = sc.constraint[j]
+    return con.name or f"c{j + 1}"
+
+
+def run_check(sc: Scenario) -> ScenarioCheck:
+    margins, standoff, raw = reference_margins(sc)
+    no, nc = len(sc.obstacle), len(sc.constraint)
+    ts = np.linspace(0.0, sc.run.duration_s, max(3, min(9001, int(sc.run.duration_s / 0.1) + 1)))
+    paths = _obstacle_paths(sc, ts)
+    names = [ob.name or f"ob{ob.id}" for ob in sc.obstacle] + [_fmt_con(sc, j) for j in range(nc)]
+    passages: list[Passage] = []
+    notes: list[str] = []
+
+    def add(i: int, j: int, gap: np.ndarray, mid: np.ndarray, static: bool) -> None:
+        k = int(np.argmin(gap))
+        need = float(standoff[i] + standoff[j])
+        if gap[k] < need:
+            at = f" at ({mid[k][0]:.1f}, {mid[k][1]:.1f})" if mid.shape[1] >= 2 else ""
+            passages.append(Passage(f"{names[i]} / {names[j]}{at}", None if static else float(ts[k]), float(gap[k]), need))
+
+    radii = np.array([ob.radius for ob in sc.obstacle])
+    for i in range(no):
+        for j in range(i + 1, no):
+            diff = paths[i] - paths[j]
+            dist = np.linalg.norm(diff, axis=1)
+            gap = dist - radii[i] - radii[j]
+            u = diff / np.maximum(dist, 1e-12)[:, None]
+            mid = paths[j] + u * (radii[j] + 0.5 * gap)[:, None]
+            add(i, j, gap, mid, bool(np.allclose(dist, dist[0])))
+        for j in range(nc):
+            a = np.asarray(sc.constraint[j].a, float)
+            na = float(np.linalg.norm(a))
+            clear = (sc.constraint[j].b - paths[i] @ a) / na
+            gap = clear - radii[i]
+            mid = paths[i] + (a / na)[None] * (radii[i] + 0.5 * gap)[:, None]
+            add(i, no + j, gap, mid, bool(np.allclose(clear, clear[0])))
+    for i in range(nc):
+        for j in range(i + 1, nc):
+            ai, aj = (np.asarray(sc.constraint[x].a, float) for x in (i, j))
+            ni, nj = np.linalg.norm(ai), np.linalg.norm(aj)
+            if float(ai @ aj) / (ni * nj) < -1.0 + 1e-9:  # opposite normals: a corridor
+                gap = np.array([sc.constraint[i].b / ni + sc.constraint[j].b / nj])
+                add(no + i, no + j, gap, np.full((1, sc.dof), np.nan), True)
+    impossible, reason = _feasibility(sc, margins, raw, standoff, notes)
+    return ScenarioCheck(margins=margins, passages=passages, impossible=impossible, reason=reason, notes=notes)
+
+
+def _feasibility(sc: Scenario, margins: dict[str, float], raw: dict, standoff: np.ndarray, notes: list[str]) -> tuple[bool, str]:
+    """The reasons a scenario cannot be made safe by any filter of this kind."""
+    mo = raw["mo"]
+    no = len(sc.obstacle)
+    # 1. a follower that starts in a danger set
+    p0 = _obstacle_paths(sc, np.zeros(1))[:, 0, :] if no else np.zeros((0, sc.dof))
+    for fo in sc.follower:
+        q0 = np.asarray(fo.q0, float)
+        for i, ob in enumerate(sc.obstacle):
+            if np.linalg.norm(q0 - p0[i]) <= ob.radius:
+                return True, f"follower {fo.id} starts inside {ob.name or f'ob{ob.id}'}"
+        for j, con in enumerate(sc.constraint):
+            if float(np.dot(con.a, q0)) >= con.b:
+                return True, f"follower {fo.id} starts outside {con.name or f'c{j + 1}'}"
+    # 2. an obstacle that accelerates faster than any follower can (worst model of the box)
+    a_f = margins["accel_authority_min_units_per_s2"]
+    if no and float(mo.accel.max()) >= a_f:
+        i = int(np.argmax(mo.accel))
+        return True, (f"{sc.obstacle[i].name or f'ob{sc.obstacle[i].id}'} accelerates at {mo.accel[i]:.3g} "
+                      f">= the smallest follower authority {a_f:.3g} (tau_max / largest inertia of the box)")
+    # 4. a start inside the inflated set is allowed but noted
+    for fo in sc.follower:
+        q0 = np.asarray(fo.q0, float)
+        for i, ob in enumerate(sc.obstacle):
+            h = float(np.linalg.norm(q0 - p0[i]) - ob.radius)
+            if h < standoff[i]:
+                notes.append(f"follower {fo.id} starts {h:.3g} from {ob.name or f'ob{ob.id}'}, inside its standoff {standoff[i]:.3g}")
+    if sc.safety.agent_radius > 0:
+        hears: set[tuple[int, int]] = set()
+        for dc in sc.delay_class:
+            for src, dst in dc.edges:
+                hears.add((src, dst))
+        fids = sc.follower_ids
+        for x, i in enumerate(fids):
+            for j in fids[x + 1:]:
+                if (i, j) not in hears and (j, i) not in hears:
+                    notes.append(f"followers {i} and {j} never hear each other: their pair is not protected")
+    return False, ""

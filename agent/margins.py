@@ -1,0 +1,298 @@
+"""Safety margins derived from what a scenario states, and the pre-run check.
+
+Nothing here is tuned: every number follows from the parameter box, the nominal
+parameters, ``tau_max``, the control period, the obstacles' paths, the delay
+schedules and the ECBF gains (docs/safety.md, "Derived margins").  Three pieces:
+
+* :class:`ModelBounds` -- sups over the parameter box and every configuration of
+  the model error's ingredients (torque sensitivity ``W``, ``|E|``, ``|dE/dq|``,
+  the Coriolis part, the inertia), computed on a grid.  The controller uses them
+  in the online observer bound (:class:`ObserverBound`) and the sampling margin.
+* :func:`sampling_margin` -- how far the ECBF condition can fall within one
+  period under the held torque (Breeden, Garg, Panagou 2022, first-order form).
+* :func:`check_scenario` -- the margins at the scenario's reference motion, every
+  passage (pair of barriers) that the inflated safe sets close, with place and
+  time, and whether the scenario can be made safe at all.
+
+Pure: no I/O, no clocks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wire.expr import Expr
+from wire.scenario import Scenario
+
+from .models import ELModel, make_model
+
+__all__ = [
+    "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "delay_bound",
+    "ObserverBound", "sampling_margin", "Passage", "ScenarioCheck", "check_scenario",
+]
+
+_Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only)
+_PARAM_POINTS = 5  # grid points per parameter axis of the box
+_DIRS = 72  # unit directions for sups over |n| = 1 and |u| = 1
+
+
+# -- the model error's ingredients over the box ---------------------------------------
+@dataclass(frozen=True)
+class ModelBounds:
+    """Sups over the parameter box, the nominal models and every configuration.
+
+    With ``E = M^{-1} - Mbar^{-1}`` and ``b = M^{-1} h - Mbar^{-1} hbar`` (h = C dq + G)
+    the model error of an ECBF row with unit normal ``n`` is ``Delta = -n.(E tau - b)``.
+
+    Attributes
+    ----------
+    W : float
+        sup |n^T E|_1: |Delta(tau) - Delta(tau')| <= W |tau - tau'|_inf.
+    E2 : float
+        sup ||E||_2.
+    dE2 : float
+        sup ||dE/dq||_2 per unit joint speed (planar2: d/dq2; pointmass: 0).
+    B2 : float
+        sup |b_C(u)| over |u| = 1 for the velocity-quadratic part: |b_C| <= B2 |dq|^2.
+    dB3 : float
+        sup of the configuration derivative of that part: |d b_C/dq . dq| <= dB3 |dq|^3.
+    B0 : float
+        sup |b_G|, the constant-force part (pointmass: |M^{-1} G - Mbar^{-1} Gbar|).
+    minv_max : float
+        sup ||M^{-1}||_2 over the box (true accelerations: |ddq| <= minv_max (|tau| + |h|)).
+    minv_min : float
+        inf of the smallest singular value of M^{-1} (the worst-case authority per unit torque).
+    C2 : float
+        sup |h_C(u)| over |u| = 1 for the true models: |C dq| <= C2 |dq|^2.
+    G0 : float
+        sup |G| over the box.
+    """
+
+    W: float
+    E2: float
+    dE2: float
+    B2: float
+    dB3: float
+    B0: float
+    minv_max: float
+    minv_min: float
+    C2: float
+    G0: float
+
+
+def _box_grid(bounds: np.ndarray, points: int) -> np.ndarray:
+    axes = [np.linspace(lo, hi, points) if hi > lo else np.array([lo]) for lo, hi in bounds]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1)
+
+
+def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> ModelBounds:
+    """Grid sups of :class:`ModelBounds` over the box and every nominal vector in ``nominals``.
+
+    ``bounds`` (p, 2) is the known box; ``nominals`` (m, p) the followers' nominal
+    parameters (each follower's model of the CBF rows).  A grid sup is not a proof;
+    the grid includes the box's vertices, where the extremes of M^{-1} lie for these
+    models (M is affine in theta), and ``tests/test_margins.py`` checks the bounds
+    against random samples off the grid.
+    """
+    grid = _box_grid(np.asarray(bounds, float), _PARAM_POINTS)
+    angles = np.linspace(0.0, 2.0 * np.pi, _DIRS, endpoint=False)
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (K, 2)
+    qs = np.linspace(0.0, 2.0 * np.pi, _Q_GRID, endpoint=False) if model.name == "planar2" else np.zeros(1)
+    dq_eps = 1e-5
+    W = E2 = dE2 = B2 = dB3 = B0 = C2 = G0 = 0.0
+    minv_max, minv_min = 0.0, math.inf
+    for q2 in qs:
+        q = np.array([0.0, q2])
+        qp = np.array([0.0, q2 + dq_eps])
+        minv_t, _ = model.minv_h_many(q, np.zeros(2), grid)
+        minv_tp, _ = model.minv_h_many(qp, np.zeros(2), grid)
+        sv = np.linalg.svd(minv_t, compute_uv=False)
+        minv_max = max(minv_max, float(sv.max()))
+        minv_min = min(minv_min, float(sv.min()))
+        # velocity-quadratic parts for unit velocities u (h = C(q, u) u + G)
+        hC_t = np.stack([model.minv_h_many(q, u, grid)[1] for u in dirs], axis=1)  # (G, K, 2)
+        _, h0_t = model.minv_h_many(q, np.zeros(2), grid)  # (G, 2): G only
+        hC_t = hC_t - h0_t[:, None, :]
+        G0 = max(G0, float(np.linalg.norm(h0_t, axis=1).max()))
+        C2 = max(C2, float(np.linalg.norm(hC_t, axis=2).max()))
+        bC_t = np.einsum("gde,gke->gkd", minv_t, hC_t)
+        bC_tp = np.einsum("gde,gke->gkd", minv_tp, np.stack([model.minv_h_many(qp, u, grid)[1] for u in dirs], axis=1)
+                          - model.minv_h_many(qp, np.zeros(2), grid)[1][:, None, :])
+        bG_t = np.einsum("gde,ge->gd", minv_t, h0_t)
+        for th in nominals:
+            mn, g0n = model.minv_h(q, np.zeros(2), th)
+            mnp, _ = model.minv_h(qp, np.zeros(2), th)
+            hCn = np.stack([model.minv_h(q, u, th)[1] - g0n for u in dirs])  # (K, 2)
+            hCnp = np.stack([model.minv_h(qp, u, th)[1] - model.minv_h(qp, np.zeros(2), th)[1] for u in dirs])
+            E = minv_t - mn[None]
+            Ep = minv_tp - mnp[None]
+            W = max(W, float(np.abs(np.einsum("kd,gde->gke", dirs, E)).sum(axis=2).max()))
+            E2 = max(E2, float(np.linalg.svd(E, compute_uv=False).max()))
+            dE2 = max(dE2, float(np.linalg.svd((Ep - E) / dq_eps, compute_uv=False).max()))
+            bC = bC_t - (hCn @ mn.T)[None]
+            bCp = bC_tp - (hCnp @ mnp.T)[None]
+            B2 = max(B2, float(np.linalg.norm(bC, axis=2).max()))
+            dB3 = max(dB3, float(np.linalg.norm((bCp - bC) / dq_eps, axis=2).max()))
+            B0 = max(B0, float(np.linalg.norm(bG_t - (mn @ g0n)[None], axis=1).max()))
+    if model.name != "planar2":
+        dE2 = dB3 = 0.0  # M, C independent of q
+    return ModelBounds(W=W, E2=E2, dE2=dE2, B2=B2, dB3=dB3, B0=B0, minv_max=minv_max, minv_min=minv_min, C2=C2, G0=G0)
+
+
+# -- the environment ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class MotionBounds:
+    """Per obstacle: sup speed, acceleration and jerk over the run (jets on a grid)."""
+
+    speed: np.ndarray
+    accel: np.ndarray
+    jerk: np.ndarray
+
+
+def _grid(duration_s: float, step_s: float = 0.05, n_max: int = 20001) -> np.ndarray:
+    return np.linspace(0.0, duration_s, max(3, min(n_max, int(duration_s / step_s) + 1)))
+
+
+def obstacle_motion(sc: Scenario) -> MotionBounds:
+    """Speed, acceleration and jerk bounds of every obstacle's path.
+
+    Speed and acceleration come from exact jets on a grid, the gap between
+    samples covered by the next derivative (h/2 sup|next|); the jerk is the
+    finite difference of the exact acceleration, padded the same way.
+    """
+    ts = _grid(sc.run.duration_s)
+    h = float(ts[1] - ts[0])
+    sp, ac, je = [], [], []
+    for ob in sc.obstacle:
+        jets = np.stack([Expr(e).jet_array(ts) for e in ob.position])  # (d, 3, n)
+        v = np.linalg.norm(jets[:, 1, :], axis=0)
+        a = np.linalg.norm(jets[:, 2, :], axis=0)
+        j = np.linalg.norm(np.diff(jets[:, 2, :], axis=1), axis=0) / h
+        jmax = float(j.max()) if j.size else 0.0
+        sp.append(float(v.max()) + 0.5 * h * float(a.max()))
+        ac.append(float(a.max()) + 0.5 * h * jmax)
+        je.append(jmax * 1.05)
+    return MotionBounds(np.array(sp), np.array(ac), np.array(je))
+
+
+def leader_speed(sc: Scenario) -> float:
+    """sup of the leaders' speeds over the run (the reference speed of a contained swarm)."""
+    ts = _grid(sc.run.duration_s)
+    best = 0.0
+    for ld in sc.leader:
+        jets = np.stack([Expr(e).jet_array(ts) for e in ld.position])
+        best = max(best, float(np.linalg.norm(jets[:, 1, :], axis=0).max()))
+    return best
+
+
+def delay_bound(sc: Scenario) -> float:
+    """phi: the largest age of a neighbour sample, schedule bound plus one control tick."""
+    from netem.schedule import value_bound
+
+    phi = 0.0
+    for dc in sc.delay_class:
+        phi = max(phi, value_bound(Expr(dc.delay_s), dc.noise_s, sc.run.duration_s)[1])
+    dt = sc.run.control_period_s
+    return max(phi, 0.0) + dt  # a sample is due at ceil(T/dt) >= 1 ticks after it was sent
+
+
+# -- the online bounds the controller uses ---------------------------------------------
+class ObserverBound:
+    """Running bound N_k >= |Delta(x_k, tau_{k-1}) - Delta_hat_k| of the observer (53).
+
+    Discretised with the control period T, the observer error obeys
+    ``e_{k+1} = (1 - k1 T) e_k + (Delta_{k+1} - Delta_k) - k1 r_k`` where ``r_k`` is the
+    ZOH integration residual (|r_k| <= T^2/2 sup|psi''|).  So
+
+        N_{k+1} = |1 - k1 T| N_k + W |tau_k - tau_{k-1}|_inf + T L_k + k1 T^2 / 2 J_k,
+
+    ``L_k`` bounding the rate of the state-dependent part of Delta at the current state
+    and ``J_k`` the third derivative of h (see :func:`sampling_margin`).  N_0 bounds
+    |Delta(x_0, 0)| (the observer starts with Delta_hat = 0).  The torque dependence of
+    Delta enters through the actual torque changes: a torque that jumps inflates the
+    bound, one that settles lets it decay at the observer's rate k1.
+    """
+
+    def __init__(self, n_rows: int, k1: float, dt: float, mb: ModelBounds) -> None:
+        self.k1, self.dt, self.mb = float(k1), float(dt), mb
+        self.decay = abs(1.0 - self.k1 * self.dt)
+        self.N = np.zeros(n_rows)
+        self.started = False
+
+    def start(self, speed: float) -> None:
+        mb = self.mb
+        self.N[:] = mb.B2 * speed * speed + mb.B0
+        self.started = True
+
+    def advance(self, dtau_inf: float, rate: np.ndarray, jerk: np.ndarray) -> None:
+        """One period: torque change |tau_k - tau_{k-1}|_inf, state rates L_k and J_k per row."""
+        T = self.dt
+        self.N = self.decay * self.N + self.mb.W * dtau_inf + T * rate + 0.5 * self.k1 * T * T * jerk
+
+
+def state_rate(mb: ModelBounds, speed: float, tau_norm: float, accel: float, turn_rate: np.ndarray) -> np.ndarray:
+    """L: |d/dt Delta| at fixed torque, per row (``turn_rate`` = |dn/dt| of the row's normal)."""
+    return (turn_rate * (mb.E2 * tau_norm + mb.B2 * speed * speed + mb.B0)
+            + mb.dE2 * speed * tau_norm + mb.dB3 * speed ** 3 + 2.0 * mb.B2 * speed * accel)
+
+
+def sampling_margin(
+    dt: float,
+    alpha1: float,
+    alpha0: float,
+    rel_speed: np.ndarray,
+    dist: np.ndarray,
+    accel: float,
+    jerk_q: float,
+    ob_accel: np.ndarray,
+    ob_jerk: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(nu, J): the ZOH margin of the ECBF condition per row, and the bound J >= |h'''|.
+
+    Between samples the condition value ``c(t) = h'' + alpha1 h' + alpha0 h`` changes at
+    most at ``|c'| <= J + alpha1 |h''| + alpha0 |h'|``; requiring ``c(t_k) >= nu`` with
+    ``nu = T sup|c'|`` keeps ``c(t) >= 0`` on the whole period (Breeden, Garg, Panagou
+    2022, Lipschitz form, evaluated on the one-step reachable speeds).  For an obstacle
+    row (``dist`` finite) with relative speed w and ``rho = |w| / dist``::
+
+        |h'|  <= |w|,   |h''| <= |w| rho + A + a_ob,
+        |h'''| <= 3 rho (|w| rho + A + a_ob) + jerk_q + j_ob        (n' = O(rho))
+
+    and for a half-plane (``dist = inf``) the curvature terms vanish.
+    """
+    rho = np.where(np.isfinite(dist), rel_speed / np.maximum(dist, 1e-9), 0.0)
+    acc_h = rel_speed * rho + accel + ob_accel
+    jerk = 3.0 * rho * acc_h + jerk_q + ob_jerk
+    nu = dt * (jerk + alpha1 * acc_h + alpha0 * rel_speed)
+    return nu, jerk
+
+
+# -- the pre-run check -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Passage:
+    """A gap between two barriers that the inflated safe sets close."""
+
+    where: str  # e.g. "ob3 / c2 (q1 + q2 <= 184)"
+    t_s: float | None  # time of the narrowest gap (None: static)
+    gap: float  # narrowest free distance between the two danger sets
+    needed: float  # what the inflated sets need: the two standoffs
+
+
+@dataclass(frozen=True)
+class ScenarioCheck:
+    margins: dict[str, float]
+    passages: list[Passage]
+    impossible: bool
+    reason: str
+    notes: list[str] = field(default_factory=list)
+
+
+def check_scenario(sc: Scenario) -> ScenarioCheck:
+    """Margins at the scenario's reference motion, closed passages, and feasibility."""
+    from .checks import run_check  # the geometry lives in its own module (size)
+
+    return run_check(sc)

@@ -1,0 +1,64 @@
+"""Derived margins (agent/margins.py) against independent computations, and the pre-run check."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.margins import ModelBounds, Passage, ScenarioCheck, check_scenario, model_bounds, obstacle_motion
+from agent.models import make_model
+from wire.scenario import ScenarioError, load_scenario, loads_scenario
+
+PAPER = "scenarios/paper.toml"
+
+
+def test_check_scenario_interface_on_paper() -> None:
+    res = check_scenario(load_scenario(PAPER))
+    assert isinstance(res, ScenarioCheck)
+    assert not res.impossible and res.reason == ""
+    assert all(isinstance(p, Passage) for p in res.passages)
+    assert all(math.isfinite(v) for v in res.margins.values())
+    # the issue's example: ob3 sits 0.51 from q1 + q2 <= 184, narrower than any positive margin
+    ob3 = [p for p in res.passages if p.where.startswith("ob3 / q1+q2<=184")]
+    assert len(ob3) == 1 and ob3[0].t_s is None
+    # independent: distance of (81, 94.5) to the line q1 + q2 = 184, minus r = 5.5
+    assert ob3[0].gap == pytest.approx((184 - 81 - 94.5) / math.sqrt(2) - 5.5, abs=1e-9)
+    assert ob3[0].needed > ob3[0].gap
+
+
+def test_model_bounds_dominate_random_samples() -> None:
+    """The grid sups bound |n.E tau| and |E| at random parameters, configurations and directions."""
+    model = make_model("planar2")
+    box = np.array([[0.9, 1.5], [0.0, 0.2], [0.2, 0.6]])
+    nominal = np.array([[1.0, 0.1, 0.5]])
+    mb = model_bounds(model, box, nominal)
+    assert isinstance(mb, ModelBounds)
+    rng = np.random.default_rng(3)
+    worst_w = worst_e = 0.0
+    for _ in range(3000):
+        # interior points and vertices (M is affine in theta: the extremes of M^{-1} sit on the boundary)
+        u = rng.random(3) if rng.random() < 0.5 else rng.integers(0, 2, 3).astype(float)
+        th = box[:, 0] + u * (box[:, 1] - box[:, 0])
+        q = np.array([0.0, rng.uniform(0, 2 * np.pi)])
+        M = model.M(q, th)
+        Mn = model.M(q, nominal[0])
+        E = np.linalg.inv(M) - np.linalg.inv(Mn)
+        a = rng.uniform(0, 2 * np.pi)
+        n = np.array([math.cos(a), math.sin(a)])
+        worst_w = max(worst_w, float(np.abs(n @ E).sum()))
+        worst_e = max(worst_e, float(np.linalg.norm(E, 2)))
+    assert worst_w <= mb.W * 1.02
+    assert worst_e <= mb.E2 * 1.02
+    # and the sup is not vacuous: the samples come close to it
+    assert worst_w >= 0.8 * mb.W
+
+
+def test_obstacle_motion_matches_closed_form() -> None:
+    sc = load_scenario(PAPER)
+    mo = obstacle_motion(sc)
+    # ob6 = (0.1 t, 13 sin(0.01 t - 5) + 30): speed sqrt(0.01 + 0.13^2 cos^2) <= sqrt(0.01 + 0.0169)
+    assert mo.speed[5] == pytest.approx(math.sqrt(0.01 + 0.13**2), rel=1e-3)
+    # static obstacles do not move
+    assert mo.speed[0] == 0.0 and mo.accel[0] == 0.0
