@@ -64,7 +64,6 @@ one (weight ``min_weight`` with priorities, 1 without).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,6 +82,11 @@ STATUS_NAMES = {
 }
 
 _FEAS_TOL = 1e-6
+
+
+def _run_ns(solver: piqp.DenseSolver) -> int:
+    """The solver's own run time of its last update + solve (PIQP info.run_time, seconds)."""
+    return int(round(float(solver.result.info.run_time) * 1e9))
 _Z_REG = 1e-6  # tiny weight on z keeps the Hessian positive definite
 _H_CAP = 1e3
 
@@ -93,6 +97,7 @@ class QPResult:
     #: "nominal" (no call needed), "qp", "slack", or "brake"
     mode: str
     status: str
+    #: the solver's own run time (PIQP info.run_time: update + solve; slack: both problems), 0 without a call
     solve_ns: int
     #: largest row relaxation of the slack QP (0 otherwise)
     slack: float = 0.0
@@ -188,6 +193,8 @@ class SafetyQP:
     @staticmethod
     def _settings(solver: piqp.DenseSolver) -> None:
         solver.settings.verbose = False
+        # PIQP then reports its own update + solve time (info.run_time), which is what qp_ns is
+        solver.settings.compute_timings = True
         solver.settings.max_iter = 200
         solver.settings.eps_abs = 1e-9
         solver.settings.eps_rel = 1e-9
@@ -263,7 +270,6 @@ class SafetyQP:
             self._h[nb + d:] = -tau_ref
         if self.trace is not None:
             self.trace.append((tau_bar.copy(), self._G.copy(), self._h.copy()))
-        t0 = time.perf_counter_ns()
         self._xl[:d] = lo
         self._xu[:d] = hi
         self.hard.update(c=self._c, G=self._G, h_u=self._h, x_l=self._xl, x_u=self._xu)
@@ -273,11 +279,11 @@ class SafetyQP:
         Wn = None if W is None else Gn[:, d:]
         if status == piqp.PIQP_SOLVED and self._feasible(x[:d], Gn[:, :d], hn, Wn, tau_ref, lo, hi):
             # the feasibility test allows _FEAS_TOL beyond the box: the actuator limit is hard
-            return QPResult(np.minimum(np.maximum(x[:d], lo), hi), "qp", name, time.perf_counter_ns() - t0)
-        return self._soft(tau_bar, Gn, hn, Wn, tau_ref, lo, hi, brake, priority, name, t0)
+            return QPResult(np.minimum(np.maximum(x[:d], lo), hi), "qp", name, _run_ns(self.hard))
+        return self._soft(tau_bar, Gn, hn, Wn, tau_ref, lo, hi, brake, priority, name, _run_ns(self.hard))
 
     def _soft(self, tau_bar: np.ndarray, Gn: np.ndarray, hn: np.ndarray, Wn: np.ndarray | None, tau_ref: np.ndarray | None,
-              lo: np.ndarray, hi: np.ndarray, brake: np.ndarray, priority: np.ndarray | None, name: str, t0: int) -> QPResult:
+              lo: np.ndarray, hi: np.ndarray, brake: np.ndarray, priority: np.ndarray | None, name: str, hard_ns: int) -> QPResult:
         """The prioritised slack QP (module docstring), then the brake."""
         d, nx, ns = self.dof, self.nx, self.n_slack
         Gt = Gn[:, :d]
@@ -334,7 +340,7 @@ class SafetyQP:
         self.soft.update(P=Ps, c=cs, G=Gs, h_u=hs, x_l=self._xls, x_u=self._xus)
         status2 = self.soft.solve()
         xs = np.array(self.soft.result.x)
-        elapsed = time.perf_counter_ns() - t0
+        elapsed = hard_ns + _run_ns(self.soft)
         if (status2 == piqp.PIQP_SOLVED and np.all(np.isfinite(xs))
                 and np.all(xs[:d] >= lo - _FEAS_TOL) and np.all(xs[:d] <= hi + _FEAS_TOL)):
             tau = np.minimum(np.maximum(xs[:d], lo), hi)

@@ -7,14 +7,13 @@ gains and the safe-set geometry.  The true parameters stay with the world.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from wire.scenario import Scenario
 
 from .barriers import Geometry
-from .controller import FollowerSpec, Gains, SafetyParams
+from .controller import FollowerSpec, Gains
+from .filters import params_from_safety
 from .models import make_model
 
 __all__ = ["nominal_parameters", "follower_specs", "geometry_of"]
@@ -50,9 +49,7 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
     thetas = nominal_parameters(sc)
     c, s = sc.control, sc.safety
     gains = Gains(sigma=c.sigma, lam=c.lam, K=c.K, Xi=c.Xi, tau_max=c.tau_max)
-    # every field of SafetyParams is the [safety] key of the same name, except the ECBF pair
-    shared = {f.name: getattr(s, f.name) for f in dataclasses.fields(SafetyParams) if f.name not in ("alpha1", "alpha0")}
-    safety = SafetyParams(**shared, alpha1=s.ecbf_alpha[0], alpha0=s.ecbf_alpha[1])
+    safety = params_from_safety(s)  # the variant's own parameter struct
     geom = geometry_of(sc)
     leaders = frozenset(sc.leader_ids)
     inn: dict[int, list[int]] = {f.id: [] for f in sc.follower}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Callable
 
 import clarabel
 import msgspec
@@ -37,15 +38,26 @@ def run_variant(path: str, filt: str, duration_s: float, barrier: str) -> tuple[
     )
     swarm = Swarm(sc, record_every=10**9)
     trace: list = []
+    step_ns: list[int] = []
     for c in swarm.controllers:
         if c.qp is not None:
             c.qp.trace = trace
+        c.step = _timed(c.step, step_ns)  # the pure step reads no clock: the caller times it
     n = int(round(duration_s / sc.run.control_period_s))
     t0 = time.perf_counter()
     for _ in range(n):
         swarm.step()
     wall = time.perf_counter() - t0
-    return np.asarray(swarm.metrics.step_ns) / 1e3, np.asarray(swarm.metrics.qp_ns) / 1e3, trace, wall
+    return np.asarray(step_ns) / 1e3, np.asarray(swarm.metrics.qp_ns) / 1e3, trace, wall
+
+
+def _timed(step: Callable, sink: list[int]) -> Callable:
+    def timed(*args: object) -> object:
+        t0 = time.perf_counter_ns()
+        out = step(*args)
+        sink.append(time.perf_counter_ns() - t0)
+        return out
+    return timed
 
 
 def stats(us: np.ndarray) -> tuple[str, str, str]:

@@ -199,9 +199,14 @@ def test_slack_never_injects_kinetic_energy() -> None:
     assert off.solve(np.array([0.0, 30.0]), G, h, brake=-10.0 * dq).tau[1] == pytest.approx(10.0, abs=1e-5)
 
 
+class _FakeInfo:
+    run_time = 2.5e-6  # seconds, as PIQP reports it
+
+
 class _FakeResult:
     def __init__(self, x: np.ndarray) -> None:
         self.x = x
+        self.info = _FakeInfo()
 
 
 class _FakeSolver:
@@ -264,3 +269,18 @@ def test_garbage_rows_never_leave_the_filter_unbounded() -> None:
             res = qp.solve(rng.normal(scale=50, size=2), G, h, brake, W, np.zeros(2) if sens else None,
                            priority=rng.choice(values, size=9))
             assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 10.0), (G, h, res)
+
+
+def test_solve_time_is_the_solvers_own_run_time() -> None:
+    """qp_ns comes from PIQP's info.run_time (compute_timings), not from a clock around the call."""
+    qp = SafetyQP(2, 1, tau_max=10.0, slack_penalty=1e6)
+    res = qp.solve(np.array([5.0, 0.0]), np.array([[1.0, 0.0]]), np.array([1.0]), np.zeros(2))
+    assert res.mode == "qp"
+    assert res.solve_ns == int(round(qp.hard.result.info.run_time * 1e9)) > 0
+    # the nominal shortcut calls no solver and reports no time
+    assert qp.solve(np.array([0.5, 0.0]), np.array([[1.0, 0.0]]), np.array([1.0]), np.zeros(2)).solve_ns == 0
+    # a slack solve reports both problems' run times
+    qp = SafetyQP(2, 2, tau_max=10.0, slack_penalty=1e6)
+    qp.hard = _FakeSolver(piqp.PIQP_PRIMAL_INFEASIBLE, np.array([1.0, 0.0]))
+    res = qp.solve(np.array([5.0, 0.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([1.0, -2.0]), np.zeros(2))
+    assert res.solve_ns == int(round(2.5e-6 * 1e9)) + int(round(qp.soft.result.info.run_time * 1e9))
