@@ -1,24 +1,20 @@
 """The pre-run check: margins at the reference motion, closed passages, feasibility.
 
 See :func:`agent.margins.check_scenario` (the public entry) and docs/safety.md.
-Reference motion: a follower contained in the leaders' hull moves at the
-leaders' largest speed ``v_ref``; its torque moves by ``K sigma v_ref T`` per
-period (one neighbour sample arriving shifts (7) by sigma times the neighbour's
-displacement, and (11) multiplies it by K).  The standoff of a barrier is where
-the ECBF with margin ``m`` holds a follower at rest: ``h = m / alpha0``.
+The margins are the ones the default filter uses (agent.margins.row_margins at the
+reference motion); the standoff of a barrier is where the derived row holds a
+follower at rest (agent.margins.standoff).  A passage is closed when the gap between
+two danger sets is narrower than the two standoffs together.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
 from wire.expr import Expr
 from wire.scenario import Scenario
 
-from .margins import (Passage, ScenarioCheck, delay_bound, leader_speed, model_bounds, obstacle_motion,
-                      sampling_margin, state_rate)
+from .margins import Passage, ScenarioCheck, delay_bound, model_bounds, obstacle_motion, row_margins, standoff
 from .models import make_model
 
 __all__ = ["run_check", "reference_margins"]
@@ -31,57 +27,47 @@ def _nominals(sc: Scenario) -> np.ndarray:
 
 
 def reference_margins(sc: Scenario) -> tuple[dict[str, float], np.ndarray, dict]:
-    """Named margins at the reference motion, the standoff per barrier, and the raw bounds."""
+    """Named margins at the reference motion, the standoff per barrier, and the raw bounds.
+
+    The same numbers the default filter uses (agent.margins.row_margins), for the worst
+    follower (every follower's own nominal model against the box).
+    """
     nominals = _nominals(sc)
     model = make_model(sc.model.kind)
     if sc.model.param_bounds is None:
-        box = np.stack([nominals.min(axis=0), nominals.max(axis=0)], axis=1)
-        box = np.stack([np.minimum(box[:, 0], sc.model.true_params), np.maximum(box[:, 1], sc.model.true_params)], axis=1)
+        box = np.stack([np.minimum(nominals.min(axis=0), sc.model.true_params),
+                        np.maximum(nominals.max(axis=0), sc.model.true_params)], axis=1)
     else:
         box = np.asarray(sc.model.param_bounds, float)
     mb = model_bounds(model, box, nominals)
     mo = obstacle_motion(sc)
     T = sc.run.control_period_s
-    c, s = sc.control, sc.safety
-    a1, a0 = s.ecbf_alpha
-    v_ref = leader_speed(sc)
-    tau_ref = c.tau_max * math.sqrt(sc.dof)  # conservative |tau| for the E terms
-    dtau_ref = c.K * c.sigma * v_ref * T
-    acc_ref = mb.minv_max * (tau_ref + mb.C2 * v_ref ** 2 + mb.G0)
-    # jerk of q under held torque: d/dt M^{-1}(tau - h) at the reference speed
-    jerk_q = mb.dE2 * v_ref * tau_ref + mb.dB3 * v_ref ** 3 + 2.0 * mb.B2 * v_ref * acc_ref
-    no, nc = len(sc.obstacle), len(sc.constraint)
-    radii = np.array([ob.radius for ob in sc.obstacle] + [math.inf] * nc)
-    rel = v_ref + np.concatenate([mo.speed, np.zeros(nc)])
-    ob_acc = np.concatenate([mo.accel, np.zeros(nc)])
-    ob_jerk = np.concatenate([mo.jerk, np.zeros(nc)])
-    # at the standoff, the distance to an obstacle's centre is at least its radius
-    nu, J = sampling_margin(T, a1, a0, rel, radii, 0.0, 0.0, ob_acc, ob_jerk)
-    turn = np.where(np.isfinite(radii), rel / np.where(np.isfinite(radii), radii, 1.0), 0.0)
-    # observer bound in steady tracking: the fixed point of ObserverBound.advance
-    L = state_rate(mb, v_ref, 0.0, 0.0, turn)
-    k1 = s.k1
-    N_ss = (mb.W * dtau_ref + T * L + 0.5 * k1 * T * T * J) / max(1.0 - abs(1.0 - k1 * T), 1e-12)
-    standoff = (N_ss + nu) / a0
+    a1, a0 = sc.safety.ecbf_alpha
+    rm = row_margins(mb, sc, mo)
+    so = standoff(rm, T, a1, a0)
     margins = {
-        "observer_W_per_torque": mb.W,
-        "observer_bound_ref": float(N_ss.max()) if N_ss.size else 0.0,
-        "sampling_margin_ref": float(nu.max()) if nu.size else 0.0,
-        "standoff_max_units": float(standoff.max()) if standoff.size else 0.0,
-        "leader_speed_units_per_s": v_ref,
-        "obstacle_speed_max_units_per_s": float(mo.speed.max()) if no else 0.0,
-        "obstacle_accel_max_units_per_s2": float(mo.accel.max()) if no else 0.0,
+        "observer_bound_N_max": float(rm.N.max()) if rm.N.size else 0.0,
+        "jerk_bound_J_max_units_per_s3": float(rm.J.max()) if rm.J.size else 0.0,
+        "sampling_margin_max": float((rm.J * (T + 0.5 * a1 * T * T)).max()) if rm.J.size else 0.0,
+        "standoff_max_units": float(so.max()) if so.size else 0.0,
+        "torque_sensitivity_W_per_torque": mb.W,
+        "inverse_inertia_max": mb.minv_max,
+        "reference_speed_units_per_s": rm.speed,
+        "reference_accel_units_per_s2": rm.accel,
+        "reference_torque_change_per_period": rm.dtau,
+        "obstacle_speed_max_units_per_s": float(mo.speed.max()) if mo.speed.size else 0.0,
+        "obstacle_accel_max_units_per_s2": float(mo.accel.max()) if mo.accel.size else 0.0,
         "delay_bound_phi_s": delay_bound(sc),
-        "accel_authority_min_units_per_s2": mb.minv_min * c.tau_max,
+        "accel_authority_min_units_per_s2": mb.minv_min * sc.control.tau_max,
         "control_period_s": T,
     }
-    if s.agent_radius > 0:
-        vmax = s.speed_max if s.speed_max > 0 else 4.0 * v_ref
+    if sc.safety.agent_radius > 0:
+        vmax = sc.safety.speed_max if sc.safety.speed_max > 0 else 4.0 * rm.speed
         phi = margins["delay_bound_phi_s"]
-        margins["pair_radius_units"] = 2.0 * s.agent_radius
-        margins["pair_delay_margin_units"] = 2.0 * math.sqrt(sc.dof) * vmax * phi
+        margins["pair_distance_min_units"] = 2.0 * sc.safety.agent_radius
+        margins["pair_delay_margin_units"] = 2.0 * vmax * phi
         margins["speed_max_units_per_s"] = vmax
-    return margins, standoff, {"mb": mb, "mo": mo}
+    return margins, so, {"mb": mb, "mo": mo, "rows": rm}
 
 
 def _obstacle_paths(sc: Scenario, ts: np.ndarray) -> np.ndarray:

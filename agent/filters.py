@@ -13,58 +13,32 @@ and maps one control step to ``FilterOutput``::
 
 The variant is chosen once, by :func:`make_filter` through :data:`FILTERS` (keyed by
 the scenario's filter name); the step never compares strings.  The QP
-(``agent.qp.SafetyQP``) and the barrier rows (:class:`BarrierRows`) are shared.
+(``agent.qp.SafetyQP``) and the barrier rows (``agent.filter_base.BarrierRows``) are
+shared; the default variant lives in ``agent.obcbf``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Protocol
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from .barriers import BarrierTerms, Geometry, PlanarECBF, barrier_terms, distance_terms, safety_terms
-from .qp import SafetyQP
-from .uncertainty import DisturbanceObserver, GPResidual, input_sensitivity, parameter_grid, robust_rows
+from .barriers import safety_terms
+from .filter_base import BarrierParams, FilterOutput, QPFilter, QPParams, SafetyFilter, clip_box
+from .obcbf import DerivedMargins, ObCbfFilter, ObCbfParams
+from .uncertainty import GPResidual, parameter_grid, robust_rows
 
 if TYPE_CHECKING:
     from .controller import FollowerSpec, ObstacleState
 
 __all__ = [
     "BarrierParams", "QPParams", "ObCbfParams", "NCbfParams", "RCbfParams", "GpCbfParams", "ApfParams", "NoneParams",
-    "FilterParams", "FilterOutput", "SafetyFilter", "BarrierRows", "FILTERS", "make_filter", "params_from_safety",
+    "DerivedMargins", "FilterParams", "FilterOutput", "SafetyFilter", "FILTERS", "make_filter", "params_from_safety",
 ]
 
 
 # -- parameters, one struct per variant ---------------------------------------------------
-@dataclass(frozen=True)
-class BarrierParams:
-    """Which barrier the rows use and its constants: paper (39)-(40) or the ECBF."""
-
-    kind: str  # "ecbf" | "paper"
-    alpha1: float
-    alpha0: float
-    xi: float
-    delta: float
-    iota: float
-
-
-@dataclass(frozen=True)
-class QPParams:
-    slack_penalty: float
-
-
-@dataclass(frozen=True)
-class ObCbfParams:
-    barrier: BarrierParams
-    qp: QPParams
-    k1: float
-    l_delta: float
-    eps0: float
-    input_robust: bool = False
-    name: str = "ob-cbf"
-
-
 @dataclass(frozen=True)
 class NCbfParams:
     barrier: BarrierParams
@@ -115,7 +89,10 @@ def params_from_safety(s: object) -> FilterParams:
     if name not in FILTERS:
         raise ValueError(f"unknown filter {name!r}")
     if name == "ob-cbf":
-        return ObCbfParams(bp, qp, k1=s.k1, l_delta=s.l_delta, eps0=s.eps0, input_robust=s.input_robust)  # type: ignore[attr-defined]
+        # unset k1: the paper's 5 (fixed margins); agent.setup makes it 1/T with the derived margins,
+        # which it adds per follower
+        k1 = 5.0 if s.k1 is None else s.k1  # type: ignore[attr-defined]
+        return ObCbfParams(bp, qp, k1=k1, l_delta=s.l_delta, eps0=s.eps0, input_robust=s.input_robust)  # type: ignore[attr-defined]
     if name == "n-cbf":
         return NCbfParams(bp, qp)
     if name == "r-cbf":
@@ -126,56 +103,6 @@ def params_from_safety(s: object) -> FilterParams:
     if name == "apf":
         return ApfParams(gain=s.apf_gain, range=s.apf_range)  # type: ignore[attr-defined]
     return NoneParams()
-
-
-# -- the interface --------------------------------------------------------------------------
-@dataclass
-class FilterOutput:
-    tau: np.ndarray
-    mode: str  # nominal | qp | slack | brake | apf | none
-    qp_ns: int  # the solver's own run time (PIQP info.run_time), 0 without a solve
-    s: np.ndarray  # the paper's s_k at this state
-
-
-class SafetyFilter(Protocol):
-    name: str
-    qp: SafetyQP | None
-
-    def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
-              tau_prev: np.ndarray) -> FilterOutput: ...
-
-    def state(self) -> list[np.ndarray]: ...
-
-
-class BarrierRows:
-    """The rows psi' = f + g tau + Delta <= u of every barrier (nominal model), and s_k.
-
-    Uses the fused d = 2 ECBF kernel when it applies (same numbers, 7x faster).
-    """
-
-    def __init__(self, geom: Geometry, bp: BarrierParams, dof: int) -> None:
-        self.geom, self.bp = geom, bp
-        self.planar = PlanarECBF(geom) if dof == 2 and bp.kind == "ecbf" and geom.n_barriers else None
-        self.con_norms = np.sqrt((geom.con_a ** 2).sum(axis=1))
-
-    def terms(self, q: np.ndarray, dq: np.ndarray, ob: ObstacleState, minv: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, BarrierTerms]:
-        bp, geom = self.bp, self.geom
-        if self.planar is not None:
-            return self.planar.terms(q, dq, ob.p, ob.v, ob.a, minv, h, bp.alpha1, bp.alpha0)
-        if bp.kind == "ecbf":
-            # the ECBF works on the clearances h; the paper's s_k follow from them exactly:
-            # s = h (h + 2r) for obstacles, s = h |a| for half-planes
-            hval, sd, alpha, beta = distance_terms(q, dq, ob.p, ob.v, ob.a, geom)
-            no = geom.n_obstacles
-            s = np.concatenate([hval[:no] * (hval[:no] + 2.0 * geom.radii), hval[no:] * self.con_norms])
-            bt = barrier_terms(bp.kind, hval, sd, alpha, beta, minv, h, bp.xi, bp.delta, bp.iota, bp.alpha1, bp.alpha0)
-            return s, bt
-        s, sd, alpha, beta = safety_terms(q, dq, ob.p, ob.v, ob.a, geom)
-        return s, barrier_terms(bp.kind, s, sd, alpha, beta, minv, h, bp.xi, bp.delta, bp.iota, bp.alpha1, bp.alpha0)
-
-
-def _clip(tau: np.ndarray, tau_max: float) -> np.ndarray:
-    return np.minimum(np.maximum(tau, -tau_max), tau_max)
 
 
 # -- the variants -----------------------------------------------------------------------------
@@ -191,7 +118,7 @@ class NoFilter:
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
         s = safety_terms(q, dq, ob.p, ob.v, ob.a, self.geom)[0]
-        return FilterOutput(_clip(tau_bar, self.tau_max), "none", 0, s)
+        return FilterOutput(clip_box(tau_bar, self.tau_max), "none", 0, s)
 
     def state(self) -> list[np.ndarray]:
         return []
@@ -214,7 +141,7 @@ class ApfFilter:
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
         s = safety_terms(q, dq, ob.p, ob.v, ob.a, self.geom)[0]
-        return FilterOutput(_clip(tau_bar + self._force(q, ob), self.tau_max), "apf", 0, s)
+        return FilterOutput(clip_box(tau_bar + self._force(q, ob), self.tau_max), "apf", 0, s)
 
     def _force(self, q: np.ndarray, ob: ObstacleState) -> np.ndarray:
         geom, gain, rho0 = self.geom, self.p.gain, self.p.range
@@ -235,33 +162,7 @@ class ApfFilter:
         return []
 
 
-class _QPFilter:
-    """Shared part of the QP variants: nominal model, barrier rows, the QP, the brake."""
-
-    name = ""
-
-    def __init__(self, spec: FollowerSpec, bp: BarrierParams, qpp: QPParams, n_rows: int, sensitivity: bool = False) -> None:
-        self.spec = spec
-        self.model = spec.model
-        self.theta_nom = np.array(spec.theta0, dtype=float)
-        self.K = spec.gains.K
-        self.dt = spec.dt
-        self.nb = spec.geometry.n_barriers
-        self.rows = BarrierRows(spec.geometry, bp, spec.model.dof)
-        self.qp: SafetyQP | None = SafetyQP(spec.model.dof, n_rows, spec.gains.tau_max, qpp.slack_penalty, sensitivity)
-        self.lo = -spec.gains.tau_max * np.ones(spec.model.dof)
-        self.hi = spec.gains.tau_max * np.ones(spec.model.dof)
-
-    def nominal(self, q: np.ndarray, dq: np.ndarray, ob: ObstacleState) -> tuple[np.ndarray, np.ndarray, np.ndarray, BarrierTerms]:
-        minv, h = self.model.minv_h(q, dq, self.theta_nom)
-        s, bt = self.rows.terms(q, dq, ob, minv, h)
-        return minv, h, s, bt
-
-    def state(self) -> list[np.ndarray]:
-        return []
-
-
-class NCbfFilter(_QPFilter):
+class NCbfFilter(QPFilter):
     """``n-cbf``: the barrier rows of the nominal model only."""
 
     name = "n-cbf"
@@ -277,36 +178,7 @@ class NCbfFilter(_QPFilter):
         return FilterOutput(res.tau, res.mode, res.solve_ns, s)
 
 
-class ObCbfFilter(_QPFilter):
-    """``ob-cbf``: the observer (53) estimates Delta per row; the margin is N(t) (54)-(55)."""
-
-    name = "ob-cbf"
-
-    def __init__(self, spec: FollowerSpec, params: ObCbfParams) -> None:
-        super().__init__(spec, params.barrier, params.qp, spec.geometry.n_barriers, params.input_robust)
-        self.p = params
-        self.observer = DisturbanceObserver(self.nb, params.k1, params.eps0, params.l_delta)
-        self.grid = parameter_grid(spec.theta_bounds) if params.input_robust else None
-
-    def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
-              tau_prev: np.ndarray) -> FilterOutput:
-        minv, _, s, bt = self.nominal(q, dq, ob)
-        delta_hat, n_t = self.observer.estimate(bt.psi, t)
-        h_rows = bt.u - bt.f - (delta_hat + n_t)
-        assert self.qp is not None
-        if self.grid is not None:
-            W = input_sensitivity(self.model, q, dq, bt.c, minv, self.grid)
-            res = self.qp.solve(tau_bar, bt.g, h_rows, -self.K * dq, W, tau_prev, self.lo, self.hi)
-        else:
-            res = self.qp.solve(tau_bar, bt.g, h_rows, -self.K * dq, lo=self.lo, hi=self.hi)
-        self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
-        return FilterOutput(res.tau, res.mode, res.solve_ns, s)
-
-    def state(self) -> list[np.ndarray]:
-        return [self.observer.eta]
-
-
-class RCbfFilter(_QPFilter):
+class RCbfFilter(QPFilter):
     """``r-cbf``: the condition for every parameter vector of a grid over the box (ref. [45])."""
 
     name = "r-cbf"
@@ -324,7 +196,7 @@ class RCbfFilter(_QPFilter):
         return FilterOutput(res.tau, res.mode, res.solve_ns, s)
 
 
-class GpCbfFilter(_QPFilter):
+class GpCbfFilter(QPFilter):
     """``gp-cbf``: Delta(tau) ~ c.(mu + J (tau - tau_prev)), N = beta |c| sigma (ref. [47])."""
 
     name = "gp-cbf"

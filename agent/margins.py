@@ -30,7 +30,8 @@ from wire.scenario import Scenario
 from .models import ELModel, make_model
 
 __all__ = [
-    "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "delay_bound",
+    "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel", "delay_bound",
+    "RowMargins", "row_margins", "standoff",
     "ObserverBound", "sampling_margin", "Passage", "ScenarioCheck", "check_scenario",
 ]
 
@@ -189,6 +190,16 @@ def leader_speed(sc: Scenario) -> float:
     return best
 
 
+def leader_accel(sc: Scenario) -> float:
+    """sup of the leaders' accelerations over the run."""
+    ts = _grid(sc.run.duration_s)
+    best = 0.0
+    for ld in sc.leader:
+        jets = np.stack([Expr(e).jet_array(ts) for e in ld.position])
+        best = max(best, float(np.linalg.norm(jets[:, 2, :], axis=0).max()))
+    return best
+
+
 def delay_bound(sc: Scenario) -> float:
     """phi: the largest age of a neighbour sample, schedule bound plus one control tick."""
     from netem.schedule import value_bound
@@ -269,6 +280,59 @@ def sampling_margin(
     jerk = 3.0 * rho * acc_h + jerk_q + ob_jerk
     nu = dt * (jerk + alpha1 * acc_h + alpha0 * rel_speed)
     return nu, jerk
+
+
+# -- the margins at the reference motion (what the filter uses and the check prints) -------------
+@dataclass(frozen=True)
+class RowMargins:
+    """Per barrier row: the observer bound N and the jerk bound J at the reference motion."""
+
+    N: np.ndarray
+    J: np.ndarray
+    speed: float  # reference speed of a follower (the leaders' largest speed)
+    accel: float  # reference acceleration bound (leaders' + what one torque change can add)
+    tau_norm: float  # reference torque norm (to move the heaviest model of the box at that acceleration)
+    dtau: float  # reference torque change per period
+
+
+def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds) -> RowMargins:
+    """N and J per barrier row for a follower moving with the leaders (docs/safety.md).
+
+    Reference motion: speed ``v`` = the leaders' largest speed, torque change per period
+    ``K sigma v T`` (a neighbour sample shifts (7) by sigma times the neighbour's
+    displacement, (11) multiplies by K), acceleration = the leaders' largest plus
+    ``minv_max`` times that change, torque = what the heaviest model of the box needs for
+    it.  With the deadbeat observer (k1 T = 1) the observer's error is one period's change
+    of Delta at fixed torque plus the ZOH residual: ``N = T L + T J / 2``.
+    """
+    T = sc.run.control_period_s
+    v = leader_speed(sc)
+    a_lead = leader_accel(sc)
+    dtau = sc.control.K * sc.control.sigma * v * T
+    acc = a_lead + mb.minv_max * dtau
+    tau = acc / max(mb.minv_min, 1e-12) + mb.C2 * v * v + mb.G0
+    no, nc = len(sc.obstacle), len(sc.constraint)
+    radii = np.array([ob.radius for ob in sc.obstacle] + [math.inf] * nc)
+    rel = v + np.concatenate([mo.speed, np.zeros(nc)]) + T * acc
+    speed_T = v + T * acc
+    jerk_q = mb.dE2 * speed_T * tau + mb.dB3 * speed_T ** 3 + 2.0 * mb.B2 * speed_T * acc
+    a1, a0 = sc.safety.ecbf_alpha
+    _, J = sampling_margin(T, a1, a0, rel, radii, acc, jerk_q, np.concatenate([mo.accel, np.zeros(nc)]),
+                           np.concatenate([mo.jerk, np.zeros(nc)]))
+    turn = np.where(np.isfinite(radii), rel / np.where(np.isfinite(radii), radii, 1.0), 0.0)
+    N = T * state_rate(mb, speed_T, tau, acc, turn) + 0.5 * T * J
+    return RowMargins(N=N, J=J, speed=v, accel=acc, tau_norm=tau, dtau=dtau)
+
+
+def standoff(rm: RowMargins, T: float, alpha1: float, alpha0: float) -> np.ndarray:
+    """Where the derived rows hold a follower at rest: h = margin / alpha0 per row.
+
+    The row bound is min(u, u_T) - N; at rest u_T = (a0 h - J c_J) / c_H, so the ECBF
+    holds h >= (N c_H + J c_J) / a0.
+    """
+    c_h = 1.0 + alpha1 * T + 0.5 * alpha0 * T * T
+    c_j = T + 0.5 * alpha1 * T * T + alpha0 * T ** 3 / 6.0
+    return (rm.N * c_h + rm.J * c_j) / alpha0
 
 
 # -- the pre-run check -----------------------------------------------------------------

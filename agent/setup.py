@@ -7,6 +7,8 @@ gains and the safe-set geometry.  The true parameters stay with the world.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from wire.scenario import Scenario
@@ -14,6 +16,8 @@ from wire.scenario import Scenario
 from .barriers import Geometry
 from .controller import FollowerSpec, Gains
 from .filters import params_from_safety
+from .margins import model_bounds, obstacle_motion, row_margins
+from .obcbf import DerivedMargins, ObCbfParams
 from .models import make_model
 
 __all__ = ["nominal_parameters", "follower_specs", "geometry_of"]
@@ -56,9 +60,18 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
     for dc in sc.delay_class:
         for src, dst in dc.edges:
             inn[dst].append(src)
+    derive = isinstance(safety, ObCbfParams) and s.margins == "derived" and s.barrier == "ecbf"
+    motion = obstacle_motion(sc) if derive else None
+    if derive and sc.safety.k1 is None:
+        safety = dataclasses.replace(safety, k1=1.0 / sc.run.control_period_s)  # deadbeat observer
     specs = []
     for i, fo in enumerate(sc.follower):
         theta0 = thetas[i]
+        if derive:
+            # each follower's own nominal model against the known box: what it may know
+            mb = model_bounds(model, _bounds(sc, theta0), theta0[None, :])
+            assert motion is not None
+            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, row_margins(mb, sc, motion)))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

@@ -90,7 +90,9 @@ class Safety(_Base):
     xi: float = 0.1
     delta: float = 0.1
     iota: float = 30.0
-    k1: float = 5.0
+    #: observer gain of (53); unset: 5 (the paper) with fixed margins, 1 / control_period_s with derived ones
+    #: (the discrete observer is then deadbeat: its error is the last period's change of Delta, not a sum)
+    k1: float | None = None
     #: ECBF gains: h'' + alpha1 h' + alpha0 h >= 0 (poles of s^2 + alpha1 s + alpha0, must be real)
     ecbf_alpha: list[float] = msgspec.field(default_factory=lambda: [2.0, 1.0])
     #: "derived": observer and sampling margins computed from the scenario (agent/margins.py);
@@ -253,8 +255,13 @@ def _validate(sc: Scenario, source: str) -> None:
     for key in ("sigma", "lam", "K", "Xi", "tau_max"):
         _finite(source, f"control.{'lambda' if key == 'lam' else key}", getattr(c, key), positive=True)
     s = sc.safety
-    for key in ("xi", "delta", "iota", "k1", "slack_penalty", "apf_gain", "apf_range", "gp_lengthscale"):
+    for key in ("xi", "delta", "iota", "slack_penalty", "apf_gain", "apf_range", "gp_lengthscale"):
         _finite(source, f"safety.{key}", getattr(s, key), positive=True)
+    if s.k1 is not None:
+        _finite(source, "safety.k1", s.k1, positive=True)
+        if s.k1 * r.control_period_s > 2.0:
+            raise _fail(source, "safety.k1", f"k1 * control_period_s = {s.k1 * r.control_period_s:.3g} > 2: "
+                        "the discretised observer (53) diverges")
     for key in ("l_delta", "eps0", "gp_beta", "gp_noise"):
         _finite(source, f"safety.{key}", getattr(s, key), nonneg=True)
     if len(s.ecbf_alpha) != 2 or not all(math.isfinite(a) and a > 0 for a in s.ecbf_alpha):
