@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,18 +15,58 @@ from wire.scenario import ScenarioError, load_scenario, loads_scenario
 PAPER = "scenarios/paper.toml"
 
 
+CROSSING = Path(__file__).parent / "data" / "crossing.toml"
+
+
+def _with(text: str, **repl: str) -> str:
+    for old, new in repl.items():
+        assert old in text
+        text = text.replace(old, new)
+    return text
+
+
 def test_check_scenario_interface_on_paper() -> None:
     res = check_scenario(load_scenario(PAPER))
     assert isinstance(res, ScenarioCheck)
     assert not res.impossible and res.reason == ""
     assert all(isinstance(p, Passage) for p in res.passages)
     assert all(math.isfinite(v) for v in res.margins.values())
-    # the issue's example: ob3 sits 0.51 from q1 + q2 <= 184, narrower than any positive margin
-    ob3 = [p for p in res.passages if p.where.startswith("ob3 / q1+q2<=184")]
-    assert len(ob3) == 1 and ob3[0].t_s is None
-    # independent: distance of (81, 94.5) to the line q1 + q2 = 184, minus r = 5.5
-    assert ob3[0].gap == pytest.approx((184 - 81 - 94.5) / math.sqrt(2) - 5.5, abs=1e-9)
-    assert ob3[0].needed > ob3[0].gap
+    # the issue's example, ob3 0.51 from q1 + q2 <= 184, is open with the derived margins
+    assert not [p for p in res.passages if p.where.startswith("ob3 / q1+q2<=184")]
+    assert 2 * res.margins["standoff_max_units"] < (184 - 81 - 94.5) / math.sqrt(2) - 5.5
+
+
+def test_a_gap_narrower_than_the_standoffs_is_named_with_its_place() -> None:
+    """An obstacle 0.01 from a half-plane: the gap is computed independently and reported."""
+    text = _with(CROSSING.read_text(), **{'position = ["8", "0.0"]': 'position = ["12.49", "0.0"]'})
+    res = check_scenario(loads_scenario(text))
+    closed = [p for p in res.passages if p.where.startswith("rock / x<=14")]
+    assert len(closed) == 1
+    assert closed[0].gap == pytest.approx(14 - 12.49 - 1.5, abs=1e-9)
+    assert closed[0].t_s is None  # static
+    assert closed[0].where.endswith("at (14.0, 0.0)")  # midpoint of the gap, x = 12.49 + 1.5 + 0.005
+
+
+def test_moving_obstacle_passage_has_the_time_of_the_narrowest_gap() -> None:
+    # the rock moves toward the half-plane x <= 14 and is closest at t = 10 s (x = 12.45)
+    text = _with(CROSSING.read_text(), **{'position = ["8", "0.0"]': 'position = ["12.45 - 0.01*(t - 10)**2", "0.0"]'})
+    res = check_scenario(loads_scenario(text))
+    closed = [p for p in res.passages if p.where.startswith("rock / x<=14")]
+    assert len(closed) == 1 and closed[0].t_s == pytest.approx(10.0, abs=0.1)
+    assert closed[0].gap == pytest.approx(14 - 12.45 - 1.5, abs=1e-4)
+
+
+def test_a_start_inside_an_obstacle_is_impossible() -> None:
+    text = _with(CROSSING.read_text(), **{'q0 = [0.0, 0.3]': 'q0 = [8.0, 0.3]'})
+    res = check_scenario(loads_scenario(text))
+    assert res.impossible and "follower 1 starts inside rock" in res.reason
+
+
+def test_an_obstacle_faster_than_the_followers_is_impossible() -> None:
+    # |a| = 2 * 200 = 400 units/s^2 >> tau_max / largest inertia of the box
+    text = _with(CROSSING.read_text(), **{'position = ["8", "0.0"]': 'position = ["8 + 200*t**2", "0.0"]'})
+    res = check_scenario(loads_scenario(text))
+    assert res.impossible and "accelerates" in res.reason
 
 
 def test_model_bounds_dominate_random_samples() -> None:
