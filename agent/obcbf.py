@@ -30,6 +30,7 @@ import numpy as np
 from .barriers import BarrierTerms
 from .filter_base import BarrierParams, FilterOutput, QPFilter, QPParams
 from .margins import ModelBounds, RowMargins
+from .squeeze import stadium_points
 from .uncertainty import DisturbanceObserver, input_sensitivity, parameter_grid
 
 if TYPE_CHECKING:
@@ -44,6 +45,12 @@ class DerivedMargins:
 
     bounds: ModelBounds  # sups over the box for this follower's nominal model
     rows: RowMargins  # N and J per barrier row at the reference motion
+    #: per obstacle, the horizon T_h of the squeeze prediction (agent.squeeze); 0 = static
+    sweep_s: np.ndarray | None = None
+    #: (no, nc) the width the inflated sets need between obstacle and half-plane (two standoffs)
+    squeeze_needed: np.ndarray | None = None
+    #: (no,) speed bound of each obstacle over the run
+    obstacle_speed: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -85,10 +92,31 @@ class ObCbfFilter(QPFilter):
             self.jc = rm.J * (T + 0.5 * a1 * T * T + a0 * T ** 3 / 6.0)
             self.a1, self.a0 = a1, a0
             self.W = self.derived.bounds.W
+        sweep = None if self.derived is None else self.derived.sweep_s
+        self.sweep = sweep if sweep is not None and np.any(sweep > 0) else None
+        if self.sweep is not None:
+            self.moving = self.sweep > 0
+            self.radii_moving = spec.geometry.radii[self.moving]
+            self.radii_all = spec.geometry.radii
+            g = spec.geometry
+            norms = np.sqrt((g.con_a ** 2).sum(axis=1))
+            self.walls = [(float(a[0] / n), float(a[1] / n), float(b / n)) for a, b, n in zip(g.con_a, g.con_b, norms)]
+            if not self.walls or spec.model.dof != 2:
+                self.sweep = None
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
-        minv, _, s, bt = self.nominal(q, dq, ob)
+        if self.sweep is not None:
+            # moving obstacles: rows on the capsule each sweeps over its horizon (agent.squeeze); the
+            # reported s_k stay the discs' own
+            p_eff, v_eff, _ = stadium_points(q, dq, ob.p, ob.v, self.radii_all, self.sweep, self.moving, self.walls,
+                                           self.derived.squeeze_needed, self.derived.obstacle_speed)
+            minv, _, s, bt = self.nominal(q, dq, type(ob)(p_eff, v_eff, ob.a))
+            e = q[None, :] - ob.p[self.moving]
+            s = s.copy()
+            s[np.nonzero(self.moving)[0]] = np.einsum("ij,ij->i", e, e) - self.radii_moving ** 2
+        else:
+            minv, _, s, bt = self.nominal(q, dq, ob)
         delta_hat, n_t = self.observer.estimate(bt.psi, t)
         assert self.qp is not None
         brake = -self.K * dq

@@ -16,7 +16,8 @@ from wire.scenario import Scenario
 from .barriers import Geometry
 from .controller import FollowerSpec, Gains
 from .filters import params_from_safety
-from .margins import model_bounds, obstacle_motion, row_margins
+from .margins import model_bounds, obstacle_motion, row_margins, standoff
+from .squeeze import squeeze_horizon
 from .obcbf import DerivedMargins, ObCbfParams
 from .models import make_model
 
@@ -71,7 +72,15 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
             # each follower's own nominal model against the known box: what it may know
             mb = model_bounds(model, _bounds(sc, theta0), theta0[None, :])
             assert motion is not None
-            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, row_margins(mb, sc, motion)))
+            rm = row_margins(mb, sc, motion)
+            sweep = needed = None
+            if s.squeeze and sc.obstacle:
+                so = standoff(rm, sc.run.control_period_s, *s.ecbf_alpha)
+                sweep = np.array([squeeze_horizon(ob.radius, float(so[k]), mb.minv_min * c.tau_max)
+                                  if motion.speed[k] > 0 else 0.0 for k, ob in enumerate(sc.obstacle)])
+                no = len(sc.obstacle)
+                needed = so[:no, None] + so[None, no:]
+            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

@@ -120,6 +120,8 @@ class Safety(_Base):
     speed_max: float = 0.0
     #: deadlock detection and resolution (a detour around the binding barrier)
     deadlock: bool = True
+    #: moving obstacles' rows on the capsule they sweep over a short horizon (agent/squeeze.py)
+    squeeze: bool = True
 
 
 class Leader(_Base):

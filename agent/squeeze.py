@@ -1,0 +1,99 @@
+"""Squeezes: a moving obstacle's barrier on the set it sweeps over a short horizon.
+
+With relative degree two, torque limits and a moving obstacle, the safe set is not
+forward invariant: an obstacle that closes a gap against a half-plane (or another
+obstacle) traps a follower that only reacts to the obstacle's *current* disc -- the
+ECBF pushes it straight away from the obstacle, into the wall, and the two rows
+conflict when the gap closes (docs/safety.md, "Squeezes").
+
+The predictive check used here: for each moving obstacle k and half-plane j, the
+gap between them is predicted over a horizon ``T_h``: an obstacle moving toward the
+wall closes it at up to its speed bound over the run.  When the predicted gap falls below the width the two inflated sets need
+(the two standoffs: the passage closes within T_h), obstacle k's row is written for
+a *strip*: the segment from its centre to the wall, widened to the half-chord that
+the predicted disc cuts ``needed`` below the wall -- the part of the passage that
+will close -- whenever the follower's clearance to that strip is smaller than to the
+disc.  A follower caught between the
+obstacle and the wall then sees a clearance measured *along* the wall and leaves
+sideways while the gap is still open -- with the same ECBF, the same margins and the
+same QP.  The stadium contains the disc, so its row implies the obstacle's own.  For
+an interior closest point the segment's own growth is normal to the row's normal:
+the effective velocity takes the follower's along-segment velocity, so the curvature
+term has no along-segment part (a cylinder, not a sphere).  A prediction, not a
+proof: the obstacle's direction is held over T_h (docs/safety.md, "Squeezes").
+
+Horizon (agent.squeeze.squeeze_horizon): the time to move sideways by the
+obstacle's radius plus its standoff from rest, accelerating and braking at a tenth
+of the smallest torque authority of the box: ``T_h = 2 sqrt(10 D / a_auth)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["ESCAPE_SHARE", "squeeze_horizon", "stadium_points"]
+
+#: share of the worst-case torque authority a sideways escape may use (the rest stays for the rows)
+ESCAPE_SHARE = 0.1
+
+
+def squeeze_horizon(radius: float, standoff: float, accel_authority: float) -> float:
+    """T_h = 2 sqrt(D / (ESCAPE_SHARE a_auth)), D = radius + standoff (bang-bang over D)."""
+    a = max(ESCAPE_SHARE * accel_authority, 1e-9)
+    return 2.0 * math.sqrt(max(radius + standoff, 0.0) / a)
+
+
+def stadium_points(q: np.ndarray, dq: np.ndarray, p: np.ndarray, v: np.ndarray, radii: np.ndarray,
+                   horizon: np.ndarray, moving: np.ndarray, walls: list[tuple[float, float, float]],
+                   needed: np.ndarray, speed_bound: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(p_eff, v_eff, active): each squeezing obstacle's closest stadium point (d = 2).
+
+    ``walls`` are the half-planes as unit normal and offset (ux, uy, b_u): a.q <= b;
+    ``needed[i, j]`` the width the inflated sets need between obstacle i and wall j.
+    Obstacle i squeezes against wall j when it moves toward the wall and their gap,
+    predicted over ``horizon[i]`` at its speed bound ``speed_bound[i]``, falls below
+    ``needed[i, j]``; its row is then written
+    for the stadium from its centre to the wall.  ``active`` tells which were replaced.
+    """
+    p_eff, v_eff = p.copy(), v.copy()
+    active = np.zeros(p.shape[0], dtype=bool)
+    qx, qy = float(q[0]), float(q[1])
+    for i in np.nonzero(moving)[0]:
+        px, py = float(p[i, 0]), float(p[i, 1])
+        vx, vy = float(v[i, 0]), float(v[i, 1])
+        r, th = float(radii[i]), float(horizon[i])
+        disc = math.hypot(qx - px, qy - py) - r
+        best = None
+        for j, (ux, uy, bu) in enumerate(walls):
+            dist_now = bu - ux * px - uy * py  # centre to wall
+            # an obstacle moving toward the wall may close at up to its speed bound over the horizon
+            closing = float(speed_bound[i]) if ux * vx + uy * vy > 0.0 else 0.0
+            dist_pred = dist_now - th * closing
+            if dist_pred - r >= needed[i, j] or dist_now <= 0.0:
+                continue
+            # the part of the wall strip the predicted disc closes: half-chord at needed below the wall
+            half = math.sqrt(max(r * r - max(dist_pred - needed[i, j], 0.0) ** 2, 0.0))
+            # the strip from the centre to the wall, half-width `half`: clearance across it
+            s = min(max((qx - px) * ux + (qy - py) * uy, 0.0), dist_now)
+            cx, cy = px + s * ux, py + s * uy
+            clear = math.hypot(qx - cx, qy - cy) - half
+            if clear < disc and (best is None or clear < best[0]):
+                best = (clear, cx, cy, s, dist_now, ux, uy)
+        if best is None:
+            continue
+        clear, cx, cy, s, L, ux, uy = best
+        # one row per obstacle with radius r: put the row's centre r - half beyond the strip's closest
+        # point (away from q), so that |q - p_eff| - r is the strip's clearance
+        dx, dy = cx - qx, cy - qy
+        n = math.hypot(dx, dy)
+        shift = r - (n - clear)  # = r - half
+        if n > 1e-12:
+            cx, cy = cx + shift * dx / n, cy + shift * dy / n
+        p_eff[i, 0], p_eff[i, 1] = cx, cy
+        if 0.0 < s < L:
+            along = (float(dq[0]) - vx) * ux + (float(dq[1]) - vy) * uy
+            v_eff[i, 0], v_eff[i, 1] = vx + along * ux, vy + along * uy
+        active[i] = True
+    return p_eff, v_eff, active
