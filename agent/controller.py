@@ -22,6 +22,7 @@ import numpy as np
 from .barriers import Geometry
 from .filters import FilterParams, SafetyFilter, make_filter
 from .models import ELModel
+from .pairs import PairStates
 from .qp import SafetyQP
 
 __all__ = ["Gains", "FollowerSpec", "NeighborState", "ObstacleState", "StepOutput", "FollowerController"]
@@ -111,6 +112,9 @@ class FollowerController:
         self._nbr_seq = [-1] * len(spec.neighbors)
         self.filter: SafetyFilter = make_filter(spec)
         self.tau_prev = np.zeros(d)
+        # follower-follower rows: the rows of _nbr that are followers, in the filter's order
+        pp = getattr(self.filter, "pairs", None)
+        self._pair_rows = [self._nbr_row[n] for n in pp.neighbours] if pp is not None else []
 
     @property
     def qp(self) -> SafetyQP | None:
@@ -135,6 +139,13 @@ class FollowerController:
         else:
             diff = np.add.reduce(self.hist[hist_rows] - self._nbr[rows], axis=0)
         return diff, known - len(rows)
+
+    def _pair_states(self, k: int) -> PairStates:
+        """The follower neighbours' newest samples, aged to the next tick (agent.pairs)."""
+        rows, d = self._pair_rows, self.d
+        seqs = np.array([self._nbr_seq[r] for r in rows])
+        nb = self._nbr[rows]
+        return PairStates(q=nb[:, :d], dq=nb[:, d:2 * d], age_s=(k + 1 - seqs) * self.spec.dt, known=seqs >= 0)
 
     def hold_history(self, last: int, k: int) -> None:
         """Hold the own state of tick ``last`` over the skipped ticks (last, k).
@@ -174,7 +185,10 @@ class FollowerController:
         model = spec.model
         Y = model.regressor(q, dq, zeta_dd, zeta_d)  # Y(q, dq, x = zeta'', y = zeta') of (9)
         tau_bar = -g.K * theta_err + Y @ self.theta_hat  # (11)
-        out = self.filter.apply(t, q, dq, tau_bar, obstacles, self.tau_prev)
+        if self._pair_rows:
+            out = self.filter.apply(t, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
+        else:
+            out = self.filter.apply(t, q, dq, tau_bar, obstacles, self.tau_prev)
         tau = out.tau
         # adaptive law (12) with projection onto the known box (keeps V* non-increasing)
         self.theta_hat = np.minimum(np.maximum(self.theta_hat - dt * g.Xi * (Y.T @ theta_err), self.lo), self.hi)

@@ -27,16 +27,18 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .barriers import BarrierTerms
-from .filter_base import BarrierParams, FilterOutput, QPFilter, QPParams
+from .barriers import BarrierTerms, Geometry
+from .qp import SafetyQP
+from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
 from .margins import ModelBounds, RowMargins
+from .pairs import PairStates, neighbour_discs
 from .squeeze import stadium_points
 from .uncertainty import DisturbanceObserver, input_sensitivity, parameter_grid
 
 if TYPE_CHECKING:
     from .controller import FollowerSpec, ObstacleState
 
-__all__ = ["DerivedMargins", "ObCbfParams", "ObCbfFilter"]
+__all__ = ["DerivedMargins", "PairParams", "ObCbfParams", "ObCbfFilter"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,17 @@ class DerivedMargins:
     squeeze_needed: np.ndarray | None = None
     #: (no,) speed bound of each obstacle over the run
     obstacle_speed: np.ndarray | None = None
+    #: follower-follower rows ([safety] agent_radius > 0), None = off
+    pairs: PairParams | None = None
+
+
+@dataclass(frozen=True)
+class PairParams:
+    """Pairwise rows against the follower in-neighbours' delayed samples (agent.pairs)."""
+
+    distance: float  # 2 r: the smallest centre distance of two followers
+    speed_max: float  # |dq| bound of every follower (the neighbours' motion between samples)
+    neighbours: tuple[int, ...]  # the follower in-neighbours, in the controller's order
 
 
 @dataclass(frozen=True)
@@ -103,9 +116,34 @@ class ObCbfFilter(QPFilter):
             self.walls = [(float(a[0] / n), float(a[1] / n), float(b / n)) for a, b, n in zip(g.con_a, g.con_b, norms)]
             if not self.walls or spec.model.dof != 2:
                 self.sweep = None
+        self.pairs = None if self.derived is None else self.derived.pairs
+        if self.pairs is not None and self.pairs.neighbours:
+            self._setup_pairs(spec, params)
+        else:
+            self.pairs = None
+
+    def _setup_pairs(self, spec: FollowerSpec, params: ObCbfParams) -> None:
+        """Rows for the neighbours as discs of radius 2 r: geometry [obstacles, pairs, half-planes]."""
+        assert self.pairs is not None
+        g = spec.geometry
+        no, npair = g.n_obstacles, len(self.pairs.neighbours)
+        ext = Geometry(radii=np.concatenate([g.radii, np.full(npair, self.pairs.distance)]), con_a=g.con_a, con_b=g.con_b)
+        self.rows = BarrierRows(ext, params.barrier, spec.model.dof)
+        self.nb_ext = ext.n_barriers
+        self.qp = SafetyQP(spec.model.dof, ext.n_barriers * len(self.vertices), spec.gains.tau_max, params.qp.slack_penalty)
+        # a neighbour row is an obstacle row of the largest obstacle margins (its speed bound is in the
+        # prediction's inflation): N and J of the worst obstacle row, or of the worst row without obstacles
+        src = slice(0, no) if no else slice(0, self.nb)
+        self.N = np.concatenate([self.N[:no], np.full(npair, float(self.N[src].max())), self.N[no:]])
+        self.jc = np.concatenate([self.jc[:no], np.full(npair, float(self.jc[src].max())), self.jc[no:]])
+        self.keep = np.r_[0:no, no + npair:no + npair + g.con_b.size]  # the rows whose s_k are reported
+        self.observer = DisturbanceObserver(ext.n_barriers, params.k1, params.eps0, params.l_delta)
+        self.no_real = no
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
-              tau_prev: np.ndarray) -> FilterOutput:
+              tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
+        if self.pairs is not None:
+            return self._apply_rows(t, q, dq, tau_bar, *self._with_pairs(q, dq, ob, pairs), tau_prev)
         if self.sweep is not None:
             # moving obstacles: rows on the capsule each sweeps over its horizon (agent.squeeze); the
             # reported s_k stay the discs' own
@@ -129,6 +167,13 @@ class ObCbfFilter(QPFilter):
                 res = self.qp.solve(tau_bar, bt.g, h_rows, brake, lo=self.lo, hi=self.hi)
             self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
             return FilterOutput(res.tau, res.mode, res.solve_ns, s)
+        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, t)
+
+    def _solve_derived(self, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, tau_prev: np.ndarray, minv: np.ndarray,
+                       bt: BarrierTerms, delta_hat: np.ndarray, s: np.ndarray, t: float) -> FilterOutput:
+        """The derived rows: min(u, u_T) - N, one per barrier and box vertex; fast path without vertices."""
+        assert self.qp is not None
+        brake = -self.K * dq
         u_T = ((self.a1 + self.a0 * self.dt) * bt.sd + self.a0 * bt.s - self.jc) / self.c_h
         bound = np.minimum(bt.u, u_T) - self.N
         self.last_margin = bt.u - bound
@@ -148,6 +193,31 @@ class ObCbfFilter(QPFilter):
         res = self.qp.solve(tau_bar, G_v, h_v, brake, lo=self.lo, hi=self.hi)
         self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
         return FilterOutput(res.tau, res.mode, res.solve_ns, s)
+
+    def _with_pairs(self, q: np.ndarray, dq: np.ndarray, ob: ObstacleState, pairs: PairStates | None
+                    ) -> tuple[ObstacleState, np.ndarray]:
+        """The obstacle state with every follower neighbour appended as a predicted disc."""
+        assert self.pairs is not None
+        p, v = ob.p, ob.v
+        if self.sweep is not None:
+            p, v, _ = stadium_points(q, dq, ob.p, ob.v, self.radii_all, self.sweep, self.moving, self.walls,
+                                     self.derived.squeeze_needed, self.derived.obstacle_speed)  # type: ignore[union-attr]
+        pp, pv = neighbour_discs(q, pairs, self.pairs.speed_max, len(self.pairs.neighbours), q.size)
+        ext = type(ob)(np.concatenate([p, pp]), np.concatenate([v, pv]), np.concatenate([ob.a, np.zeros_like(pp)]))
+        s_true = None
+        if self.sweep is not None:
+            e = q[None, :] - ob.p
+            s_true = np.einsum("ij,ij->i", e, e) - self.radii_all ** 2
+        return ext, s_true
+
+    def _apply_rows(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ext: ObstacleState,
+                    s_obs: np.ndarray | None, tau_prev: np.ndarray) -> FilterOutput:
+        minv, _, s_ext, bt = self.nominal(q, dq, ext)
+        s = s_ext[self.keep].copy()
+        if s_obs is not None:
+            s[: self.no_real] = s_obs
+        delta_hat, _ = self.observer.estimate(bt.psi, t)
+        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, t)
 
     def state(self) -> list[np.ndarray]:
         return [self.observer.eta]

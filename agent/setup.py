@@ -18,7 +18,7 @@ from .controller import FollowerSpec, Gains
 from .filters import params_from_safety
 from .margins import model_bounds, obstacle_motion, row_margins, standoff
 from .squeeze import squeeze_horizon
-from .obcbf import DerivedMargins, ObCbfParams
+from .obcbf import DerivedMargins, ObCbfParams, PairParams
 from .models import make_model
 
 __all__ = ["nominal_parameters", "follower_specs", "geometry_of"]
@@ -80,7 +80,13 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
                                   if motion.speed[k] > 0 else 0.0 for k, ob in enumerate(sc.obstacle)])
                 no = len(sc.obstacle)
                 needed = so[:no, None] + so[None, no:]
-            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed))
+            pairs = None
+            if s.agent_radius > 0:
+                vmax = s.speed_max if s.speed_max > 0 else 4.0 * rm.speed
+                followers = set(sc.follower_ids)
+                nbrs = tuple(n for n in sorted(inn[fo.id]) if n in followers)
+                pairs = PairParams(distance=2.0 * s.agent_radius, speed_max=vmax, neighbours=nbrs)
+            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed, pairs))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,
