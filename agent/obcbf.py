@@ -31,6 +31,7 @@ from .barriers import BarrierTerms, Geometry
 from .qp import SafetyQP
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
 from .margins import ModelBounds, RowMargins
+from .deadlock import DeadlockEscape
 from .pairs import PairStates, neighbour_discs
 from .squeeze import stadium_points
 from .uncertainty import DisturbanceObserver, input_sensitivity, parameter_grid
@@ -55,6 +56,8 @@ class DerivedMargins:
     obstacle_speed: np.ndarray | None = None
     #: follower-follower rows ([safety] agent_radius > 0), None = off
     pairs: PairParams | None = None
+    #: deadlock detection and detour (agent.deadlock)
+    deadlock: bool = False
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,9 @@ class ObCbfFilter(QPFilter):
             self.walls = [(float(a[0] / n), float(a[1] / n), float(b / n)) for a, b, n in zip(g.con_a, g.con_b, norms)]
             if not self.walls or spec.model.dof != 2:
                 self.sweep = None
+        self.escape = None
+        if self.derived is not None and self.derived.deadlock and spec.model.dof == 2 and spec.geometry.n_obstacles:
+            self.escape = DeadlockEscape(spec.dt, self.derived.rows.speed, spec.geometry.n_obstacles)
         self.pairs = None if self.derived is None else self.derived.pairs
         if self.pairs is not None and self.pairs.neighbours:
             self._setup_pairs(spec, params)
@@ -144,15 +150,19 @@ class ObCbfFilter(QPFilter):
               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
         if self.pairs is not None:
             return self._apply_rows(t, q, dq, tau_bar, *self._with_pairs(q, dq, ob, pairs), tau_prev)
+        p_eff = None
         if self.sweep is not None:
-            # moving obstacles: rows on the capsule each sweeps over its horizon (agent.squeeze); the
+            # moving obstacles about to close a gap: rows on the closing strip (agent.squeeze); the
             # reported s_k stay the discs' own
-            p_eff, v_eff, _ = stadium_points(q, dq, ob.p, ob.v, self.radii_all, self.sweep, self.moving, self.walls,
-                                           self.derived.squeeze_needed, self.derived.obstacle_speed)
+            p_eff, v_eff, active = stadium_points(q, dq, ob.p, ob.v, self.radii_all, self.sweep, self.moving, self.walls,
+                                                  self.derived.squeeze_needed, self.derived.obstacle_speed)
+            if not active.any():
+                p_eff = None
+        if p_eff is not None:
             minv, _, s, bt = self.nominal(q, dq, type(ob)(p_eff, v_eff, ob.a))
-            e = q[None, :] - ob.p[self.moving]
+            e = q[None, :] - ob.p
             s = s.copy()
-            s[np.nonzero(self.moving)[0]] = np.einsum("ij,ij->i", e, e) - self.radii_moving ** 2
+            s[: self.radii_all.size] = np.einsum("ij,ij->i", e, e) - self.radii_all ** 2
         else:
             minv, _, s, bt = self.nominal(q, dq, ob)
         delta_hat, n_t = self.observer.estimate(bt.psi, t)
@@ -167,13 +177,16 @@ class ObCbfFilter(QPFilter):
                 res = self.qp.solve(tau_bar, bt.g, h_rows, brake, lo=self.lo, hi=self.hi)
             self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
             return FilterOutput(res.tau, res.mode, res.solve_ns, s)
-        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, t)
+        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, ob.p)
 
     def _solve_derived(self, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, tau_prev: np.ndarray, minv: np.ndarray,
-                       bt: BarrierTerms, delta_hat: np.ndarray, s: np.ndarray, t: float) -> FilterOutput:
+                       bt: BarrierTerms, delta_hat: np.ndarray, s: np.ndarray, ob_p: np.ndarray) -> FilterOutput:
         """The derived rows: min(u, u_T) - N, one per barrier and box vertex; fast path without vertices."""
         assert self.qp is not None
         brake = -self.K * dq
+        tau_nom = tau_bar
+        if self.escape is not None and self.escape.active:
+            tau_bar = tau_bar + self.escape.bias(q, ob_p, minv, tau_bar)
         u_T = ((self.a1 + self.a0 * self.dt) * bt.sd + self.a0 * bt.s - self.jc) / self.c_h
         bound = np.minimum(bt.u, u_T) - self.N
         self.last_margin = bt.u - bound
@@ -182,8 +195,11 @@ class ObCbfFilter(QPFilter):
         # nominal torque that keeps the nominal rows with that much to spare keeps every vertex row
         tau_c = np.minimum(np.maximum(tau_bar, self.lo), self.hi)
         spare = self.W * float(np.abs(tau_c - tau_prev).max())
-        if float((bt.g @ tau_c - rhs).max()) + spare <= 0.0:
+        excess = bt.g @ tau_c - rhs
+        if float(excess.max()) + spare <= 0.0:
             self.observer.update(bt.f, bt.g, tau_c, delta_hat, self.dt)
+            if self.escape is not None:
+                self.escape.observe(q, dq, ob_p, minv, tau_nom, tau_c, -1)
             return FilterOutput(tau_c, "nominal", 0, s)
         # rows per vertex: (g + c E_v) tau <= rhs + c E_v tau_prev
         minv_v, _ = self.model.minv_h_many(q, dq, self.vertices)
@@ -192,6 +208,10 @@ class ObCbfFilter(QPFilter):
         h_v = (rhs[None, :] + cE @ tau_prev).reshape(-1)
         res = self.qp.solve(tau_bar, G_v, h_v, brake, lo=self.lo, hi=self.hi)
         self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
+        if self.escape is not None:
+            no = self.escape.no
+            k = int(np.argmax(excess[:no]))
+            self.escape.observe(q, dq, ob_p, minv, tau_nom, res.tau, k if excess[k] > 0.0 else -1)
         return FilterOutput(res.tau, res.mode, res.solve_ns, s)
 
     def _with_pairs(self, q: np.ndarray, dq: np.ndarray, ob: ObstacleState, pairs: PairStates | None
@@ -217,7 +237,7 @@ class ObCbfFilter(QPFilter):
         if s_obs is not None:
             s[: self.no_real] = s_obs
         delta_hat, _ = self.observer.estimate(bt.psi, t)
-        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, t)
+        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, ext.p[: self.no_real])
 
     def state(self) -> list[np.ndarray]:
         return [self.observer.eta]

@@ -86,7 +86,8 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
                 followers = set(sc.follower_ids)
                 nbrs = tuple(n for n in sorted(inn[fo.id]) if n in followers)
                 pairs = PairParams(distance=2.0 * s.agent_radius, speed_max=vmax, neighbours=nbrs)
-            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed, pairs))
+            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed, pairs,
+                                                                        deadlock=s.deadlock))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

@@ -64,8 +64,8 @@ def stadium_points(q: np.ndarray, dq: np.ndarray, p: np.ndarray, v: np.ndarray, 
         px, py = float(p[i, 0]), float(p[i, 1])
         vx, vy = float(v[i, 0]), float(v[i, 1])
         r, th = float(radii[i]), float(horizon[i])
-        disc = math.hypot(qx - px, qy - py) - r
         best = None
+        disc = math.inf
         for j, (ux, uy, bu) in enumerate(walls):
             dist_now = bu - ux * px - uy * py  # centre to wall
             # an obstacle moving toward the wall may close at up to its speed bound over the horizon
@@ -73,6 +73,8 @@ def stadium_points(q: np.ndarray, dq: np.ndarray, p: np.ndarray, v: np.ndarray, 
             dist_pred = dist_now - th * closing
             if dist_pred - r >= needed[i, j] or dist_now <= 0.0:
                 continue
+            if disc == math.inf:
+                disc = math.hypot(qx - px, qy - py) - r
             # the part of the wall strip the predicted disc closes: half-chord at needed below the wall
             half = math.sqrt(max(r * r - max(dist_pred - needed[i, j], 0.0) ** 2, 0.0))
             # the strip from the centre to the wall, half-width `half`: clearance across it
