@@ -8,9 +8,9 @@ Margin: the paper's N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55) with ``[safety] margi
   the torque then applied, up to N = T L + T J / 2 (one period's change of Delta at
   fixed torque and the ZOH residual), evaluated at the scenario's reference motion
   (:func:`agent.margins.row_margins`, the same numbers ``corral check`` prints);
-* the torque dependence of Delta kept exact per vertex theta_v of the parameter box:
+* the torque dependence of Delta kept exact per model theta_v of a 3^p grid over the box:
   Delta(tau) = Delta(tau_prev) + c E_v (tau - tau_prev), E_v = M(theta_v)^{-1} - Mbar^{-1},
-  one row per barrier and vertex (the true model is one point of the box);
+  one row per barrier and grid model (the true model is one point of the box);
 * the ZOH condition at the *end* of the period under the held torque (Taylor with
   remainder, ``J >= |h'''|`` on the period)::
 
@@ -39,7 +39,12 @@ from .uncertainty import DisturbanceObserver, input_sensitivity, parameter_grid
 if TYPE_CHECKING:
     from .controller import FollowerSpec, ObstacleState
 
-__all__ = ["DerivedMargins", "PairParams", "ObCbfParams", "ObCbfFilter"]
+__all__ = ["DerivedMargins", "PairParams", "ObCbfParams", "ObCbfFilter", "vertex_rows", "GRID_POINTS"]
+
+#: models per parameter axis of the box for the torque-dependence rows: the box's vertices alone do
+#: not cover its interior (M^{-1} is not affine in theta; tests/test_filters.py found 0.07 of violation
+#: with 2), 3 per axis did not show any in the same test
+GRID_POINTS = 3
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,18 @@ class ObCbfParams:
     name: str = "ob-cbf"
 
 
+def vertex_rows(c: np.ndarray, g: np.ndarray, minv_nom: np.ndarray, minv_v: np.ndarray, rhs: np.ndarray,
+                tau_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``(g + c E_v) tau <= rhs + c E_v tau_prev`` for every vertex v, E_v = M_v^{-1} - Mbar^{-1}.
+
+    With Delta_hat the (deadbeat) observer's estimate of Delta at ``tau_prev``, the model
+    error at a new torque under vertex v's model is Delta_hat + c E_v (tau - tau_prev).
+    Shapes: c, g (nb, d), minv_v (V, d, d), rhs (nb,) -> (V nb, d), (V nb,).
+    """
+    cE = np.einsum("kd,vde->vke", c, minv_v - minv_nom[None])  # (V, nb, d)
+    return (g[None] + cE).reshape(-1, c.shape[1]), (rhs[None, :] + cE @ tau_prev).reshape(-1)
+
+
 class ObCbfFilter(QPFilter):
     """The observer (53) estimates Delta per row; rows carry N(t) or the derived margins."""
 
@@ -89,7 +106,7 @@ class ObCbfFilter(QPFilter):
 
     def __init__(self, spec: FollowerSpec, params: ObCbfParams) -> None:
         derived = params.derived is not None and params.barrier.kind == "ecbf"
-        self.vertices = parameter_grid(spec.theta_bounds, 2) if derived else np.zeros((0, 0))
+        self.vertices = parameter_grid(spec.theta_bounds, GRID_POINTS) if derived else np.zeros((0, 0))
         rows = spec.geometry.n_barriers * (len(self.vertices) if derived else 1)
         super().__init__(spec, params.barrier, params.qp, rows, params.input_robust)
         self.nb = spec.geometry.n_barriers
@@ -201,11 +218,8 @@ class ObCbfFilter(QPFilter):
             if self.escape is not None:
                 self.escape.observe(q, dq, ob_p, minv, tau_nom, tau_c, -1)
             return FilterOutput(tau_c, "nominal", 0, s)
-        # rows per vertex: (g + c E_v) tau <= rhs + c E_v tau_prev
         minv_v, _ = self.model.minv_h_many(q, dq, self.vertices)
-        cE = np.einsum("kd,vde->vke", bt.c, minv_v - minv[None])  # (V, nb, d)
-        G_v = (bt.g[None] + cE).reshape(-1, q.size)
-        h_v = (rhs[None, :] + cE @ tau_prev).reshape(-1)
+        G_v, h_v = vertex_rows(bt.c, bt.g, minv, minv_v, rhs, tau_prev)
         res = self.qp.solve(tau_bar, G_v, h_v, brake, lo=self.lo, hi=self.hi)
         self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
         if self.escape is not None:
