@@ -31,7 +31,7 @@ from .models import ELModel, make_model
 
 __all__ = [
     "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel", "delay_bound",
-    "RowMargins", "row_margins", "standoff",
+    "RowMargins", "row_margins", "standoff", "end_of_period_bound",
     "ObserverBound", "sampling_margin", "Passage", "ScenarioCheck", "check_scenario",
 ]
 
@@ -322,6 +322,18 @@ def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds) -> RowMargins:
     turn = np.where(np.isfinite(radii), rel / np.where(np.isfinite(radii), radii, 1.0), 0.0)
     N = T * state_rate(mb, speed_T, tau, acc, turn) + 0.5 * T * J
     return RowMargins(N=N, J=J, speed=v, accel=acc, tau_norm=tau, dtau=dtau)
+
+
+def end_of_period_bound(hd: np.ndarray, h: np.ndarray, alpha1: float, alpha0: float, T: float, J: np.ndarray
+                        ) -> np.ndarray:
+    """u_T: the bound on -h'' that keeps the ECBF condition at the end of the period.
+
+    Taylor with remainder under the held torque, J bounding the third derivative of h:
+    -h'' (1 + a1 T + a0 T^2/2) <= (a1 + a0 T) h' + a0 h - J (T + a1 T^2/2 + a0 T^3/6).
+    """
+    c_h = 1.0 + alpha1 * T + 0.5 * alpha0 * T * T
+    c_j = T + 0.5 * alpha1 * T * T + alpha0 * T ** 3 / 6.0
+    return ((alpha1 + alpha0 * T) * hd + alpha0 * h - J * c_j) / c_h
 
 
 def standoff(rm: RowMargins, T: float, alpha1: float, alpha0: float) -> np.ndarray:

@@ -30,7 +30,7 @@ import numpy as np
 from .barriers import BarrierTerms, Geometry
 from .qp import SafetyQP
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
-from .margins import ModelBounds, RowMargins
+from .margins import ModelBounds, RowMargins, end_of_period_bound
 from .deadlock import DeadlockEscape
 from .pairs import PairStates, neighbour_discs
 from .squeeze import stadium_points
@@ -117,13 +117,9 @@ class ObCbfFilter(QPFilter):
         #: the last step's margin per row (u - row bound: observer bound + sampling), diagnostics
         self.last_margin = np.zeros(self.nb)
         if self.derived is not None:
-            T = spec.dt
-            a1, a0 = params.barrier.alpha1, params.barrier.alpha0
             rm = self.derived.rows
-            self.N = rm.N
-            self.c_h = 1.0 + a1 * T + 0.5 * a0 * T * T
-            self.jc = rm.J * (T + 0.5 * a1 * T * T + a0 * T ** 3 / 6.0)
-            self.a1, self.a0 = a1, a0
+            self.N, self.J = rm.N, rm.J
+            self.a1, self.a0 = params.barrier.alpha1, params.barrier.alpha0
             self.W = self.derived.bounds.W
         sweep = None if self.derived is None else self.derived.sweep_s
         self.sweep = sweep if sweep is not None and np.any(sweep > 0) else None
@@ -158,7 +154,7 @@ class ObCbfFilter(QPFilter):
         # prediction's inflation): N and J of the worst obstacle row, or of the worst row without obstacles
         src = slice(0, no) if no else slice(0, self.nb)
         self.N = np.concatenate([self.N[:no], np.full(npair, float(self.N[src].max())), self.N[no:]])
-        self.jc = np.concatenate([self.jc[:no], np.full(npair, float(self.jc[src].max())), self.jc[no:]])
+        self.J = np.concatenate([self.J[:no], np.full(npair, float(self.J[src].max())), self.J[no:]])
         self.keep = np.r_[0:no, no + npair:no + npair + g.con_b.size]  # the rows whose s_k are reported
         self.observer = DisturbanceObserver(ext.n_barriers, params.k1, params.eps0, params.l_delta)
         self.no_real = no
@@ -204,7 +200,7 @@ class ObCbfFilter(QPFilter):
         tau_nom = tau_bar
         if self.escape is not None and self.escape.active:
             tau_bar = tau_bar + self.escape.bias(q, ob_p, minv, tau_bar)
-        u_T = ((self.a1 + self.a0 * self.dt) * bt.sd + self.a0 * bt.s - self.jc) / self.c_h
+        u_T = end_of_period_bound(bt.sd, bt.s, self.a1, self.a0, self.dt, self.J)
         bound = np.minimum(bt.u, u_T) - self.N
         self.last_margin = bt.u - bound
         rhs = bound - bt.f - delta_hat

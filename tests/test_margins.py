@@ -103,3 +103,42 @@ def test_obstacle_motion_matches_closed_form() -> None:
     assert mo.speed[5] == pytest.approx(math.sqrt(0.01 + 0.13**2), rel=1e-3)
     # static obstacles do not move
     assert mo.speed[0] == 0.0 and mo.accel[0] == 0.0
+
+
+def test_pointmass_bounds_match_closed_forms() -> None:
+    """Point mass M = m I, G = (g1, g2): E = (1/m - 1/mbar) I, no Coriolis part."""
+    model = make_model("pointmass")
+    box = np.array([[0.8, 1.4], [-0.1, 0.1], [-0.1, 0.1]])
+    nominal = np.array([[1.0, 0.0, 0.0]])
+    mb = model_bounds(model, box, nominal)
+    e = max(abs(1 / 0.8 - 1.0), abs(1 / 1.4 - 1.0))
+    assert mb.E2 == pytest.approx(e)
+    assert mb.W == pytest.approx(e * math.sqrt(2), rel=1e-3)  # |n|_1 <= sqrt 2 for unit n
+    assert mb.minv_max == pytest.approx(1 / 0.8) and mb.minv_min == pytest.approx(1 / 1.4)
+    assert mb.B2 == 0.0 and mb.dE2 == 0.0 and mb.dB3 == 0.0
+    assert mb.B0 == pytest.approx(math.hypot(0.1, 0.1) / 0.8)  # |M^{-1} G - Mbar^{-1} Gbar|, Gbar = 0
+
+
+def test_end_of_period_row_keeps_the_ecbf_condition_under_the_held_torque() -> None:
+    """Double integrator against a half-plane (J = 0: h''' = 0 under a held acceleration).
+    Any acceleration allowed by the row bound min(u, u_T) keeps h'' + a1 h' + a0 h >= 0 at the
+    end of the period, computed from the exact trajectory; the sample row alone does not."""
+    from agent.margins import end_of_period_bound
+
+    a1, a0, T = 2.0, 1.0, 0.1
+    rng = np.random.default_rng(5)
+    worst_derived, worst_sample = np.inf, np.inf
+    for _ in range(2000):
+        h, hd = rng.uniform(0.0, 2.0), rng.uniform(-2.0, 2.0)
+        u = a1 * hd + a0 * h
+        u_T = float(end_of_period_bound(np.array([hd]), np.array([h]), a1, a0, T, np.zeros(1))[0])
+        for bound, rec in ((min(u, u_T), "derived"), (u, "sample")):
+            hdd = -bound  # the most aggressive acceleration toward the wall the row allows (-h'' <= bound)
+            h1, hd1 = h + hd * T + hdd * T * T / 2, hd + hdd * T  # exact under the held acceleration
+            cond = hdd + a1 * hd1 + a0 * h1
+            if rec == "derived":
+                worst_derived = min(worst_derived, cond)
+            else:
+                worst_sample = min(worst_sample, cond)
+    assert worst_derived >= -1e-12
+    assert worst_sample < -1e-3
