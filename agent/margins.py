@@ -6,10 +6,11 @@ schedules and the ECBF gains (docs/safety.md, "Derived margins").  Three pieces:
 
 * :class:`ModelBounds` -- sups over the parameter box and every configuration of
   the model error's ingredients (torque sensitivity ``W``, ``|E|``, ``|dE/dq|``,
-  the Coriolis part, the inertia), computed on a grid.  The controller uses them
-  in the online observer bound (:class:`ObserverBound`) and the sampling margin.
-* :func:`sampling_margin` -- how far the ECBF condition can fall within one
-  period under the held torque (Breeden, Garg, Panagou 2022, first-order form).
+  the Coriolis part, the inertia), computed on a grid.
+* :func:`row_margins` -- the observer bound N and the jerk bound J of every row at
+  the scenario's reference motion: what the default filter uses (agent/obcbf.py).
+* :func:`sampling_margin`, :func:`end_of_period_bound` -- the ZOH margin: the
+  ECBF condition at the end of the period under the held torque.
 * :func:`check_scenario` -- the margins at the scenario's reference motion, every
   passage (pair of barriers) that the inflated safe sets close, with place and
   time, and whether the scenario can be made safe at all.
@@ -32,7 +33,7 @@ from .models import ELModel, make_model
 __all__ = [
     "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel", "delay_bound",
     "RowMargins", "row_margins", "standoff", "end_of_period_bound",
-    "ObserverBound", "sampling_margin", "Passage", "ScenarioCheck", "check_scenario",
+    "state_rate", "sampling_margin", "Passage", "ScenarioCheck", "check_scenario",
 ]
 
 _Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only)
@@ -212,39 +213,6 @@ def delay_bound(sc: Scenario) -> float:
 
 
 # -- the online bounds the controller uses ---------------------------------------------
-class ObserverBound:
-    """Running bound N_k >= |Delta(x_k, tau_{k-1}) - Delta_hat_k| of the observer (53).
-
-    Discretised with the control period T, the observer error obeys
-    ``e_{k+1} = (1 - k1 T) e_k + (Delta_{k+1} - Delta_k) - k1 r_k`` where ``r_k`` is the
-    ZOH integration residual (|r_k| <= T^2/2 sup|psi''|).  So
-
-        N_{k+1} = |1 - k1 T| N_k + W |tau_k - tau_{k-1}|_inf + T L_k + k1 T^2 / 2 J_k,
-
-    ``L_k`` bounding the rate of the state-dependent part of Delta at the current state
-    and ``J_k`` the third derivative of h (see :func:`sampling_margin`).  N_0 bounds
-    |Delta(x_0, 0)| (the observer starts with Delta_hat = 0).  The torque dependence of
-    Delta enters through the actual torque changes: a torque that jumps inflates the
-    bound, one that settles lets it decay at the observer's rate k1.
-    """
-
-    def __init__(self, n_rows: int, k1: float, dt: float, mb: ModelBounds) -> None:
-        self.k1, self.dt, self.mb = float(k1), float(dt), mb
-        self.decay = abs(1.0 - self.k1 * self.dt)
-        self.N = np.zeros(n_rows)
-        self.started = False
-
-    def start(self, speed: float) -> None:
-        mb = self.mb
-        self.N[:] = mb.B2 * speed * speed + mb.B0
-        self.started = True
-
-    def advance(self, dtau_inf: float, rate: np.ndarray, jerk: np.ndarray) -> None:
-        """One period: torque change |tau_k - tau_{k-1}|_inf, state rates L_k and J_k per row."""
-        T = self.dt
-        self.N = self.decay * self.N + self.mb.W * dtau_inf + T * rate + 0.5 * self.k1 * T * T * jerk
-
-
 def state_rate(mb: ModelBounds, speed: float, tau_norm: float, accel: float, turn_rate: np.ndarray) -> np.ndarray:
     """L: |d/dt Delta| at fixed torque, per row (``turn_rate`` = |dn/dt| of the row's normal)."""
     return (turn_rate * (mb.E2 * tau_norm + mb.B2 * speed * speed + mb.B0)
