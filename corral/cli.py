@@ -12,6 +12,8 @@ SUBCOMMANDS = {
     "replay": ("corral.replay_cli", "Replay DIR/recording.mcap into Rerun or onto the bus."),
     "report": ("corral.report_cli", "Write the paper-figure PNGs and a markdown summary for a run."),
     "compare": ("corral.compare_cli", "Compare several runs in one table and one set of plots."),
+    "generate": ("corral.generate_cli", "Write a seeded random scenario (valid, non-trivial)."),
+    "campaign": ("corral.campaign_cli", "Run many (generated) scenarios in-process; one table, campaign.json."),
 }
 
 
