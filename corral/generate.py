@@ -179,18 +179,18 @@ def _delay(rng: random.Random) -> tuple[str, float, str]:
     noise = rng.choice([0.0, 0.05, 0.1])
     budget = MAX_DELAY_RATE - 0.5 * noise * 0.5  # the noise adds noise_s * noise_rate / 2
     form = rng.choice(["const", "sin", "cos", "abssin", "sincos"])
-    a = rng.uniform(0.02, 0.2)
-    b = rng.uniform(a, 0.3)
+    a = _r(rng.uniform(0.02, 0.2), 3)
+    b = max(_r(rng.uniform(a, 0.3), 3), a)  # b >= a: the schedule never goes negative
     w = min(rng.uniform(0.2, 2.0), budget / a)
     if form == "const":
         return repr(_r(rng.uniform(0.0, 0.4), 3)), noise, "constant"
     if form == "abssin":
-        return f"{_r(b, 3)!r} + {_r(a, 3)!r}*abs(sin({_r(w, 3)!r}*t))", noise, "b + a |sin(w t)|"
+        return f"{b!r} + {a!r}*abs(sin({_r(w, 3)!r}*t))", noise, "b + a |sin(w t)|"
     if form in ("sin", "cos"):
-        return f"{_r(b, 3)!r} + {_r(a, 3)!r}*{form}({_r(w, 3)!r}*t)", noise, f"b + a {form}(w t)"
-    c = rng.uniform(0.02, 0.1)
+        return f"{b!r} + {a!r}*{form}({_r(w, 3)!r}*t)", noise, f"b + a {form}(w t)"
+    c = _r(rng.uniform(0.02, 0.1), 3)
     w1, w2 = min(w, 0.5 * budget / a), min(rng.uniform(0.2, 1.0), 0.5 * budget / c)
-    return (f"{_r(b + c, 3)!r} + {_r(a, 3)!r}*sin({_r(w1, 3)!r}*t) + {_r(c, 3)!r}*cos({_r(w2, 3)!r}*t)", noise,
+    return (f"{_r(b + c, 3)!r} + {a!r}*sin({_r(w1, 3)!r}*t) + {c!r}*cos({_r(w2, 3)!r}*t)", noise,
             "b + a sin(w1 t) + c cos(w2 t)")
 
 
