@@ -28,11 +28,13 @@ import msgspec
 
 from wire.scenario import Scenario, load_scenario
 
+from .campaign_why import violation_details
+
 __all__ = ["Job", "run_one", "run_all", "row_of", "campaign_record", "pre_run_check", "with_overrides", "ROW_KEYS"]
 
 #: the keys of a row of campaign.json (the contract of issue 12, then what helps reading it)
 ROW_KEYS = ("file", "seed", "min_s", "violations", "containment_error", "infeasible", "slack", "impossible", "reason",
-            "model", "followers", "containment_error_max", "fallbacks", "violating_pairs", "wall_s", "error")
+            "model", "followers", "containment_error_max", "fallbacks", "violating_pairs", "wall_s", "error", "first_violations")
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,7 @@ def row_of(file: str, sc: Scenario, summary: dict, impossible: bool | None, reas
         "violating_pairs": summary["violating_pairs"],
         "wall_s": summary["wall_s"],
         "error": None,
+        "first_violations": [],
     }
 
 
@@ -120,7 +123,10 @@ def run_one(job: Job, progress: "queue_mod.Queue | None" = None) -> dict:
         result = run_inproc(sc, progress=tick)
         summary = dict(result.summary, impossible=impossible, impossible_reason=reason)
         write_run(Path(job.run_dir), summary, result.series, Path(job.file))
-        return row_of(job.file, sc, summary, impossible, reason)
+        row = row_of(job.file, sc, summary, impossible, reason)
+        if summary["violations"]:
+            row["first_violations"] = violation_details(sc, result.series, summary["barriers"], sc.control.tau_max)
+        return row
     except Exception as exc:  # noqa: BLE001 - a failing scenario is a row of the table, not the end of the campaign
         last = traceback.extract_tb(exc.__traceback__)[-1]
         return error_row(job, f"{type(exc).__name__}: {exc} ({Path(last.filename).name}:{last.lineno})")

@@ -96,7 +96,7 @@ def _fmt(x: object, digits: int = 3) -> str:
 
 def print_table(record: dict, console: Console | None = None) -> None:
     """One row per scenario, then the summary line."""
-    console = console or Console(width=max(Console().width, 132))
+    console = console or Console(width=max(Console().width, 160))
     t = Table(title=f"campaign (filter={record['filter'] or 'file'}, duration={_fmt(record['duration_s']) if record['duration_s'] else 'file'})")
     for col in ("file", "seed", "model", "followers", "min s", "violations", "containment err mean / max",
                 "QP infeasible", "slack", "impossible"):

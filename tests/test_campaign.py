@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import pytest
 
 from corral.campaign import Job, campaign_record, error_row, run_all, run_one
@@ -130,3 +131,24 @@ def test_rates_count_scenarios_not_pairs_and_leave_out_errors_and_impossible() -
     assert rec["violation_rate"] == 2 / 4  # a and c of the four that ran
     assert rec["violation_rate_possible"] == 1 / 3  # a of a, b, d
     assert rec["violated"] == ["a", "c"] and rec["impossible"] == ["c"] and rec["errors"] == ["e"]
+
+
+def test_violation_details_agree_with_the_recorded_safety_values() -> None:
+    from corral.campaign_why import violation_details
+
+    sc = load_scenario(CROSSING)
+    sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, filter="none"))
+    result = run_inproc(sc)
+    names = result.summary["barriers"]
+    details = violation_details(sc, result.series, names, sc.control.tau_max)
+    assert {d["pair"] for d in details} == set(result.summary["violating_pairs"])
+    s, t = result.series["s"], result.series["t"]
+    for d in details:
+        fid, barrier = d["pair"].split(":")
+        i, j = sc.follower_ids.index(int(fid)), names.index(barrier)
+        # the first recorded tick with s <= 0, and the depth from s = |q - p|^2 - r^2 (the controller's own values)
+        assert d["t_s"] == t[np.argmax(s[:, i, j] <= 0)]
+        if j < len(sc.obstacle):
+            r = sc.obstacle[j].radius
+            assert d["depth"] == pytest.approx(r - np.sqrt(max(s[:, i, j].min() + r * r, 0.0)), abs=1e-9)
+        assert d["filter_active_before"] is False and "never bound" in d["mechanism"]
