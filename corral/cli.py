@@ -14,6 +14,7 @@ SUBCOMMANDS = {
     "compare": ("corral.compare_cli", "Compare several runs in one table and one set of plots."),
     "generate": ("corral.generate_cli", "Write a seeded random scenario (valid, non-trivial)."),
     "campaign": ("corral.campaign_cli", "Run many (generated) scenarios in-process; one table, campaign.json."),
+    "check": ("corral.check_cli", "Derived safety margins and the passages they close, before a run."),
 }
 
 
