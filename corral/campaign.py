@@ -20,6 +20,7 @@ import time
 import traceback
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.managers import SyncManager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -28,6 +29,7 @@ import msgspec
 
 from wire.scenario import Scenario, load_scenario
 
+from .campaign_orphans import die_with_parent
 from .campaign_why import violation_details
 
 __all__ = ["Job", "run_one", "run_all", "row_of", "campaign_record", "pre_run_check", "with_overrides", "ROW_KEYS"]
@@ -61,15 +63,26 @@ def with_overrides(sc: Scenario, *, duration_s: float | None = None, filter: str
 
 
 def pre_run_check(sc: Scenario) -> tuple[bool | None, str]:
-    """(impossible, reason) from ``agent.margins.check_scenario``; (None, why) when there is no check."""
+    """(impossible, reason) from ``agent.margins.check_scenario``; (None, why) when there is no verdict.
+
+    The reason names the check's own reason, else the first passages the inflated safe
+    sets close (a closed passage alone does not make a scenario impossible).  A check
+    that raises gives no verdict; the scenario still runs.
+    """
     try:
         from agent.margins import check_scenario
     except ImportError:
         return None, "not checked: agent.margins.check_scenario is not in this build"
-    check = check_scenario(sc)
+    try:
+        check = check_scenario(sc)
+    except Exception as exc:  # noqa: BLE001 - no verdict is reported as such, the run goes ahead
+        return None, f"pre-run check failed: {type(exc).__name__}: {exc}"
     reason = check.reason
     if not reason and check.passages:
-        reason = "; ".join(f"{p.where} at t = {p.t_s:.0f} s: gap {p.gap:.2f} < {p.needed:.2f}" for p in check.passages)
+        shown = [f"{p.where}{'' if p.t_s is None else f' at t = {p.t_s:.0f} s'}: gap {p.gap:.2f} < {p.needed:.2f}"
+                 for p in check.passages[:3]]
+        more = len(check.passages) - len(shown)
+        reason = "closed passages: " + "; ".join(shown) + (f"; and {more} more" if more else "")
     return bool(check.impossible), reason
 
 
@@ -146,8 +159,12 @@ def _pool_pass(jobs: list[Job], workers: int, worker: Callable, q: "queue_mod.Qu
                on_tick: Callable[[int, int, int], None] | None, on_done: Callable[[Job, dict], None]) -> list[Job]:
     """Run ``jobs`` on one pool; return the jobs whose worker process died (the pool broke under them)."""
     broken: list[Job] = []
+    # forkserver: workers do not inherit the progress bar's thread; both the server and the
+    # workers die with their parent (corral.campaign_orphans), so a killed campaign stops
     ctx = multiprocessing.get_context("forkserver")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    ctx.set_forkserver_preload(["corral.campaign_orphans"])
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent)
+    try:
         pending: dict[Future, Job] = {pool.submit(worker, job, q): job for job in jobs}
         while pending:
             _drain(q, on_tick)
@@ -161,6 +178,12 @@ def _pool_pass(jobs: list[Job], workers: int, worker: Callable, q: "queue_mod.Qu
                     on_done(job, error_row(job, f"{type(exc).__name__}: {exc}"))
             time.sleep(0.1)
         _drain(q, on_tick)
+    except BaseException:  # Ctrl-C, SIGTERM: stop the simulations now, not after they finish
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return broken
 
 
@@ -181,12 +204,18 @@ def run_all(jobs: list[Job], workers: int, worker: Callable[[Job, "queue_mod.Que
         if on_done is not None:
             on_done(job, row)
 
-    with multiprocessing.Manager() as manager:
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["corral.campaign_orphans"])
+    manager = SyncManager(ctx=ctx)
+    manager.start(die_with_parent)  # the progress queue's server dies with the campaign too
+    try:
         q = manager.Queue()
         broken = _pool_pass(jobs, workers, worker, q, on_tick, done)
         for job in broken:
             for again in _pool_pass([job], 1, worker, q, on_tick, done):
                 done(again, error_row(again, "worker process died (twice, alone the second time)"))
+    finally:
+        manager.shutdown()
     return [rows[job.index] for job in jobs]
 
 

@@ -17,6 +17,7 @@ import argparse
 import logging
 import math
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -33,6 +34,10 @@ from .generate_cli import write_generated
 __all__ = ["main", "print_table"]
 
 FILTERS = ["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 class _Bad(Exception):
@@ -162,7 +167,13 @@ def main(argv: list[str]) -> int:
                 bar.remove_task(running.pop(job.index))
             bar.advance(overall)
 
-        rows = run_all(jobs, min(args.jobs, len(jobs)), on_tick=on_tick, on_done=on_done)
+        signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            rows = run_all(jobs, min(args.jobs, len(jobs)), on_tick=on_tick, on_done=on_done)
+        except KeyboardInterrupt:
+            bar.stop()
+            print("corral campaign: interrupted; the workers were stopped, no campaign.json written", file=sys.stderr)
+            return 130
     record = campaign_record(rows, filter_name=args.filter, duration_s=args.duration, wall_s=time.perf_counter() - t0)
     path = write_record(out, record)
     if not args.quiet:

@@ -152,3 +152,16 @@ def test_violation_details_agree_with_the_recorded_safety_values() -> None:
             r = sc.obstacle[j].radius
             assert d["depth"] == pytest.approx(r - np.sqrt(max(s[:, i, j].min() + r * r, 0.0)), abs=1e-9)
         assert d["filter_active_before"] is False and "never bound" in d["mechanism"]
+
+
+def test_an_impossible_scenario_is_run_named_and_does_not_fail_the_campaign(tmp_path: Path) -> None:
+    inside = tmp_path / "inside.toml"  # follower 1 starts inside the rock (r = 1.5 at (8, 0)): no filter can help
+    inside.write_text(CROSSING.read_text().replace("q0 = [0.0, 0.3]", "q0 = [8.0, 0.3]"))
+    proc = corral("campaign", str(inside), "--duration", "2", "--out", str(tmp_path / "c"))
+    record = json.loads((tmp_path / "c" / "campaign.json").read_text())
+    (row,) = record["scenarios"]
+    assert row["impossible"] is True and "starts inside" in row["reason"]
+    assert row["violations"] >= 1 and row["min_s"] < 0  # it was still run
+    assert record["impossible"] == [str(inside)] and record["violation_rate_possible"] is None
+    assert f"impossible {inside}" in proc.stdout
+    assert proc.returncode == 0, proc.stderr
