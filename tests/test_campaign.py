@@ -33,15 +33,15 @@ def independent_summary(path: Path, duration_s: float, filter: str | None = None
 
 def test_two_generated_scenarios_rows_match_independent_runs(tmp_path: Path) -> None:
     out = tmp_path / "camp"
-    proc = corral("campaign", "--generate", "2", "--seed", "5", "--duration", "4", "--transport", "inproc",
+    proc = corral("campaign", "--generate", "2", "--seed", "8", "--duration", "4", "--transport", "inproc",
                   "--out", str(out), "--jobs", "2")
     assert proc.returncode in (0, 1), proc.stderr
     record = json.loads((out / "campaign.json").read_text())
     rows = record["scenarios"]
-    assert [Path(r["file"]).name for r in rows] == ["gen-0005.toml", "gen-0006.toml"]
-    assert "gen-0005.toml" in proc.stdout and "violated" in proc.stdout  # the table and the summary line
+    assert [Path(r["file"]).name for r in rows] == ["gen-0008.toml", "gen-0009.toml"]
+    assert "gen-0008.toml" in proc.stdout and "violated" in proc.stdout  # the table and the summary line
     violated = 0
-    for seed, row in zip((5, 6), rows):
+    for seed, row in zip((8, 9), rows):
         path = out / "scenarios" / f"gen-{seed:04d}.toml"
         assert path.read_text() == generate_toml(seed, 4.0)
         ref = independent_summary(path, 4.0)
@@ -57,6 +57,7 @@ def test_two_generated_scenarios_rows_match_independent_runs(tmp_path: Path) -> 
         assert run_summary["digest"] == ref["digest"]
         violated += ref["violations"] > 0
     assert record["violation_rate"] == violated / 2
+    assert sum(r["slack"] for r in rows) > 0  # the slack column is exercised (the first ticks, N(0) large)
 
 
 def test_files_with_a_filter_and_the_exit_status(tmp_path: Path) -> None:
