@@ -53,8 +53,15 @@ class Job:
 def with_overrides(sc: Scenario, *, duration_s: float | None = None, filter: str | None = None) -> Scenario:
     """``sc`` with run.duration_s and safety.filter replaced (the frozen structs are copied).
 
-    A private stand-in for ``wire.overrides.with_overrides`` until that lands on main.
+    ``wire.overrides.with_overrides`` when the build has it (the lead's, on main), else a
+    private stand-in with the same keywords.
     """
+    try:
+        from wire.overrides import with_overrides as shared
+    except ImportError:
+        pass
+    else:
+        return shared(sc, duration_s=duration_s, filter=filter)
     if duration_s is not None:
         sc = msgspec.structs.replace(sc, run=msgspec.structs.replace(sc.run, duration_s=float(duration_s)))
     if filter is not None:
