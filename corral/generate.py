@@ -307,7 +307,7 @@ def _scene(rng: random.Random, path: _Path, radius: float, duration: float, worl
         v = (speed * dirn[0], speed * dirn[1])
         acc = (0.0, 0.0)
         if rng.random() < 0.5:  # a bending track: constant acceleration across the velocity
-            amag = rng.uniform(-0.004, 0.004)
+            amag = rng.uniform(-1.0, 1.0) * min(0.004, 0.15 / max(te, duration - te))  # the speed grows by <= 0.15
             acc = (amag * -dirn[1], amag * dirn[0])
         at_t0(_add(p, (-te, v), (0.5 * te * te, acc)), r)
         i = next(ids)
@@ -334,15 +334,15 @@ def _scene(rng: random.Random, path: _Path, radius: float, duration: float, worl
             c = path.at(te)
             foot = _add(c, (b - _dot(n, c), n))
             along = rng.uniform(-0.2, 0.2)
-            reach = rng.uniform(1.0, 2.0) * radius  # how far from the wall it starts
-            kappa = reach / (te * te)
-            p = _add(foot, (-(r + gap), n))
-            v = (along * tan[0], along * tan[1])
-            acc = (-2.0 * kappa * n[0], -2.0 * kappa * n[1])
-            at_t0(_add(p, (-te, v), (0.5 * te * te, acc)), r)
+            half = rng.uniform(25.0, 50.0)  # s from farthest to nearest: d(t) = r + gap + A (1 - cos(pi (t - te) / half))
+            w = math.pi / half
+            amp = min(rng.uniform(0.5, 1.0) * radius, 0.35 / w)  # peak speed toward the wall A w <= 0.35
+            centre = _add(foot, (-(r + gap + amp), n), (-along * te, tan))
+            pos = [_lin(centre[j], [(along * tan[j], "t"), (n[j] * amp, f"cos({_r(w, 5)!r}*t - {_r(w * te, 5)!r})")]) for j in range(2)]
+            at_t0(_add(foot, (-(r + gap + amp * (1 - math.cos(w * te))), n), (-along * te, tan)), r)
             i = next(ids)
-            obstacles.append(_obstacle(i, f"squeeze{i}", _moving(p, v, acc, te), r,
-                                       f"squeeze: sweeps in toward the wall, nearest ({gap:.2f} off it) at t = {te:.0f} s, then out"))
+            obstacles.append(_obstacle(i, f"squeeze{i}", pos, r,
+                                       f"squeeze: sweeps in toward the wall and out again, nearest ({gap:.2f} off it) at t = {te:.0f} s and every {2 * half:.0f} s"))
     return obstacles, constraints
 
 

@@ -117,12 +117,15 @@ def test_start_positions_are_feasible(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", SEEDS[:25])
-def test_leader_paths_are_smooth_and_delays_obey_assumption_2(seed: int) -> None:
+def test_paths_are_smooth_and_delays_obey_assumption_2(seed: int) -> None:
     sc = scenario(seed)
     for ld in sc.leader:
         for text in ld.position:
             jets = np.array([Expr(text).jet(t) for t in np.linspace(0, sc.run.duration_s, 241)])
             assert np.abs(jets[:, 1]).max() < 0.35 and np.abs(jets[:, 2]).max() < 0.01
+    for ob in sc.obstacle:  # obstacles: bounded speed and acceleration too (what a filter can be asked to beat)
+        jets = np.array([[Expr(x).jet(t) for x in ob.position] for t in np.linspace(0, sc.run.duration_s, 241)])
+        assert np.linalg.norm(jets[:, :, 1], axis=1).max() < 0.6 and np.linalg.norm(jets[:, :, 2], axis=1).max() < 0.05
     for dc in sc.delay_class:
         values = [Expr(dc.delay_s).jet(t)[0] for t in np.linspace(0, sc.run.duration_s, 1201)]
         assert min(values) >= -1e-9 and max(values) + dc.noise_s <= 0.8
