@@ -7,6 +7,8 @@ gains and the safe-set geometry.  The true parameters stay with the world.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from wire.scenario import Scenario
@@ -14,6 +16,9 @@ from wire.scenario import Scenario
 from .barriers import Geometry
 from .controller import FollowerSpec, Gains
 from .filters import params_from_safety
+from .margins import model_bounds, obstacle_motion, row_margins, standoff
+from .squeeze import squeeze_horizon
+from .obcbf import DerivedMargins, ObCbfParams, PairParams
 from .models import make_model
 
 __all__ = ["nominal_parameters", "follower_specs", "geometry_of"]
@@ -56,9 +61,33 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
     for dc in sc.delay_class:
         for src, dst in dc.edges:
             inn[dst].append(src)
+    derive = isinstance(safety, ObCbfParams) and s.margins == "derived" and s.barrier == "ecbf"
+    motion = obstacle_motion(sc) if derive else None
+    if derive and sc.safety.k1 is None:
+        safety = dataclasses.replace(safety, k1=1.0 / sc.run.control_period_s)  # deadbeat observer
     specs = []
     for i, fo in enumerate(sc.follower):
         theta0 = thetas[i]
+        if derive:
+            # each follower's own nominal model against the known box: what it may know
+            mb = model_bounds(model, _bounds(sc, theta0), theta0[None, :])
+            assert motion is not None
+            rm = row_margins(mb, sc, motion)
+            sweep = needed = None
+            if s.squeeze and sc.obstacle:
+                so = standoff(rm, sc.run.control_period_s, *s.ecbf_alpha)
+                sweep = np.array([squeeze_horizon(ob.radius, float(so[k]), mb.minv_min * c.tau_max)
+                                  if motion.speed[k] > 0 else 0.0 for k, ob in enumerate(sc.obstacle)])
+                no = len(sc.obstacle)
+                needed = so[:no, None] + so[None, no:]
+            pairs = None
+            if s.agent_radius > 0:
+                vmax = s.speed_max if s.speed_max > 0 else 4.0 * rm.speed
+                followers = set(sc.follower_ids)
+                nbrs = tuple(n for n in sorted(inn[fo.id]) if n in followers)
+                pairs = PairParams(distance=2.0 * s.agent_radius, speed_max=vmax, neighbours=nbrs)
+            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed, pairs,
+                                                                        deadlock=s.deadlock))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,
