@@ -12,7 +12,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from corral.campaign import Job, campaign_record, error_row, run_all, run_one
+from corral.campaign import Job, campaign_record, error_row, row_of, run_all, run_one
 from corral.generate import generate_toml
 from corral.inproc import run_inproc
 from wire.scenario import load_scenario
@@ -57,7 +57,6 @@ def test_two_generated_scenarios_rows_match_independent_runs(tmp_path: Path) -> 
         assert run_summary["digest"] == ref["digest"]
         violated += ref["violations"] > 0
     assert record["violation_rate"] == violated / 2
-    assert sum(r["slack"] for r in rows) > 0  # the slack column is exercised (the first ticks, N(0) large)
 
 
 def test_files_with_a_filter_and_the_exit_status(tmp_path: Path) -> None:
@@ -166,3 +165,17 @@ def test_an_impossible_scenario_is_run_named_and_does_not_fail_the_campaign(tmp_
     assert record["impossible"] == [str(inside)] and record["violation_rate_possible"] is None
     assert f"impossible {inside}" in proc.stdout
     assert proc.returncode == 0, proc.stderr
+
+
+def test_row_columns_come_from_the_right_summary_keys() -> None:
+    # distinct numbers for every key, so a column read from the wrong key shows
+    summary = {
+        "min_s": {"overall": -0.5}, "violations": 3, "violating_pairs": ["1:rock", "2:rock", "2:x<=14"],
+        "containment_error": {"mean": 1.25, "max": 7.5, "final": 0.1},
+        "qp": {"infeasible": 11, "fallbacks": 4, "modes": {"qp": 100, "slack": 7, "brake": 4, "nominal": 50}},
+        "wall_s": 2.0,
+    }
+    row = row_of("f.toml", load_scenario(CROSSING), summary, False, "")
+    assert (row["min_s"], row["violations"], row["containment_error"], row["containment_error_max"]) == (-0.5, 3, 1.25, 7.5)
+    assert (row["infeasible"], row["slack"], row["fallbacks"]) == (11, 7, 4)
+    assert (row["seed"], row["model"], row["followers"]) == (3, "planar2", 2)
