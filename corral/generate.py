@@ -35,14 +35,17 @@ import math
 import random
 from dataclasses import dataclass, field
 
+from .generate_parts import delay_blocks, draw_graph, draw_model
+from .scenario_toml import Block, to_dict, to_toml
+from .scenario_toml import linear_expr as _lin
+from .scenario_toml import rnd as _r
+
 __all__ = ["Block", "generate", "to_dict", "to_toml", "generate_toml", "MODELS", "FOLLOWERS", "DELAY_CLASSES"]
 
 MODELS = ("planar2", "pointmass")
 FOLLOWERS = (3, 12)
 LEADERS = (3, 5)
 DELAY_CLASSES = (3, 8)
-#: largest |dT/dt| of a generated schedule plus its noise (Assumption 2 needs < 1)
-MAX_DELAY_RATE = 0.6
 #: smallest centre distance between two followers at the start
 START_SEPARATION = 1.5
 #: smallest clearance of a start position to a danger circle or a half-plane
@@ -50,32 +53,7 @@ START_CLEARANCE = 1.5
 _ATTEMPTS = 50
 
 
-@dataclass
-class Block:
-    """One TOML table: ``name`` ("run", or "obstacle" with ``array``), its comments and keys."""
-
-    name: str
-    items: dict[str, object]
-    comment: list[str] = field(default_factory=list)
-    array: bool = False
-
-
 Vec = tuple[float, float]
-
-
-def _r(x: float, nd: int = 4) -> float:
-    return round(float(x), nd) + 0.0  # + 0.0 turns -0.0 into 0.0
-
-
-def _lin(const: float, terms: list[tuple[float, str]]) -> str:
-    """``const + c1*f1 + c2*f2`` with signs folded in (the expression language has unary minus)."""
-    out = f"{_r(const)!r}"
-    for coef, fn in terms:
-        c = _r(coef, 5)
-        if c == 0.0:
-            continue
-        out += f" {'-' if c < 0 else '+'} {abs(c)!r}*{fn}"
-    return out
 
 
 # ----------------------------------------------------------------------------- paths
@@ -134,98 +112,7 @@ def _dot(a: Vec, b: Vec) -> float:
     return a[0] * b[0] + a[1] * b[1]
 
 
-# ----------------------------------------------------------------------------- parts
-
-
-def _model(rng: random.Random, kind: str) -> tuple[Block, float]:
-    """Parameter box, true parameters up to its edges, nominal parameters and their noise."""
-    while True:
-        if kind == "planar2":
-            nominal = [rng.uniform(0.9, 1.3), rng.uniform(0.05, 0.15), rng.uniform(0.3, 0.5)]
-        else:
-            nominal = [rng.uniform(0.5, 3.0), 0.0, 0.0]
-        box = []
-        for i, v in enumerate(nominal):
-            if kind == "pointmass" and i > 0:
-                g = rng.uniform(0.2, 3.0)
-                box.append([_r(-g), _r(g)])
-            else:
-                box.append([_r(max(v * (1 - rng.uniform(0.2, 0.6)), 0.0)), _r(v * (1 + rng.uniform(0.2, 0.6)))])
-        # Property 2 over the whole box: det M = a3 (a1 - a3) - a2^2 > 0 at every corner
-        if kind == "pointmass" or all(a3 * (a1 - a3) - a2 * a2 > 0.02 for a1, a2, a3 in itertools.product(*box)):
-            break
-    true = []
-    for lo, hi in box:
-        u = rng.random()
-        # 40 %: exactly on an edge of the known box -- the worst mismatch the filter is promised
-        frac = 0.0 if u < 0.2 else 1.0 if u < 0.4 else rng.random()
-        true.append(_r(lo + frac * (hi - lo)))
-    nominal = [_r(v) for v in nominal]
-    room = min(min(v - lo, hi - v) for v, (lo, hi) in zip(nominal, box))
-    noise = _r(max(min(rng.uniform(0.0, 0.1), room), 0.0))
-    names = "a1, a2, a3" if kind == "planar2" else "m, g1, g2 (mass, constant force)"
-    block = Block("model", {"kind": kind, "true_params": true, "nominal_params": nominal, "nominal_noise": noise, "param_bounds": box},
-                  [f"{kind}: theta = ({names}).  The true parameters are drawn up to the edges of the",
-                   "known box (param_bounds, used by the projection of (12) and by R-CBF); the controller",
-                   "knows only nominal_params + U(-nominal_noise, nominal_noise) per follower."])
-    tau_max = rng.uniform(30.0, 200.0)
-    if kind == "pointmass":  # the actuator must beat the unknown constant force with room to spare
-        tau_max = max(tau_max, 10.0 * max(abs(b) for b in box[1] + box[2]))
-    return block, _r(tau_max, 1)
-
-
-def _delay(rng: random.Random) -> tuple[str, float, str]:
-    """(delay_s, noise_s, what) of one class: the forms of Section V within the rate bound."""
-    noise = rng.choice([0.0, 0.05, 0.1])
-    budget = MAX_DELAY_RATE - 0.5 * noise * 0.5  # the noise adds noise_s * noise_rate / 2
-    form = rng.choice(["const", "sin", "cos", "abssin", "sincos"])
-    a = _r(rng.uniform(0.02, 0.2), 3)
-    b = max(_r(rng.uniform(a, 0.3), 3), a)  # b >= a: the schedule never goes negative
-    w = min(rng.uniform(0.2, 2.0), budget / a)
-    if form == "const":
-        return repr(_r(rng.uniform(0.0, 0.4), 3)), noise, "constant"
-    if form == "abssin":
-        return f"{b!r} + {a!r}*abs(sin({_r(w, 3)!r}*t))", noise, "b + a |sin(w t)|"
-    if form in ("sin", "cos"):
-        return f"{b!r} + {a!r}*{form}({_r(w, 3)!r}*t)", noise, f"b + a {form}(w t)"
-    c = _r(rng.uniform(0.02, 0.1), 3)
-    w1, w2 = min(w, 0.5 * budget / a), min(rng.uniform(0.2, 1.0), 0.5 * budget / c)
-    return (f"{_r(b + c, 3)!r} + {a!r}*sin({_r(w1, 3)!r}*t) + {c!r}*cos({_r(w2, 3)!r}*t)", noise,
-            "b + a sin(w1 t) + c cos(w2 t)")
-
-
-def _graph(rng: random.Random, leaders: list[int], followers: list[int]) -> list[tuple[int, int]]:
-    """Edges [from, to]: each follower hears a leader or an earlier follower (so all are reached), plus extras."""
-    edges: set[tuple[int, int]] = set()
-    for k, f in enumerate(followers):
-        if k == 0 or rng.random() < 0.5:
-            edges.add((rng.choice(leaders), f))
-        else:
-            edges.add((rng.choice(followers[:k]), f))
-        for _ in range(rng.randint(1, 2)):  # further in-neighbours, leaders or followers, cycles allowed
-            src = rng.choice(leaders + followers)
-            if src != f:
-                edges.add((src, f))
-    return sorted(edges)
-
-
-def _delay_blocks(rng: random.Random, edges: list[tuple[int, int]], n_classes: int, leaders: list[int], followers: list[int]) -> list[Block]:
-    pool = [(s, d) for s in leaders + followers for d in followers if s != d]
-    rest = [e for e in pool if e not in edges]
-    rng.shuffle(rest)
-    edges = list(edges)
-    while len(edges) < n_classes:
-        edges.append(rest.pop())
-    rng.shuffle(edges)
-    classes: list[list[tuple[int, int]]] = [[e] for e in edges[:n_classes]]
-    for e in edges[n_classes:]:
-        rng.choice(classes).append(e)
-    blocks = []
-    for i, cls in enumerate(classes):
-        delay_s, noise, what = _delay(rng)
-        blocks.append(Block("delay_class", {"name": f"T{i + 1}", "edges": [list(e) for e in sorted(cls)], "delay_s": delay_s, "noise_s": noise},
-                            [f"delay class {i + 1}: {what}" + (f", plus smooth noise in [0, {noise}]" if noise else "")], array=True))
-    return blocks
+# ----------------------------------------------------------------------------- scene
 
 
 @dataclass
@@ -387,7 +274,7 @@ def _draw(rng: random.Random, seed: int, duration: float) -> list[Block] | None:
               [f"Generated by `corral generate --seed {seed}`; {duration:g} s at {1 / dt:g} Hz, RK4 substeps per period,",
                "run.seed seeds the nominal-parameter noise and the delay noise."]),
     ]
-    model, tau_max = _model(rng, kind)
+    model, tau_max = draw_model(rng, kind)
     blocks.append(model)
     blocks.append(Block("control", {"sigma": 0.52, "lambda": 0.86, "K": 10.0, "Xi": 0.05, "tau_max": tau_max},
                         ["The paper's gains (Section V) and K, Xi as in scenarios/paper.toml; tau_max is",
@@ -414,48 +301,10 @@ def _draw(rng: random.Random, seed: int, duration: float) -> list[Block] | None:
         comment = [f"{n_fol} followers at rest near the initial hull: outside every danger circle and inside every",
                    f"half-plane by >= {START_CLEARANCE}, pairwise >= {START_SEPARATION} apart."] if j == 0 else []
         blocks.append(Block("follower", {"id": fid, "q0": list(q0)}, comment, array=True))
-    edges = _graph(rng, leaders, followers)
-    blocks += _delay_blocks(rng, edges, n_cls, leaders, followers)
+    edges = draw_graph(rng, leaders, followers)
+    blocks += delay_blocks(rng, edges, n_cls, leaders, followers)
     return blocks + obstacles + constraints
 
-
-# ----------------------------------------------------------------------------- output
-
-
-def to_dict(blocks: list[Block], name: str = "") -> dict:
-    """The decoded scenario (what ``tomllib.loads(to_toml(blocks))`` gives)."""
-    out: dict = {"name": name} if name else {}
-    for b in blocks:
-        if b.array:
-            out.setdefault(b.name, []).append(dict(b.items))
-        else:
-            out[b.name] = dict(b.items)
-    return out
-
-
-def _value(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    raise TypeError(f"no TOML form for {type(v).__name__}")
-
-
-def to_toml(blocks: list[Block], name: str = "", header: list[str] | None = None) -> str:
-    """The scenario file: every table preceded by the comments that say what it is for."""
-    lines = [f"# {h}" for h in header or []]
-    if name:
-        lines.append(f"name = {_value(name)}")
-    for b in blocks:
-        lines.append("")
-        lines += [f"# {c}" for c in b.comment]
-        lines.append(f"[[{b.name}]]" if b.array else f"[{b.name}]")
-        lines += [f"{k} = {_value(v)}" for k, v in b.items.items()]
-    return "\n".join(lines) + "\n"
 
 
 def generate_toml(seed: int, duration_s: float = 120.0) -> str:
