@@ -107,7 +107,7 @@ class AgentLoop(NodeLoop):
         super().__init__(node)
         self.sc, self.id, self.conf = sc, agent_id, conf
         self.index = sc.follower_ids.index(agent_id)
-        spec = follower_specs(sc)[self.index]
+        spec = follower_specs(sc, only=self.index)[0]
         self.ctrl = FollowerController(spec)
         _warm_up(spec, sc)
         self.dt = sc.run.control_period_s

@@ -14,7 +14,11 @@ import numpy as np
 from wire.scenario import Scenario
 
 from .barriers import geometry_of
-from .controller import FollowerSpec, Gains, SafetyParams
+from .controller import FollowerSpec, Gains
+from .filters import params_from_safety
+from .margins import model_bounds, obstacle_motion, row_margins, standoff
+from .obcbf import DerivedMargins, ObCbfParams, PairParams
+from .squeeze import squeeze_horizon
 from .models import make_model
 
 __all__ = ["nominal_parameters", "follower_specs"]
@@ -36,23 +40,49 @@ def _bounds(sc: Scenario, theta0: np.ndarray) -> np.ndarray:
     return np.stack([theta0 - 10.0 * np.abs(theta0) - 1.0, theta0 + 10.0 * np.abs(theta0) + 1.0], axis=1)
 
 
-def follower_specs(sc: Scenario) -> list[FollowerSpec]:
+def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
+    """Every follower's spec, in scenario order; ``only``: just the follower at that index (a
+    process that hosts one follower does not derive the others' margins)."""
     model = make_model(sc.model.kind)
     thetas = nominal_parameters(sc)
     c, s = sc.control, sc.safety
     gains = Gains(sigma=c.sigma, lam=c.lam, K=c.K, Xi=c.Xi, tau_max=c.tau_max)
-    # every field of SafetyParams is the [safety] key of the same name, except the ECBF pair
-    shared = {f.name: getattr(s, f.name) for f in dataclasses.fields(SafetyParams) if f.name not in ("alpha1", "alpha0")}
-    safety = SafetyParams(**shared, alpha1=s.ecbf_alpha[0], alpha0=s.ecbf_alpha[1])
+    safety = params_from_safety(s)  # the variant's own parameter struct
     geom = geometry_of(sc)
     leaders = frozenset(sc.leader_ids)
     inn: dict[int, list[int]] = {f.id: [] for f in sc.follower}
     for dc in sc.delay_class:
         for src, dst in dc.edges:
             inn[dst].append(src)
+    derive = isinstance(safety, ObCbfParams) and s.margins == "derived" and s.barrier == "ecbf"
+    motion = obstacle_motion(sc) if derive else None
+    if derive and sc.safety.k1 is None:
+        safety = dataclasses.replace(safety, k1=1.0 / sc.run.control_period_s)  # deadbeat observer
     specs = []
     for i, fo in enumerate(sc.follower):
+        if only is not None and i != only:
+            continue
         theta0 = thetas[i]
+        if derive:
+            # each follower's own nominal model against the known box: what it may know
+            mb = model_bounds(model, _bounds(sc, theta0), theta0[None, :])
+            assert motion is not None
+            rm = row_margins(mb, sc, motion)
+            sweep = needed = None
+            if s.squeeze and sc.obstacle:
+                so = standoff(rm, sc.run.control_period_s, *s.ecbf_alpha)
+                sweep = np.array([squeeze_horizon(ob.radius, float(so[k]), mb.minv_min * c.tau_max)
+                                  if motion.speed[k] > 0 else 0.0 for k, ob in enumerate(sc.obstacle)])
+                no = len(sc.obstacle)
+                needed = so[:no, None] + so[None, no:]
+            pairs = None
+            if s.agent_radius > 0:
+                vmax = s.speed_max if s.speed_max > 0 else 4.0 * rm.speed
+                followers = set(sc.follower_ids)
+                nbrs = tuple(n for n in sorted(inn[fo.id]) if n in followers)
+                pairs = PairParams(distance=2.0 * s.agent_radius, speed_max=vmax, neighbours=nbrs)
+            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed, pairs,
+                                                                        deadlock=s.deadlock))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

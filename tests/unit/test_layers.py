@@ -1,6 +1,8 @@
 """The house's layers, checked on the source: every ``import`` (module level, in functions, under
-TYPE_CHECKING) of every project module.  No cycle anywhere, and no edge against the layer order
-wire <- netem <- corral.runtime <- agent <- world <- corral (application)."""
+TYPE_CHECKING) of every project module.  No edge against the layer order
+wire <- netem <- corral.runtime <- agent <- world <- corral (application), type-only ones included;
+and no cycle among the imports that execute (an ``if TYPE_CHECKING:`` import never runs: two
+modules of one package may name each other's types in annotations)."""
 
 from __future__ import annotations
 
@@ -36,14 +38,28 @@ def project_modules() -> dict[str, Path]:
     return mods
 
 
-def imports_of(module: str, path: Path, known: set[str]) -> set[str]:
+def _type_checking_nodes(tree: ast.AST) -> set[int]:
+    """ids of the nodes inside ``if TYPE_CHECKING:`` blocks."""
+    inside: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and isinstance(node.test, (ast.Name, ast.Attribute)) \
+                and (getattr(node.test, "id", None) or getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+            for stmt in node.body:
+                inside.update(id(n) for n in ast.walk(stmt))
+    return inside
+
+
+def imports_of(module: str, path: Path, known: set[str], runtime_only: bool = False) -> set[str]:
     """Project modules imported anywhere in ``path`` (relative imports resolved; ``from pkg import sub``
-    counts as importing ``pkg.sub`` when that is a module)."""
+    counts as importing ``pkg.sub`` when that is a module); ``runtime_only``: not the type-only ones."""
     tree = ast.parse(path.read_text(), str(path))
     is_pkg = path.name == "__init__.py"
     base = module.split(".") if is_pkg else module.split(".")[:-1]
+    skip = _type_checking_nodes(tree) if runtime_only else set()
     out: set[str] = set()
     for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -62,10 +78,10 @@ def imports_of(module: str, path: Path, known: set[str]) -> set[str]:
     return out
 
 
-def graph() -> dict[str, set[str]]:
+def graph(runtime_only: bool = False) -> dict[str, set[str]]:
     mods = project_modules()
     known = set(mods)
-    return {m: imports_of(m, p, known) for m, p in mods.items()}
+    return {m: imports_of(m, p, known, runtime_only) for m, p in mods.items()}
 
 
 def find_cycle(g: dict[str, set[str]]) -> list[str] | None:
@@ -95,15 +111,17 @@ def test_the_walker_sees_function_level_and_relative_imports(tmp_path) -> None:
     pkg = tmp_path / "pkg"
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
-    (pkg / "a.py").write_text("def f():\n    from .b import g\n    import pkg.c\n")
-    known = {"pkg", "pkg.a", "pkg.b", "pkg.c"}
-    assert imports_of("pkg.a", pkg / "a.py", known) == {"pkg.b", "pkg.c"}
+    (pkg / "a.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from . import d\n"
+                              "def f():\n    from .b import g\n    import pkg.c\n")
+    known = {"pkg", "pkg.a", "pkg.b", "pkg.c", "pkg.d"}
+    assert imports_of("pkg.a", pkg / "a.py", known) == {"pkg", "pkg.b", "pkg.c", "pkg.d"}
+    assert imports_of("pkg.a", pkg / "a.py", known, runtime_only=True) == {"pkg.b", "pkg.c"}
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
 
 
 def test_no_import_cycle() -> None:
-    cycle = find_cycle(graph())
+    cycle = find_cycle(graph(runtime_only=True))
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
 
 
