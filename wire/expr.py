@@ -50,12 +50,18 @@ class Expr:
         self._jet_vec = compile_jet_vec(ast)
 
     def __call__(self, t: float) -> float:
-        """Value at time ``t``."""
-        return self._value(float(t))
+        """Value at time ``t``; :class:`ExprError` if it leaves float64 (overflow, division by zero)."""
+        try:
+            return self._value(float(t))
+        except (OverflowError, ZeroDivisionError) as exc:
+            raise ExprError(f"{self.text!r} cannot be evaluated at t = {float(t):g}: {exc}") from None
 
     def jet(self, t: float) -> Jet:
-        """Value, first and second time derivative at ``t``."""
-        v = self._jet(float(t))
+        """Value, first and second time derivative at ``t``; :class:`ExprError` as for a value."""
+        try:
+            v = self._jet(float(t))
+        except (OverflowError, ZeroDivisionError) as exc:
+            raise ExprError(f"{self.text!r} cannot be evaluated at t = {float(t):g}: {exc}") from None
         return (float(v[0]), float(v[1]), float(v[2]))
 
     def jet_array(self, ts: np.ndarray) -> np.ndarray:

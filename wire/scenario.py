@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
+import numpy as np
 
 from .bounds import rate_bound
 from .expr import Expr, ExprError
@@ -216,6 +217,16 @@ def _finite(source: str, key: str, value: float, positive: bool = False, nonneg:
         raise _fail(source, key, f"must be >= 0, got {value}")
 
 
+def _finite_path(source: str, key: str, expr: Expr, duration_s: float) -> None:
+    """A path must stay a float64 number, with its velocity and acceleration, over the whole run
+    (checked on the tabulation grid of the run, 4000 points at most)."""
+    ts = np.linspace(0.0, duration_s, max(2, min(4000, int(duration_s / 0.05) + 1)))
+    jets = expr.jet_array(ts)
+    bad = ~np.isfinite(jets).all(axis=0)
+    if bad.any():
+        raise _fail(source, key, f"{expr.text!r} is not finite at t = {ts[np.argmax(bad)]:g} (overflow)")
+
+
 def _expr(source: str, key: str, text: str) -> Expr:
     try:
         return Expr(text)
@@ -286,7 +297,7 @@ def _validate(sc: Scenario, source: str) -> None:
         if len(ld.position) != d:
             raise _fail(source, f"{key}.position", f"needs {d} expressions, got {len(ld.position)}")
         for j, text in enumerate(ld.position):
-            _expr(source, f"{key}.position[{j}]", text)
+            _finite_path(source, f"{key}.position[{j}]", _expr(source, f"{key}.position[{j}]", text), sc.run.duration_s)
     for i, fo in enumerate(sc.follower):
         key = f"follower[{i}]"
         if fo.id in ids:
@@ -353,7 +364,10 @@ def _validate(sc: Scenario, source: str) -> None:
     # Assumption 2: |dT/dt| <= gamma <= 1 (checked on a dense grid of the schedule plus noise bound)
 
     for ci, dc in enumerate(sc.delay_class):
-        gamma = rate_bound(Expr(dc.delay_s), dc.noise_s, dc.noise_rate, sc.run.duration_s)
+        try:
+            gamma = rate_bound(Expr(dc.delay_s), dc.noise_s, dc.noise_rate, sc.run.duration_s)
+        except ExprError as exc:
+            raise _fail(source, f"delay_class[{ci}].delay_s", str(exc)) from None
         if not math.isfinite(gamma) or gamma >= 1.0:
             raise _fail(
                 source,
@@ -365,7 +379,7 @@ def _validate(sc: Scenario, source: str) -> None:
         if len(ob.position) != d:
             raise _fail(source, f"{key}.position", f"needs {d} expressions, got {len(ob.position)}")
         for j, text in enumerate(ob.position):
-            _expr(source, f"{key}.position[{j}]", text)
+            _finite_path(source, f"{key}.position[{j}]", _expr(source, f"{key}.position[{j}]", text), sc.run.duration_s)
         _finite(source, f"{key}.radius", ob.radius, positive=True)
     for i, con in enumerate(sc.constraint):
         key = f"constraint[{i}]"

@@ -108,3 +108,18 @@ def test_parameter_box_must_keep_inertia_positive_definite(paper_text: str) -> N
                    "param_bounds = [[0.9, 1.2], [0.0, 0.2], [0.2, 0.6]]")
     with pytest.raises(ScenarioError, match=r"model\.param_bounds: does not contain model\.true_params"):
         loads_scenario(text, "bad.toml")
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('delay_s = "0.2*cos(t) + 0.1"', 'delay_s = "0.1 + 10 ** (10 ** (10 ** t))"', "delay_class[0].delay_s"),
+    ('position = ["60 + 45*cos(pi - pi*t/600) - 10"', 'position = ["10 ** (10 ** (10 ** (t/100)))"', "leader[0].position[0]"),
+])
+def test_expressions_that_overflow_float64_are_one_line_errors(paper_text: str, old: str, new: str, key: str) -> None:
+    """A delay or a path that leaves float64 during the run is rejected at load, naming the key."""
+    text = paper_text.replace(old, new, 1)
+    assert text != paper_text
+    with pytest.raises(ScenarioError) as exc:
+        loads_scenario(text, "x.toml")
+    msg = str(exc.value)
+    assert msg.startswith("x.toml: ") and key in msg and "\n" not in msg
+    assert "cannot be evaluated" in msg or "not finite" in msg
