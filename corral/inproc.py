@@ -134,5 +134,6 @@ def run_inproc(
     summary = swarm.metrics.summary()
     summary.update({"wall_s": wall, "steps": n, "digest": swarm.digest(), "transport": "inproc",
                     "filter": sc.safety.filter, "barrier": sc.safety.barrier, "seed": sc.run.seed,
-                    "duration_s": n * sc.run.control_period_s, "barriers": swarm.names})
+                    "duration_s": n * sc.run.control_period_s, "barriers": swarm.names,
+                    "plant_faults": swarm.world.fault_summary(swarm.ids)})
     return RunResult(summary, swarm.series())

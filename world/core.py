@@ -28,6 +28,11 @@ class World:
         self.dq = np.array([f.dq0 if f.dq0 is not None else [0.0] * d for f in sc.follower], dtype=float)
         self.dt = sc.run.control_period_s
         self.substeps = sc.run.plant_substeps
+        self.tau_max = float(sc.control.tau_max)
+        self.K = float(sc.control.K)
+        #: followers whose plant was not integrated on at least once (a non-finite torque or state)
+        self.faulted = np.zeros(m, dtype=bool)
+        self.fault_ticks = 0
         self.leaders = PathSet([ld.position for ld in sc.leader], d, self.dt)
         self.obstacles = PathSet([ob.position for ob in sc.obstacle], d, self.dt)
         self.k = 0
@@ -36,7 +41,18 @@ class World:
         return dq, self.model.accel_batch(q, dq, tau, self.theta)
 
     def advance(self, tau: np.ndarray) -> None:
-        """Integrate one control period with torques ``tau`` (m, d) held."""
+        """Integrate one control period with torques ``tau`` (m, d) held.
+
+        The actuators saturate at ``tau_max`` whatever the command says (a controller within its
+        limits is unaffected, bit for bit).  A row with a non-finite torque gets the brake
+        ``clip(-K dq)`` instead; a row whose integrated state is not finite keeps its previous state
+        (it is never integrated on).  Both are flagged in :attr:`faulted` and counted in :attr:`fault_ticks`.
+        """
+        tau = np.clip(tau, -self.tau_max, self.tau_max)
+        bad_tau = ~np.isfinite(tau).all(axis=1)
+        if bad_tau.any():
+            tau = tau.copy()
+            tau[bad_tau] = np.clip(-self.K * self.dq[bad_tau], -self.tau_max, self.tau_max)
         h = self.dt / self.substeps
         q, dq = self.q, self.dq
         for _ in range(self.substeps):
@@ -46,8 +62,19 @@ class World:
             k4q, k4v = self._rhs(q + h * k3q, dq + h * k3v, tau)
             q = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
             dq = dq + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        bad_state = ~(np.isfinite(q).all(axis=1) & np.isfinite(dq).all(axis=1))
+        if bad_state.any():
+            q[bad_state], dq[bad_state] = self.q[bad_state], self.dq[bad_state]
+        bad = bad_tau | bad_state
+        if bad.any():
+            self.faulted |= bad
+            self.fault_ticks += int(bad.sum())
         self.q, self.dq = q, dq
         self.k += 1
+
+    def fault_summary(self, follower_ids: list[int]) -> dict:
+        """``summary["plant_faults"]``: follower-ticks not integrated as commanded, and which followers."""
+        return {"ticks": self.fault_ticks, "followers": [fid for fid, f in zip(follower_ids, self.faulted) if f]}
 
     @property
     def t(self) -> float:

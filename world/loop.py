@@ -271,6 +271,7 @@ class WorldLoop(NodeLoop):
         summary["safe_behaviour"] = self.sup.summary()
         summary["events"] = self.sup.events
         summary["ticks_done"] = self.metrics.ticks
+        summary["plant_faults"] = self.world.fault_summary(self.ids)
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
                     "deadline_misses": self.deadline_misses, "brake_ticks": self.sup.brake_ticks,

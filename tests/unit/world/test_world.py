@@ -70,3 +70,28 @@ def test_tabulated_paths_survive_a_block_refill() -> None:
     w.leaders.at_tick(k + 10)  # crosses into the next block
     for held, ref in zip((p, v, a), kept):
         np.testing.assert_array_equal(held, ref)
+
+
+def test_actuators_saturate_and_a_non_finite_command_is_braked_not_integrated() -> None:
+    """The plant takes at most tau_max whatever is commanded; NaN torques get the brake, and a
+    state that would leave float64 is never integrated on."""
+    sc = load_scenario(PAPER)
+    a, b = World(sc), World(sc)
+    tau = np.zeros_like(a.q)
+    tau[0] = [1e9, -1e9]
+    a.advance(tau)
+    tau[0] = [sc.control.tau_max, -sc.control.tau_max]
+    b.advance(tau)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.dq, b.dq)  # saturated at the limit, bit for bit
+    assert a.fault_ticks == 0
+    w = World(sc)
+    w.dq[1] = [2.0, -1.0]
+    tau = np.zeros_like(w.q)
+    tau[1] = [np.nan, 0.0]
+    q_before = w.q.copy()
+    w.advance(tau)
+    assert np.all(np.isfinite(w.q)) and np.all(np.isfinite(w.dq))
+    assert w.faulted.tolist() == [i == 1 for i in range(len(sc.follower))] and w.fault_ticks == 1
+    # the brake -K dq slowed follower 1 down (and it moved: it was integrated, with the brake)
+    assert np.linalg.norm(w.dq[1]) < np.linalg.norm([2.0, -1.0]) and not np.array_equal(w.q[1], q_before[1])
+    assert w.fault_summary(sc.follower_ids) == {"ticks": 1, "followers": [sc.follower_ids[1]]}
