@@ -26,7 +26,11 @@ from wire.keys import agent_proc
 from wire.messages import CtlMsg, ReportMsg
 from wire.scenario import Scenario
 
-__all__ = ["RunState", "read_report_files", "build_summary", "write_delays"]
+__all__ = ["RunState", "read_report_files", "build_summary", "write_delays", "METRIC_KEYS"]
+
+#: the world's metric keys of summary.json (``Metrics.summary``): present even when the world never reported
+METRIC_KEYS = ("containment_error", "min_s", "violations", "violating_pairs", "qp", "tau_max", "min_pair_distance",
+               "timing_us", "stale_inputs", "safe_behaviour", "events", "ticks_done", "plant_faults")
 
 # the launcher's logger: these lines belong to its log, as before the split
 log = logging.getLogger("corral.launcher")
@@ -86,6 +90,9 @@ def build_summary(sc: Scenario, conf: RunOptions, reports: dict[str, ReportMsg],
     """summary.json: the world's metrics plus digest, messages, deadline misses and per-process details."""
     world = reports.get("world")
     summary: dict = dict(world.body) if world is not None else {}
+    # a failed run without the world's report still has every key of the contract (None: not measured)
+    for key in METRIC_KEYS:
+        summary.setdefault(key, None)
     agents = [reports.get(agent_proc(f)) for f in sc.follower_ids]
     digest = None
     if world is not None and world.status == "ok" and all(a is not None and a.status == "ok" for a in agents):
@@ -107,7 +114,8 @@ def build_summary(sc: Scenario, conf: RunOptions, reports: dict[str, ReportMsg],
     jit = [r.stats["jitter_p99_us"] for r in reports.values() if "jitter_p99_us" in r.stats and r.proc != "launcher"]
     summary.update({
         "status": "failed" if failure else "ok", "failure": failure or None, "lost": lost,
-        "wall_s": wall_s, "steps": int(summary.get("ticks_done", n)), "digest": digest, "transport": "zenoh",
+        "wall_s": wall_s, "steps": int(summary["ticks_done"] if summary["ticks_done"] is not None else 0),
+        "digest": digest, "transport": "zenoh",
         "clock": conf.clock, "speed": conf.speed if conf.clock == "realtime" else None,
         "filter": sc.safety.filter, "barrier": sc.safety.barrier, "seed": sc.run.seed,
         "duration_s": n * sc.run.control_period_s, "barriers": barrier_names(sc), "messages": messages,
