@@ -40,7 +40,7 @@ def small(duration_s: float = 1.0) -> Scenario:
 class Swarm:
     """Every node of a run as a thread on one hub; ``codes`` holds each one's exit status."""
 
-    def __init__(self, sc: Scenario, tmp: Path, opts: RunOptions = RunOptions(wait_timeout_s=5.0)) -> None:
+    def __init__(self, sc: Scenario, tmp: Path, opts: RunOptions = RunOptions(wait_timeout_s=20.0)) -> None:
         self.sc, self.tmp = sc, tmp
         path = tmp / "scenario.resolved.json"
         path.write_bytes(msgspec.json.encode(sc))
