@@ -125,21 +125,21 @@ def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> Mo
         bC_tp = np.einsum("gde,gke->gkd", minv_tp, np.stack([model.minv_h_many(qp, u, grid)[1] for u in dirs], axis=1)
                           - model.minv_h_many(qp, np.zeros(2), grid)[1][:, None, :])
         bG_t = np.einsum("gde,ge->gd", minv_t, h0_t)
-        for th in nominals:
-            mn, g0n = model.minv_h(q, np.zeros(2), th)
-            mnp, _ = model.minv_h(qp, np.zeros(2), th)
-            hCn = np.stack([model.minv_h(q, u, th)[1] - g0n for u in dirs])  # (K, 2)
-            hCnp = np.stack([model.minv_h(qp, u, th)[1] - model.minv_h(qp, np.zeros(2), th)[1] for u in dirs])
-            E = minv_t - mn[None]
-            Ep = minv_tp - mnp[None]
-            W = max(W, float(np.abs(np.einsum("kd,gde->gke", dirs, E)).sum(axis=2).max()))
-            E2 = max(E2, float(np.linalg.svd(E, compute_uv=False).max()))
-            dE2 = max(dE2, float(np.linalg.svd((Ep - E) / dq_eps, compute_uv=False).max()))
-            bC = bC_t - (hCn @ mn.T)[None]
-            bCp = bC_tp - (hCnp @ mnp.T)[None]
-            B2 = max(B2, float(np.linalg.norm(bC, axis=2).max()))
-            dB3 = max(dB3, float(np.linalg.norm((bCp - bC) / dq_eps, axis=2).max()))
-            B0 = max(B0, float(np.linalg.norm(bG_t - (mn @ g0n)[None], axis=1).max()))
+        # every nominal model at once: (m, ...) stacks
+        mn, g0n = model.minv_h_many(q, np.zeros(2), nominals)
+        mnp, g0np = model.minv_h_many(qp, np.zeros(2), nominals)
+        hCn = np.stack([model.minv_h_many(q, u, nominals)[1] for u in dirs], axis=1) - g0n[:, None, :]  # (m, K, 2)
+        hCnp = np.stack([model.minv_h_many(qp, u, nominals)[1] for u in dirs], axis=1) - g0np[:, None, :]
+        E = minv_t[None] - mn[:, None]  # (m, G, 2, 2)
+        Ep = minv_tp[None] - mnp[:, None]
+        W = max(W, float(np.abs(np.einsum("kd,mgde->mgke", dirs, E)).sum(axis=3).max()))
+        E2 = max(E2, float(np.linalg.svd(E.reshape(-1, 2, 2), compute_uv=False).max()))
+        dE2 = max(dE2, float(np.linalg.svd(((Ep - E) / dq_eps).reshape(-1, 2, 2), compute_uv=False).max()))
+        bC = bC_t[None] - np.einsum("mde,mke->mkd", mn, hCn)[:, None]  # (m, G, K, 2)
+        bCp = bC_tp[None] - np.einsum("mde,mke->mkd", mnp, hCnp)[:, None]
+        B2 = max(B2, float(np.linalg.norm(bC, axis=3).max()))
+        dB3 = max(dB3, float(np.linalg.norm((bCp - bC) / dq_eps, axis=3).max()))
+        B0 = max(B0, float(np.linalg.norm(bG_t[None] - np.einsum("mde,me->md", mn, g0n)[:, None], axis=2).max()))
     if model.name != "planar2":
         dE2 = dB3 = 0.0  # M, C independent of q
     return ModelBounds(W=W, E2=E2, dE2=dE2, B2=B2, dB3=dB3, B0=B0, minv_max=minv_max, minv_min=minv_min, C2=C2, G0=G0)
