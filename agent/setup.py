@@ -63,9 +63,6 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
             inn[dst].append(src)
     derive = isinstance(safety, ObCbfParams) and s.margins == "derived" and s.barrier == "ecbf"
     motion = obstacle_motion(sc) if derive else None
-    # one sup over every follower's nominal model (a superset of each one's own: conservative, and
-    # one grid pass instead of one per follower -- every agent process builds all the specs)
-    mb_all = model_bounds(model, _bounds(sc, thetas[0]), thetas) if derive and sc.model.param_bounds is not None else None
     if derive and sc.safety.k1 is None:
         safety = dataclasses.replace(safety, k1=1.0 / sc.run.control_period_s)  # deadbeat observer
     specs = []
@@ -73,7 +70,7 @@ def follower_specs(sc: Scenario) -> list[FollowerSpec]:
         theta0 = thetas[i]
         if derive:
             # each follower's own nominal model against the known box: what it may know
-            mb = mb_all if mb_all is not None else model_bounds(model, _bounds(sc, theta0), theta0[None, :])
+            mb = model_bounds(model, _bounds(sc, theta0), theta0[None, :])
             assert motion is not None
             rm = row_margins(mb, sc, motion)
             sweep = needed = None
