@@ -77,6 +77,18 @@ class _Counts:
     jitter_ns: list[int] = field(default_factory=list)
 
 
+def _sent_by_owner(msg: StateMsg | CtlMsg, key: str, state_keys: dict[int, str], leaders: frozenset[int]) -> bool:
+    """Whether a state (or probe) on ``key`` comes from the process that owns the key: agent-<id> for a
+    follower's, the leaders process (``leaders`` or ``leader-<ids>``) for a leader's (docs/security.md)."""
+    aid = msg.agent_id if isinstance(msg, StateMsg) else msg.value
+    if state_keys.get(aid) != key:
+        return isinstance(msg, StateMsg)  # a state on a foreign key: the existing "kind" check counts it
+    sender = msg.hdr.sender
+    if aid in leaders:
+        return sender == "leaders" or (sender.startswith("leader-") and str(aid) in sender.split("-")[1:])
+    return sender == agent_proc(aid)
+
+
 def _warm_up(spec: FollowerSpec, sc: Scenario) -> None:
     """A few throwaway steps of a second controller: imports, solver set-up and caches
     are paid before the start, not in the first realtime periods."""
@@ -144,6 +156,9 @@ class AgentLoop(NodeLoop):
         codec = self.node.codec
         if tag == "state":
             msg = codec.decode(data, (StateMsg, CtlMsg), key)
+            if msg is not None and not _sent_by_owner(msg, key, self.state_keys, self.leaders):
+                codec.reject("sender", key)  # the payload, which the router's access control cannot check
+                return
             if isinstance(msg, StateMsg):
                 if key != self.state_keys.get(msg.agent_id):  # a state must come on its sender's own key
                     codec.reject("kind", key)
@@ -153,6 +168,9 @@ class AgentLoop(NodeLoop):
                 self.heard.add(msg.value)
         elif tag == "tick":
             tick = codec.decode(data, (TickMsg, CtlMsg), key)
+            if tick is not None and tick.hdr.sender != "world":
+                codec.reject("sender", key)
+                return
             if isinstance(tick, CtlMsg):
                 self.tick_path = self.tick_path or tick.what == "ping"
             elif tick is not None and len(tick.q) == len(self.sc.follower) and (self.tick is None or tick.hdr.seq > self.tick.hdr.seq):

@@ -21,11 +21,19 @@ also get ``PR_SET_PDEATHSIG`` so that they die with the launcher.
 This module decides what runs and when the run is over; starting, signalling and
 stopping one child is :mod:`corral.processes`, what the launcher hears on the bus and
 the summary it builds from it is :mod:`corral.run_summary`.
+
+``--secure`` (implies ``--bus router``): every link is mutual TLS with one
+certificate per process (generated into ``DIR/pki/`` by :mod:`corral.pki`, or taken
+from ``--pki DIR``), and the router enforces the run's access control
+(:mod:`corral.runtime.acl`, written to ``DIR/acl.json``), counting what it denies.
+While a run is on, ``DIR/bus.json`` names the router's endpoints (``ended_at`` is set
+when it is over).  See ``docs/security.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import secrets
@@ -36,7 +44,8 @@ from pathlib import Path
 
 import msgspec
 
-from corral.runtime.bus import BusConf, free_port, open_bus
+from corral.runtime.acl import acl_config
+from corral.runtime.bus import BusConf, free_port, open_bus, tls_conf
 from corral.runtime.conf import NodeConf, RunOptions, add_run_arguments, node_args, run_options_from_args
 from corral.runtime.node import Node
 from corral.runtime.settings import Settings, resolve
@@ -44,9 +53,10 @@ from wire.derived import n_ticks
 from wire.keys import agent_proc
 from wire.scenario import Scenario
 
+from .pki import Pki, ensure_pki, run_names
 from .processes import Child, shutdown
 from .record.bus_recorder import recorder_command
-from .run_summary import RunState, build_summary, read_report_files, write_delays
+from .run_summary import RunState, build_summary, read_report_files, security_summary, write_delays
 
 __all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "run_zenoh_cli", "launch"]
 
@@ -71,6 +81,9 @@ class LaunchConf:
     viewer_url: str | None = None
     agent_nice: int = AGENT_NICE
     bus: str = "router"  # router: every node a client of one router process; peer: a mesh of peers
+    secure: bool = False  # mutual TLS on every link and the router's access control (implies bus="router")
+    pki_dir: str | None = None  # certificates to use (default: generate DIR/pki/)
+    acl_audit: bool = True  # secure: the router traces its ACL decisions and counts the denied messages
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,9 +91,16 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("zenoh transport")
     add_run_arguments(g)
     g.add_argument("--timeout", type=float, default=None, help="abort the run after this many wall seconds")
-    g.add_argument("--bus", choices=["router", "peer"], default="router",
+    g.add_argument("--bus", choices=["router", "peer"], default=None,
                    help="router: the launcher starts a Zenoh router and every node is its client (default); "
                    "peer: the nodes form a mesh of peers around the world")
+    g.add_argument("--secure", action="store_true",
+                   help="mutual TLS on every link (a certificate per process) and the router's access control "
+                   "(deny by default; implies --bus router; docs/security.md)")
+    g.add_argument("--pki", default=None, metavar="DIR",
+                   help="--secure: take ca.crt and <process>.crt/.key from DIR (default: generate OUT/pki/)")
+    g.add_argument("--no-acl-audit", action="store_true",
+                   help="--secure: do not trace the router's access-control decisions (no denied count)")
 
 
 def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
@@ -90,36 +110,92 @@ def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
         timeout_s=resolve(args.timeout, env.timeout_s, None, None),
         log_level=resolve(None, env.node_log_level, None, "INFO"),
         viewer=args.viewer or "none", viewer_url=args.viewer_url,
-        agent_nice=resolve(None, env.agent_nice, None, AGENT_NICE), bus=args.bus,
+        agent_nice=resolve(None, env.agent_nice, None, AGENT_NICE),
+        bus="router" if args.secure else (args.bus or "router"), secure=bool(args.secure),
+        pki_dir=args.pki, acl_audit=not args.no_acl_audit,
     )
 
 
-def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchConf, viewer: list[str]) -> list[Child]:
+def check_conf(conf: LaunchConf) -> str:
+    """A one-line reason why ``conf`` cannot run, or ""."""
+    if conf.secure and conf.bus != "router":
+        return "--secure needs --bus router (every link to one router that enforces the access control)"
+    if conf.pki_dir and not conf.secure:
+        return "--pki is for --secure runs"
+    return ""
+
+
+def _tls_args(pki: Pki | None, name: str) -> list[str]:
+    return [] if pki is None else ["--pki", str(pki.dir), "--cert-name", name]
+
+
+def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchConf, viewer: list[str],
+              pki: Pki | None = None) -> list[Child]:
     py = [sys.executable, "-m", "corral.cli"]
     base = node_args(nconf) + ["--log-level", conf.log_level]
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if pki else 'tcp'}/127.0.0.1:{port}"
     logs = out / "logs"
     kids = []
     if conf.bus == "router":  # the router listens; every node, the world included, is its client
-        kids.append(Child(ROUTER, py + ["router", "--listen", endpoint, "--log-level", conf.log_level],
+        secure = []
+        if pki is not None:
+            secure = _tls_args(pki, ROUTER) + ["--acl", str(out / "acl.json")]
+            if conf.acl_audit:
+                secure += ["--acl-log", "--acl-count", str(logs / "router-acl.json")]
+        kids.append(Child(ROUTER, py + ["router", "--listen", endpoint, "--log-level", conf.log_level] + secure,
                           logs / f"{ROUTER}.log"))
         world_bus = node_bus = ["--mode", "client", "--connect", endpoint]
     else:  # the world listens; the others are peers that connect to it and find each other by gossip
         world_bus = ["--listen", endpoint]
         node_bus = ["--listen", "tcp/127.0.0.1:0", "--connect", endpoint]
     # the world waits for the recorder's liveliness token before tick 0, so recording.mcap misses nothing
-    kids.append(Child("world", py + ["world"] + base + world_bus + ["--out", str(out), "--expect-alive", RECORDER,
-                                                                   "--no-mcap"] + viewer, logs / "world.log"))
-    rec_bus = ["--mode", "client"] if conf.bus == "router" else []
+    kids.append(Child("world", py + ["world"] + base + world_bus + _tls_args(pki, "world")
+                      + ["--out", str(out), "--expect-alive", RECORDER, "--no-mcap"] + viewer, logs / "world.log"))
+    rec_bus = (["--mode", "client"] if conf.bus == "router" else []) + _tls_args(pki, RECORDER)
     kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, endpoint, conf.log_level) + rec_bus
                       + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)], logs / f"{RECORDER}.log"))
-    kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + node_bus, logs / "leaders.log"))
+    kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + node_bus + _tls_args(pki, "leaders"),
+                      logs / "leaders.log"))
     for f in sc.follower:
         name = agent_proc(f.id)
         # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade
         nice = conf.agent_nice if nconf.options.clock == "realtime" else 0
-        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + node_bus, logs / f"{name}.log", nice=nice))
+        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + node_bus + _tls_args(pki, name),
+                          logs / f"{name}.log", nice=nice))
     return kids
+
+
+def _secure_setup(sc: Scenario, conf: LaunchConf, out: Path, run_id: str) -> Pki | None:
+    """The run's certificates (generated into DIR/pki/, or checked in --pki) and DIR/acl.json; None
+    (message on stderr) when the given PKI lacks a file."""
+    names = run_names(sc.follower_ids)
+    if conf.pki_dir:
+        pki = Pki(Path(conf.pki_dir).resolve())
+        missing = pki.missing(names)
+        if missing:
+            print(f"corral: --pki {conf.pki_dir}: missing {', '.join(missing[:3])}"
+                  + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+                  + " (issue them with `corral pki`)", file=sys.stderr)
+            return None
+    else:
+        pki = ensure_pki((out / "pki").resolve(), names)
+    (out / "acl.json").write_text(json.dumps(acl_config(sc, run_id), indent=1))
+    return pki
+
+
+def _write_bus_json(out: Path, run_id: str, endpoint: str, pki: Pki | None, started_at: float | None = None,
+                    ended_at: float | None = None) -> None:
+    """DIR/bus.json: where the run's router is (for tools that join the run), and whether it is still on."""
+    path = out / "bus.json"
+    doc = json.loads(path.read_text()) if ended_at is not None and path.is_file() else {}
+    doc.update({"run_id": run_id, "endpoints": [endpoint], "mode": "client", "tls": pki is not None,
+                "pki": str(pki.dir) if pki else None, "ca": str(pki.ca) if pki else None,
+                "acl": str(out / "acl.json") if pki else None, "keys": f"corral/{run_id}/**"})
+    if started_at is not None:
+        doc.update(started_at=started_at, ended_at=None, on=True)
+    if ended_at is not None:
+        doc.update(ended_at=ended_at, on=False)
+    path.write_text(json.dumps(doc, indent=1))
 
 
 def _await_world(node: Node, st: RunState, kids: list[Child], name: str, timeout_s: float = 10.0) -> None:
@@ -141,6 +217,10 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
 
     from .output import write_run
 
+    problem = check_conf(conf)
+    if problem:
+        print(f"corral: {problem}", file=sys.stderr)
+        return None
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     (out / "reports").mkdir(exist_ok=True)
@@ -159,12 +239,17 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     timeout_s = conf.timeout_s or (90.0 + (2.0 * sc.run.duration_s if opts.clock == "lockstep"
                                            else 1.5 * sc.run.duration_s / opts.speed))
     viewer = ["--viewer", conf.viewer] + (["--viewer-url", conf.viewer_url] if conf.viewer_url else [])
-    kids = _children(sc, nconf, port, out, conf, viewer)
+    pki = _secure_setup(sc, conf, out, run_id) if conf.secure else None
+    if conf.secure and pki is None:
+        return None
+    kids = _children(sc, nconf, port, out, conf, viewer, pki)
+    endpoint = f"{'tls' if pki else 'tcp'}/127.0.0.1:{port}"
     t_start = time.monotonic()
     if kids[0].name == ROUTER:  # a client's session opens only once its router answers
         kids[0].start()
-    bus = open_bus(BusConf(mode="client" if conf.bus == "router" else "peer", listen=(),
-                           connect=(f"tcp/127.0.0.1:{port}",)))
+        _write_bus_json(out, run_id, endpoint, pki, started_at=time.time())
+    bus = open_bus(BusConf(mode="client" if conf.bus == "router" else "peer", listen=(), connect=(endpoint,),
+                           tls=tls_conf(str(pki.dir), "launcher") if pki else None))
     node = Node("launcher", run_id, bus, max_bytes=64 << 20)
     node.inbound.subscribe(node.keys.all_reports, "report")
     node.inbound.subscribe(node.keys.ctl("world"), "ctl")
@@ -174,8 +259,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         for c in kids:
             if c.proc is None:
                 c.start()
-        log.info("run %s: %d processes, %s on 127.0.0.1:%d", run_id, len(kids),
-                 "router" if conf.bus == "router" else "world", port)
+        log.info("run %s: %d processes, %s on %s%s", run_id, len(kids),
+                 "router" if conf.bus == "router" else "world", endpoint, " (mutual TLS, access control)" if pki else "")
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
                       TimeElapsedColumn(), TimeRemainingColumn(), disable=quiet, transient=False) as bar:
             task = bar.add_task(f"zenoh {opts.clock} {len(kids)} procs", total=n)
@@ -218,6 +303,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         while time.monotonic() < deadline and len(st.reports) < sum(1 for c in kids if c.name not in SERVICES):
             st.pump(node)
         shutdown([c for c in kids if c.name == ROUTER], lambda: None, lambda: time.sleep(0.02), grace_s=0.0)
+        if kids[0].name == ROUTER:
+            _write_bus_json(out, run_id, endpoint, pki, ended_at=time.time())
     finally:
         node.close()
         bus.close()
@@ -245,8 +332,10 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                            "path": str(out / "recording.mcap"), "warning": rec_warning}
     summary["run_id"] = run_id
     router = next((c for c in kids if c.name == ROUTER), None)
-    summary["bus"] = {"mode": conf.bus, "endpoint": f"tcp/127.0.0.1:{port}",
+    summary["bus"] = {"mode": conf.bus, "endpoint": endpoint,
                       "router": None if router is None else {"rc": router.rc, "exit": router.cause()}}
+    summary["security"] = security_summary(pki is not None, pki is not None, st.reports,
+                                           out / "logs" / "router-acl.json" if pki and conf.acl_audit else None)
     write_run(out, summary, {}, Path(scenario_path))
     write_delays(out, st.reports)
     if failure:

@@ -11,6 +11,7 @@ same summary as the in-process run plus the transport's counters, and
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ from wire.keys import agent_proc
 from wire.messages import CtlMsg, ReportMsg
 from wire.scenario import Scenario
 
-__all__ = ["RunState", "read_report_files", "build_summary", "write_delays"]
+__all__ = ["RunState", "read_report_files", "build_summary", "security_summary", "write_delays"]
 
 # the launcher's logger: these lines belong to its log, as before the split
 log = logging.getLogger("corral.launcher")
@@ -100,7 +101,7 @@ def build_summary(sc: Scenario, conf: RunOptions, reports: dict[str, ReportMsg],
                 "pending_at_end": total(receivers, "pending"),
                 "rejected_by_reason": {k[9:]: total(reports.values(), k) for k in
                                        ("rejected_oversize", "rejected_malformed", "rejected_schema", "rejected_kind",
-                                        "rejected_nonfinite", "rejected_shape")}}
+                                        "rejected_nonfinite", "rejected_shape", "rejected_sender")}}
     def worst(key: str, fn) -> float | None:  # noqa: ANN001
         vals = [r.stats[key] for r in receivers if key in r.stats]
         return float(fn(vals)) if vals else None
@@ -124,6 +125,35 @@ def build_summary(sc: Scenario, conf: RunOptions, reports: dict[str, ReportMsg],
                       for name, rc, cause in kids},
     })
     return summary
+
+
+def security_summary(tls: bool, acl: bool, reports: dict[str, ReportMsg], acl_counts: Path | None) -> dict:
+    """``summary["security"]``: whether links were mutual TLS and the router enforced access control,
+    what the router's ACL denied, and what the nodes rejected themselves.
+
+    ``denied_by_rule`` is the number of messages Zenoh's access control dropped, counted by the
+    router from its trace of ACL decisions (``corral.runtime.router.AclAudit``, written to
+    ``acl_counts``); None when it was not counted (no ACL, or ``--no-acl-audit``).
+    ``rejected_by_node`` is the sum of the nodes' codec rejections (every reason);
+    ``rejected_by_node_reason`` breaks it down -- ``sender`` is the check the ACL cannot make
+    (a payload whose header sender or agent id is not the owner of its key).
+    """
+    denied = None
+    detail: dict = {}
+    if acl and acl_counts is not None:
+        try:
+            detail = json.loads(acl_counts.read_text())
+            denied = int(detail.get("denied", 0))
+        except (OSError, ValueError) as exc:
+            log.warning("router's ACL counts %s unreadable: %s", acl_counts, exc)
+    nodes = [r for name, r in reports.items() if name != "launcher"]
+    reasons = {k[9:]: int(sum(r.counters.get(k, 0) for r in nodes)) for k in
+               ("rejected_oversize", "rejected_malformed", "rejected_schema", "rejected_kind", "rejected_nonfinite",
+                "rejected_shape", "rejected_sender")}
+    return {"tls": tls, "acl": acl, "denied_by_rule": denied,
+            "denied_detail": detail.get("by_rule", []) if detail else [],
+            "rejected_by_node": int(sum(r.counters.get("rejected", 0) for r in nodes)),
+            "rejected_by_node_reason": reasons}
 
 
 def write_delays(out: Path, reports: dict[str, ReportMsg]) -> None:

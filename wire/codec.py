@@ -9,7 +9,9 @@ expected kind:
 ``schema``     msgpack, but not one of the message types (wrong field, wrong type);
 ``kind``       a valid message of a kind not expected on this key;
 ``nonfinite``  NaN or infinity in any float;
-``shape``      vectors of the wrong length (reported by the node via :meth:`Codec.reject`).
+``shape``      vectors of the wrong length (reported by the node via :meth:`Codec.reject`);
+``sender``     a header sender (or agent id) that is not the owner of the key it came on (the node checks
+               what the router's access control cannot: the payload, ``docs/security.md``).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ log = logging.getLogger("wire.codec")
 
 #: default size limit of an inbound payload (a tick of 100 followers is ~20 kB)
 MAX_PAYLOAD_BYTES = 1 << 20
-REJECT_REASONS = ("oversize", "malformed", "schema", "kind", "nonfinite", "shape")
+REJECT_REASONS = ("oversize", "malformed", "schema", "kind", "nonfinite", "shape", "sender")
 
 M = TypeVar("M")
 

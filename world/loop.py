@@ -111,6 +111,13 @@ class WorldLoop(NodeLoop):
         codec = self.node.codec
         if tag == "cmd":
             cmd = codec.decode(data, (CmdMsg, CtlMsg), key)
+            # security: the router lets only agent-<id> put on agent/<id>/cmd; the payload only the world can
+            # check -- header sender (and agent id) must be that key's owner, else a forged or misrouted command
+            owner = key.rsplit("/", 2)[-2]
+            if cmd is not None and (cmd.hdr.sender != f"agent-{owner}"
+                                    or isinstance(cmd, CmdMsg) and str(cmd.agent_id) != owner):
+                codec.reject("sender", key)
+                return
             if isinstance(cmd, CtlMsg):
                 if cmd.what == "ready":
                     self.sup.on_ready(cmd.hdr.sender)
@@ -125,6 +132,9 @@ class WorldLoop(NodeLoop):
                 self.cmds[cmd.agent_id] = cmd
         elif tag == "ctl":
             msg = codec.decode(data, CtlMsg, key)
+            if msg is not None and msg.hdr.sender != key.rsplit("/", 1)[-1]:  # ctl/<proc> is proc's alone
+                codec.reject("sender", key)
+                return
             if msg is None or msg.hdr.sender == "world":
                 return
             if msg.what == "ready":

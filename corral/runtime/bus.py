@@ -12,6 +12,12 @@ to the world; gossip scouting (over the established links) lets the peers find e
 other and form a full mesh, so nothing has to be installed or started by hand.  For
 several hosts, pass a Zenoh config file (``deploy/client.json5`` with a router, see
 ``deploy/README.md``).
+
+With :class:`TlsConf` (``--pki DIR --cert-name NAME``) every link is mutual TLS
+(Zenoh's ``transport/link/tls``, ``enable_mtls``; plain TCP is not accepted): the
+process presents ``DIR/NAME.crt`` and trusts only certificates signed by
+``DIR/ca.crt``; a client checks that the router's certificate names the address it
+connects to (``verify_name_on_connect``).  See ``docs/security.md``.
 """
 
 from __future__ import annotations
@@ -20,15 +26,31 @@ import argparse
 import json
 import logging
 import socket
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import zenoh
 
-__all__ = ["Bus", "Declared", "ZenohBus", "BusConf", "make_config", "open_session", "open_bus", "free_port",
-           "add_bus_arguments", "bus_conf_from_args"]
+__all__ = ["Bus", "Declared", "ZenohBus", "BusConf", "TlsConf", "tls_conf", "make_config", "open_session", "open_bus",
+           "free_port", "add_bus_arguments", "bus_conf_from_args"]
 
 log = logging.getLogger("corral.bus")
+
+
+@dataclass(frozen=True)
+class TlsConf:
+    """Mutual TLS: the CA every peer's certificate must be signed by, this process's certificate and key."""
+
+    ca: str
+    cert: str
+    key: str
+    verify_name: bool = True  # a client checks the router certificate's names against the address it dials
+
+
+def tls_conf(pki_dir: str, name: str) -> TlsConf:
+    """The files of process ``name`` in a PKI directory (``ca.crt``, ``<name>.crt``, ``<name>.key``)."""
+    return TlsConf(f"{pki_dir}/ca.crt", f"{pki_dir}/{name}.crt", f"{pki_dir}/{name}.key")
 
 
 @dataclass(frozen=True)
@@ -45,6 +67,10 @@ class BusConf:
         Zenoh endpoints such as ``tcp/127.0.0.1:7447``.
     multicast : bool
         Multicast scouting (off by default: loopback runs use explicit endpoints).
+    tls : TlsConf, optional
+        Mutual TLS on every link (endpoints ``tls/host:port``).
+    extra : dict
+        Further config keys (e.g. ``access_control`` of a router), inserted last.
     """
 
     config_file: str | None = None
@@ -53,6 +79,7 @@ class BusConf:
     connect: tuple[str, ...] = ()
     multicast: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+    tls: TlsConf | None = None
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -78,6 +105,15 @@ def make_config(conf: BusConf) -> zenoh.Config:
         cfg.insert_json5("connect/exit_on_failure", "false")
         # the world may start listening a moment after the others: retry fast, not with 1-4 s back-off
         cfg.insert_json5("connect/retry", '{"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5}')
+    if conf.tls is not None:
+        t = conf.tls
+        tls = {"root_ca_certificate": t.ca, "enable_mtls": True, "verify_name_on_connect": t.verify_name,
+               # a router also dials other routers (several hosts): it presents the same certificate
+               "connect_certificate": t.cert, "connect_private_key": t.key}
+        if conf.mode == "router" or conf.listen:
+            tls.update(listen_certificate=t.cert, listen_private_key=t.key)
+        cfg.insert_json5("transport/link/tls", json.dumps(tls))
+        cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))  # no plain TCP link, in or out
     for key, value in conf.extra.items():
         cfg.insert_json5(key, json.dumps(value))
     return cfg
@@ -194,6 +230,9 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--listen", action="append", default=None, help="endpoint to listen on (repeatable)")
     g.add_argument("--connect", action="append", default=None, help="endpoint to connect to (repeatable)")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
+    g.add_argument("--pki", default=None, metavar="DIR",
+                   help="mutual TLS: DIR/ca.crt and this process's DIR/<cert-name>.crt/.key (endpoints tls/...)")
+    g.add_argument("--cert-name", default=None, help="with --pki: the certificate's name (agent-3, world, ...)")
 
 
 def _is_loopback(endpoint: str) -> bool:
@@ -225,4 +264,10 @@ def bus_conf_from_args(args: argparse.Namespace) -> BusConf:
         listen = ()
     else:
         listen = default_listen(connect)
-    return BusConf(args.zenoh_config, args.mode, listen, connect, args.multicast)
+    tls = None
+    if getattr(args, "pki", None):
+        if not args.cert_name:
+            print("corral: --pki needs --cert-name (the process's certificate, e.g. agent-3)", file=sys.stderr)
+            raise SystemExit(2)
+        tls = tls_conf(args.pki, args.cert_name)
+    return BusConf(args.zenoh_config, args.mode, listen, connect, args.multicast, tls=tls)
