@@ -10,6 +10,8 @@ SUBCOMMANDS = {
     "agent": ("agent.node", "Run one follower agent node by hand (Zenoh)."),
     "world": ("corral.world_cli", "Run the world node by hand (Zenoh)."),
     "router": ("corral.runtime.router", "Run the Zenoh router a run's nodes connect to (by hand, or several hosts)."),
+    "pki": ("corral.pki", "Issue the CA and per-process certificates of a secure deployment."),
+    "acl": ("corral.runtime.acl", "Write the router's access control for a scenario and run id (JSON)."),
     "replay": ("corral.replay_cli", "Replay DIR/recording.mcap into Rerun or onto the bus."),
     "report": ("corral.report_cli", "Write the paper-figure PNGs and a markdown summary for a run."),
     "compare": ("corral.compare_cli", "Compare several runs in one table and one set of plots."),

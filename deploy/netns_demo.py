@@ -22,6 +22,15 @@ agree, 1 if not, 2 for a usage error (e.g. not root).
     sudo .venv/bin/python deploy/netns_demo.py --duration 10 --out runs/netns
     sudo .venv/bin/python deploy/netns_demo.py --duration 10 --rate-mbit 2    # a slow link
     sudo .venv/bin/python deploy/netns_demo.py --duration 10 --delay-ms 5     # where netem exists
+    sudo .venv/bin/python deploy/netns_demo.py --duration 10 --secure         # routers, mutual TLS, ACL
+
+``--secure``: one router per host (``router-a`` on A listening on ``tls/10.231.0.1:7447``,
+``router-b`` on B on ``tls/10.231.0.2:7447`` and linked to ``router-a``), every node a
+client of its own host's router, every link mutual TLS, and each router enforcing the
+run's access control for its own clients (``corral acl``; the other host's router is
+trusted with the run's key space).  One CA issues per-host certificate sets:
+``OUT/pki-a`` holds ``ca.crt`` and the keys of router-a, world and leaders only,
+``OUT/pki-b`` those of router-b and the agents; the CA's key stays in ``OUT/pki-ca``.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -235,6 +245,68 @@ def node_commands(topo: Topology, scenario: Path, args: argparse.Namespace,
     return cmds
 
 
+ROUTERS = ("router-a", "router-b")
+
+
+def secure_setup(topo: Topology, scenario: Path, args: argparse.Namespace, out: Path) -> dict[str, Path]:
+    """One CA (OUT/pki-ca), per-host certificate sets OUT/pki-a, OUT/pki-b, each router's ACL (OUT/acl-<r>.json)."""
+    from corral.pki import Pki, init_ca, issue
+    from corral.runtime.acl import acl_config
+    from wire.scenario import load_scenario
+
+    sc = load_scenario(str(scenario))
+    ca = Pki(out / "pki-ca")
+    init_ca(ca, days=1)
+    hosts = {"a": (topo.addr_a, ["router-a", "world", "leaders"]),
+             "b": (topo.addr_b, ["router-b"] + [f"agent-{i}" for i in sc.follower_ids])}
+    dirs = {}
+    for host, (addr, names) in hosts.items():
+        d = out / f"pki-{host}"
+        d.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ca.ca, d / "ca.crt")
+        for n in names:
+            issue(ca, n, (addr,) if n.startswith("router") else (), days=1)
+            for suffix in (".crt", ".key"):
+                shutil.copy2(ca.dir / f"{n}{suffix}", d / f"{n}{suffix}")  # copy2 keeps the key's 0600
+        dirs[host] = d
+    for r in ROUTERS:
+        other = tuple(x for x in ROUTERS if x != r)
+        (out / f"acl-{r}.json").write_text(json.dumps(acl_config(sc, args.run_id, routers=other, recorder=False,
+                                                                 launcher=False)))
+    return dirs
+
+
+def secure_commands(topo: Topology, scenario: Path, args: argparse.Namespace,
+                    out: Path) -> list[tuple[str, str, list[str]]]:
+    """(name, namespace, argv) of the two routers and every node of the secure configuration."""
+    from wire.scenario import load_scenario
+
+    dirs = secure_setup(topo, scenario, args, out)
+    py = [sys.executable, "-m", "corral.cli"]
+    common = [str(scenario), "--run-id", args.run_id, "--clock", "lockstep", "--duration", repr(args.duration),
+              "--seed", str(args.seed), "--wait-timeout", repr(args.wait_timeout), "--report-dir", str(out / "reports"),
+              "--log-level", "INFO", "--mode", "client"]
+    ep_a, ep_b = f"tls/{topo.addr_a}:{WORLD_PORT}", f"tls/{topo.addr_b}:{WORLD_PORT}"
+
+    def router(name: str, ns: str, ep: str, host: str, connect: list[str]) -> tuple[str, str, list[str]]:
+        return (name, ns, py + ["router", "--listen", ep, *connect, "--pki", str(dirs[host]), "--cert-name", name,
+                                "--acl", str(out / f"acl-{name}.json"), "--acl-log",
+                                "--acl-count", str(out / "logs" / f"{name}-acl.json")])
+
+    def tls(host: str, name: str, ep: str) -> list[str]:
+        return ["--connect", ep, "--pki", str(dirs[host]), "--cert-name", name]
+
+    cmds = [router("router-a", topo.ns_a, ep_a, "a", []),
+            router("router-b", topo.ns_b, ep_b, "b", ["--connect", ep_a]),
+            ("world", topo.ns_a, py + ["world", *common, *tls("a", "world", ep_a), "--out", str(out),
+                                       "--viewer", "none"]),
+            ("leaders", topo.ns_a, py + ["world", "--leaders", "all", *common, *tls("a", "leaders", ep_a)])]
+    for f in load_scenario(str(scenario)).follower:
+        name = f"agent-{f.id}"
+        cmds.append((name, topo.ns_b, py + ["agent", "--id", str(f.id), *common, *tls("b", name, ep_b)]))
+    return cmds
+
+
 def inproc_reference(scenario: Path, duration: float, seed: int, out: Path, timeout_s: float) -> dict:
     """The in-process run of the same scenario, duration and seed (its summary.json)."""
     cmd = [sys.executable, "-m", "corral.cli", "run", str(scenario), "--transport", "inproc", "--duration",
@@ -266,7 +338,7 @@ def collect(scenario: Path, args: argparse.Namespace, out: Path, kids: list[Chil
     n = n_ticks(sc)
     if not failure and ("world" not in reports or reports["world"].status != "ok"):
         failure = "no successful report from the world"
-    exits = [(c.name, c.proc.returncode, f"exit {c.proc.returncode}") for c in kids]
+    exits = [(c.name, c.proc.returncode, f"exit {c.proc.returncode}") for c in kids if c.name not in ROUTERS]
     return build_summary(sc, RunOptions(clock="lockstep"), reports, exits, wall_s, n, failure, [])
 
 
@@ -288,9 +360,14 @@ def run_demo(args: argparse.Namespace) -> dict:
     try:
         create_hosts(topo, args.delay_ms, args.rate_mbit)
         t_start = time.monotonic()
-        for name, ns, argv in node_commands(topo, scenario, args, out):
+        cmds = secure_commands if args.secure else node_commands
+        for name, ns, argv in cmds(topo, scenario, args, out):
             kids.append(start(name, ns, argv, out / "logs"))
-        failure = wait_all(kids, args.timeout)
+        # the routers serve until stopped: the run is over when the nodes are
+        failure = wait_all([c for c in kids if c.name not in ROUTERS], args.timeout)
+        routers_gone = [c.name for c in kids if c.name in ROUTERS and c.proc.poll() is not None]
+        if routers_gone and not failure:
+            failure = f"router(s) {', '.join(routers_gone)} exited before the end of the run"
         wall = time.monotonic() - t_start
     finally:
         # a second Ctrl-C must not cut the clean-up short
@@ -319,11 +396,23 @@ def run_demo(args: argparse.Namespace) -> dict:
         "world_tick_p50_us": world_stats.get("tick_p50_us"),
         "hosts": {"a": {"netns": topo.ns_a, "addr": topo.addr_a, "nodes": ["world", "leaders"]},
                   "b": {"netns": topo.ns_b, "addr": topo.addr_b, "nodes": agents}},
-        "cleanup_problems": problems, "run_id": args.run_id,
+        "cleanup_problems": problems, "run_id": args.run_id, "secure": bool(args.secure),
+        "security": _security(out, kids) if args.secure else None,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     (out / "netns_summary.json").write_text(json.dumps(result, indent=1))
     return result
+
+
+def _security(out: Path, kids: list[Child]) -> dict:
+    """Each router's ACL counts and exit status (the routers were stopped with SIGTERM: exit 0 if clean)."""
+    res = {}
+    for r in ROUTERS:
+        path = out / "logs" / f"{r}-acl.json"
+        counts = json.loads(path.read_text()) if path.is_file() else None
+        rc = next((c.proc.returncode for c in kids if c.name == r), None)
+        res[r] = {"rc": rc, "denied": None if counts is None else counts["denied"]}
+    return res
 
 
 def print_result(r: dict) -> None:
@@ -340,6 +429,9 @@ def print_result(r: dict) -> None:
           f"in-process {r['inproc_wall_s']:.2f} s)")
     print(f"  messages      sent {m['sent']}, delivered {m['delivered']}, dropped {m['dropped']}, "
           f"rejected {m['rejected']}, late {m['late']}")
+    if r.get("security"):
+        print("  security      mutual TLS, router per host; ACL denied " + ", ".join(
+            f"{k}: {v['denied']}" for k, v in r["security"].items()))
     if r["cleanup_problems"]:
         print(f"  clean-up      {'; '.join(r['cleanup_problems'])}")
 
@@ -375,6 +467,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--delay-ms", type=float, default=0.0, help="netem delay on each end of the veth (0: none)")
     p.add_argument("--rate-mbit", type=float, default=0.0, help="rate limit of each end of the veth, Mbit/s "
                    "(netem rate with --delay-ms, else tbf; 0: none)")
+    p.add_argument("--secure", action="store_true", help="a router per host, linked; mutual TLS; access control")
     p.add_argument("--implicit-listen", action="store_true",
                    help="give only the world --listen; the others use the default listen endpoint")
     p.add_argument("--run-id", default="", help="run id, also the namespaces' tag (default: this process's pid)")

@@ -44,6 +44,9 @@ and a rejection is counted by the node's codec (reason ``sender``).
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,7 +54,7 @@ from wire.derived import in_neighbours
 from wire.keys import Keys, agent_proc
 from wire.scenario import Scenario
 
-__all__ = ["Grant", "grants", "acl_config", "LEADERS", "ROUTER_PREFIX"]
+__all__ = ["Grant", "grants", "acl_config", "main", "LEADERS", "ROUTER_PREFIX"]
 
 LEADERS = "leaders"
 ROUTER_PREFIX = "router"  # router-<host>: another host's router, trusted with the whole run's key space
@@ -129,3 +132,27 @@ def acl_config(sc: Scenario, run_id: str, routers: tuple[str, ...] = (), recorde
         subjects.append({"id": "routers", "cert_common_names": list(routers)})
         policies.append({"id": "routers", "rules": ["routers"], "subjects": ["routers"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``corral acl SCENARIO --run-id RUN [--router router-b ...]``: the access_control JSON on stdout."""
+    from wire.scenario import ScenarioError, load_scenario
+
+    p = argparse.ArgumentParser(prog="corral acl", description="The router's access control for a run (JSON).")
+    p.add_argument("scenario")
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--router", action="append", default=[], help="common name of another host's router to trust")
+    p.add_argument("--out", default=None, help="write to this file instead of stdout")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        sc = load_scenario(args.scenario)
+        text = json.dumps(acl_config(sc, args.run_id, routers=tuple(args.router)), indent=1)
+    except (ScenarioError, ValueError) as exc:
+        print(f"corral acl: {exc}", file=sys.stderr)
+        return 2
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+    else:
+        print(text)
+    return 0

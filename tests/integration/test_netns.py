@@ -94,6 +94,29 @@ def test_lockstep_over_two_namespaces_matches_inproc(tmp_path: Path, run_id: str
     _assert_nothing_left(run_id)
 
 
+@pytest.mark.timeout(240)
+def test_secure_routers_over_two_namespaces_match_inproc(tmp_path: Path, run_id: str) -> None:
+    """A router per host (router-b linked to router-a over the veth), every node a mutual-TLS client of its
+    own host's router, each router enforcing the run's ACL; host B's certificate set holds no key of A's."""
+    _need_root()
+    r = subprocess.run([sys.executable, str(DEMO), "--duration", "4", "--secure", "--run-id", run_id,
+                        "--out", str(tmp_path), "--timeout", "150", "--wait-timeout", "20"],
+                       capture_output=True, text=True, timeout=200, cwd=ROOT)
+    result = json.loads((tmp_path / "netns_summary.json").read_text()) if r.returncode in (0, 1) else {}
+    assert r.returncode == 0, f"exit {r.returncode}\n{r.stdout}\n{r.stderr[-2000:]}"
+    assert result["status"] == "ok" and result["secure"] is True
+    assert result["digest_netns"] == result["digest_inproc"], result
+    assert result["messages"]["rejected"] == 0
+    sec = result["security"]
+    assert sec["router-a"]["rc"] == 0 and sec["router-b"]["rc"] == 0, sec
+    assert sec["router-a"]["denied"] == 0 and sec["router-b"]["denied"] == 0, sec
+    keys_b = {p.name for p in (tmp_path / "pki-b").glob("*.key")}
+    assert "router-b.key" in keys_b and "agent-3.key" in keys_b
+    assert not keys_b & {"world.key", "leaders.key", "router-a.key", "ca.key"}
+    assert "tls/10.231.0.1:7447" in (tmp_path / "logs" / "router-b.log").read_text()
+    _assert_nothing_left(run_id)
+
+
 @pytest.mark.timeout(180)
 def test_ctrl_c_stops_every_node_and_deletes_the_namespaces(tmp_path: Path, run_id: str) -> None:
     _need_root()
