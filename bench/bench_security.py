@@ -5,8 +5,8 @@
    p99 of the round trip (two puts, four link crossings, two router hops) for a command-sized
    and a tick-sized payload, over plain TCP, mutual TLS, and mutual TLS with access control
    (deny by default, rules by certificate name) -- and the ratio to TCP;
-2. runs (``--run-duration``): ``corral run`` lockstep, plain vs ``--secure``: wall time, the
-   world's loop time and tick time (min / median / p99), digests;
+2. runs (``--run-duration``): ``corral run`` lockstep, plain vs ``--secure --no-acl-audit`` vs
+   ``--secure``: wall time, the world's loop time and tick time (min / median / p99), digests;
 3. realtime (``--realtime-duration``, the scenario's 50 Hz, speed 1): plain vs ``--secure``,
    deadline misses and loop jitter p99 (median and max over the processes).
 
@@ -45,6 +45,8 @@ from wire.scenario import load_scenario  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper.toml"
 PAYLOADS = {"cmd (~200 B)": 200, "tick (~1.6 kB)": 1600}
+MODES = ("tcp", "tls", "tls+acl")
+ROUNDS = 5
 
 
 def _q(values: list[float]) -> tuple[float, float, float]:
@@ -105,12 +107,16 @@ def round_trips(mode: str, pki_dir: Path, n: int, size: int) -> list[float]:
         router.close()
 
 
-def _run(duration: float, secure: bool, clock: str, out: Path) -> dict:
+VARIANTS = {"plain": (False, False), "secure, no audit": (True, False), "secure": (True, True)}
+
+
+def _run(duration: float, variant: str, clock: str, out: Path) -> dict:
     sc = with_overrides(load_scenario(PAPER), duration_s=duration)
-    conf = LaunchConf(options=RunOptions(clock=clock), secure=secure)
+    secure, audit = VARIANTS[variant]
+    conf = LaunchConf(options=RunOptions(clock=clock), secure=secure, acl_audit=audit)
     s = launch(sc, conf, str(PAPER), out, quiet=True)
     if s is None:
-        raise RuntimeError(f"run failed (secure={secure}, {clock}); logs in {out / 'logs'}")
+        raise RuntimeError(f"run failed ({variant}, {clock}); logs in {out / 'logs'}")
     return s
 
 
@@ -130,8 +136,12 @@ def main() -> int:
             t.add_column(col, justify="right")
         for label, size in PAYLOADS.items():
             base = None
-            for mode in ("tcp", "tls", "tls+acl"):
-                q = _q(round_trips(mode, pki.dir, args.n, size))
+            samples: dict[str, list[float]] = {m: [] for m in MODES}
+            for _ in range(ROUNDS):  # interleaved: a change of the machine's load hits every mode alike
+                for mode in MODES:
+                    samples[mode] += round_trips(mode, pki.dir, args.n // ROUNDS, size)
+            for mode in MODES:
+                q = _q(samples[mode])
                 base = base or q
                 res["round_trip_us"][f"{label} {mode}"] = q
                 t.add_row(label, mode, f"{q[0]:.0f}", f"{q[1]:.0f}", f"{q[2]:.0f}", f"{q[1] / base[1]:.2f}",
@@ -144,15 +154,15 @@ def main() -> int:
             for col in ("bus", "wall s", "world loop s", "tick min/med/p99 µs", "deadline misses",
                         "jitter p99 median/max µs", "denied", "digest"):
                 t.add_column(col, justify="right")
-            for secure in (False, True):
-                s = _run(dur, secure, clock, Path(tmp) / f"{clock}-{secure}")
+            for variant in VARIANTS:
+                s = _run(dur, variant, clock, Path(tmp) / f"{clock}-{variant.replace(' ', '').replace(',', '-')}")
                 w = s["processes"]["world"]["stats"]
                 jit = s["loop_jitter_us"]
-                res[f"{clock}_{'secure' if secure else 'plain'}"] = {
+                res[f"{clock} {variant}"] = {
                     "wall_s": s["wall_s"], "loop_wall_s": w.get("loop_wall_s"), "tick_us": [w.get("tick_min_us"),
                     w.get("tick_p50_us"), w.get("tick_p99_us")], "deadline_misses": s["deadline_misses"],
                     "jitter_p99": jit, "digest": s["digest"], "security": s["security"]}
-                t.add_row("secure" if secure else "plain", f"{s['wall_s']:.1f}", f"{w.get('loop_wall_s', 0):.2f}",
+                t.add_row(variant, f"{s['wall_s']:.1f}", f"{w.get('loop_wall_s', 0):.2f}",
                           f"{w.get('tick_min_us', 0):.0f}/{w.get('tick_p50_us', 0):.0f}/{w.get('tick_p99_us', 0):.0f}",
                           str(s["deadline_misses"]),
                           f"{jit['p99_median'] or 0:.0f}/{jit['p99_max'] or 0:.0f}",

@@ -103,6 +103,8 @@ class AclAudit:
                     buf += chunk
                     *lines, buf = buf.split(b"\n")
                     for raw in lines:
+                        if b"access_control" in raw and b"unauthorized" not in raw and b"CertCommonName(" not in raw:
+                            continue  # the bulk: an allowed message (nothing to count, nothing to map)
                         if not self.feed(raw.decode("utf-8", "replace")):
                             dst.write(raw + b"\n")
 
@@ -156,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     audit = None
     if args.acl_log:
         os.environ["RUST_LOG"] = ACL_LOG_FILTER
+        os.environ["NO_COLOR"] = "1"  # plain lines: less to write and to parse
         audit = AclAudit()
         audit.tap(1)  # Zenoh's tracing writes to stdout
     if args.acl_log or "RUST_LOG" in os.environ:
