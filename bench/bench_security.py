@@ -46,7 +46,7 @@ from wire.scenario import load_scenario  # noqa: E402
 PAPER = ROOT / "scenarios" / "paper.toml"
 PAYLOADS = {"cmd (~200 B)": 200, "tick (~1.6 kB)": 1600}
 MODES = ("tcp", "tls", "tls+acl")
-ROUNDS = 5
+ROUNDS = 10
 
 
 def _q(values: list[float]) -> tuple[float, float, float]:
@@ -70,8 +70,9 @@ def _bench_acl() -> dict:
                          {"rules": ["disc", "pong-out", "pong-in", "pong-sub"], "subjects": ["pong"]}]}
 
 
-def round_trips(mode: str, pki_dir: Path, n: int, size: int) -> list[float]:
-    """``n`` ping-pong round trips (µs) through a router in ``mode``: tcp, tls, tls+acl."""
+def round_trips(mode: str, pki_dir: Path, n: int, size: int) -> tuple[list[float], float]:
+    """``n`` ping-pong round trips (µs) through a router in ``mode`` (tcp, tls, tls+acl), and the CPU time
+    this process (router and both clients: every encryption and decryption of the round trip) spent on them."""
     secure = mode != "tcp"
     ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
     router = open_session(router_conf((ep,), pki=str(pki_dir) if secure else None,
@@ -93,6 +94,7 @@ def round_trips(mode: str, pki_dir: Path, n: int, size: int) -> list[float]:
             assert time.monotonic() < deadline, f"{mode}: no echo within 10 s"
             pub.put(payload)
         out = []
+        cpu0 = time.process_time()
         for _ in range(n):
             got.clear()
             t0 = time.perf_counter_ns()
@@ -100,7 +102,7 @@ def round_trips(mode: str, pki_dir: Path, n: int, size: int) -> list[float]:
             if not got.wait(2.0):
                 raise RuntimeError(f"{mode}: an echo took longer than 2 s")
             out.append((time.perf_counter_ns() - t0) / 1e3)
-        return out
+        return out, time.process_time() - cpu0
     finally:
         for s in sessions:
             s.close()
@@ -125,6 +127,7 @@ def main() -> int:
     p.add_argument("--n", type=int, default=2000, help="round trips per mode and payload")
     p.add_argument("--run-duration", type=float, default=0.0, help="simulated s of the lockstep runs (0: skip)")
     p.add_argument("--realtime-duration", type=float, default=0.0, help="simulated s of the realtime runs (0: skip)")
+    p.add_argument("--repeat", type=int, default=1, help="runs per variant (interleaved)")
     p.add_argument("--json", default=None, help="also write the figures here")
     args = p.parse_args()
     con = Console()
@@ -132,20 +135,24 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         pki = ensure_pki(Path(tmp) / "pki", ["world", "agent-1", "router"])
         t = Table(title=f"put -> echo round trip through one router, {args.n} each (µs)")
-        for col in ("payload", "link", "min", "median", "p99", "median / tcp", "p99 / tcp"):
+        for col in ("payload", "link", "min", "median", "p99", "median / tcp", "p99 / tcp", "CPU µs / round trip"):
             t.add_column(col, justify="right")
         for label, size in PAYLOADS.items():
             base = None
             samples: dict[str, list[float]] = {m: [] for m in MODES}
+            cpu: dict[str, float] = {m: 0.0 for m in MODES}
             for _ in range(ROUNDS):  # interleaved: a change of the machine's load hits every mode alike
                 for mode in MODES:
-                    samples[mode] += round_trips(mode, pki.dir, args.n // ROUNDS, size)
+                    rtt, cpu_s = round_trips(mode, pki.dir, args.n // ROUNDS, size)
+                    samples[mode] += rtt
+                    cpu[mode] += cpu_s
             for mode in MODES:
                 q = _q(samples[mode])
+                cpu_us = cpu[mode] / len(samples[mode]) * 1e6
                 base = base or q
-                res["round_trip_us"][f"{label} {mode}"] = q
+                res["round_trip_us"][f"{label} {mode}"] = {"min_median_p99": q, "cpu_us": cpu_us}
                 t.add_row(label, mode, f"{q[0]:.0f}", f"{q[1]:.0f}", f"{q[2]:.0f}", f"{q[1] / base[1]:.2f}",
-                          f"{q[2] / base[2]:.2f}")
+                          f"{q[2] / base[2]:.2f}", f"{cpu_us:.0f}")
         con.print(t)
         for clock, dur in (("lockstep", args.run_duration), ("realtime", args.realtime_duration)):
             if dur <= 0:
@@ -154,11 +161,12 @@ def main() -> int:
             for col in ("bus", "wall s", "world loop s", "tick min/med/p99 µs", "deadline misses",
                         "jitter p99 median/max µs", "denied", "digest"):
                 t.add_column(col, justify="right")
-            for variant in VARIANTS:
-                s = _run(dur, variant, clock, Path(tmp) / f"{clock}-{variant.replace(' ', '').replace(',', '-')}")
+            for rep, variant in [(r, v) for r in range(args.repeat) for v in VARIANTS]:
+                tag = f"{clock}-{variant.replace(' ', '').replace(',', '-')}-{rep}"
+                s = _run(dur, variant, clock, Path(tmp) / tag)
                 w = s["processes"]["world"]["stats"]
                 jit = s["loop_jitter_us"]
-                res[f"{clock} {variant}"] = {
+                res[f"{clock} {variant} #{rep}"] = {
                     "wall_s": s["wall_s"], "loop_wall_s": w.get("loop_wall_s"), "tick_us": [w.get("tick_min_us"),
                     w.get("tick_p50_us"), w.get("tick_p99_us")], "deadline_misses": s["deadline_misses"],
                     "jitter_p99": jit, "digest": s["digest"], "security": s["security"]}
