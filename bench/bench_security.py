@@ -137,7 +137,7 @@ def main() -> int:
         t = Table(title=f"put -> echo round trip through one router, {args.n} each (µs)")
         for col in ("payload", "link", "min", "median", "p99", "median / tcp", "p99 / tcp", "CPU µs / round trip"):
             t.add_column(col, justify="right")
-        for label, size in PAYLOADS.items():
+        for label, size in PAYLOADS.items() if args.n > 0 else ():
             base = None
             samples: dict[str, list[float]] = {m: [] for m in MODES}
             cpu: dict[str, float] = {m: 0.0 for m in MODES}
@@ -153,7 +153,8 @@ def main() -> int:
                 res["round_trip_us"][f"{label} {mode}"] = {"min_median_p99": q, "cpu_us": cpu_us}
                 t.add_row(label, mode, f"{q[0]:.0f}", f"{q[1]:.0f}", f"{q[2]:.0f}", f"{q[1] / base[1]:.2f}",
                           f"{q[2] / base[2]:.2f}", f"{cpu_us:.0f}")
-        con.print(t)
+        if args.n > 0:
+            con.print(t)
         for clock, dur in (("lockstep", args.run_duration), ("realtime", args.realtime_duration)):
             if dur <= 0:
                 continue
