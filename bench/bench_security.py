@@ -129,10 +129,12 @@ def main() -> int:
     p.add_argument("--realtime-duration", type=float, default=0.0, help="simulated s of the realtime runs (0: skip)")
     p.add_argument("--repeat", type=int, default=1, help="runs per variant (interleaved)")
     p.add_argument("--json", default=None, help="also write the figures here")
+    p.add_argument("--keep", default=None, metavar="DIR", help="keep the run directories (and PKI) in DIR")
     args = p.parse_args()
     con = Console()
     res: dict = {"round_trip_us": {}}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = args.keep or scratch
         pki = ensure_pki(Path(tmp) / "pki", ["world", "agent-1", "router"])
         t = Table(title=f"put -> echo round trip through one router, {args.n} each (µs)")
         for col in ("payload", "link", "min", "median", "p99", "median / tcp", "p99 / tcp", "CPU µs / round trip"):

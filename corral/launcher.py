@@ -111,7 +111,7 @@ def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
         log_level=resolve(None, env.node_log_level, None, "INFO"),
         viewer=args.viewer or "none", viewer_url=args.viewer_url,
         agent_nice=resolve(None, env.agent_nice, None, AGENT_NICE),
-        bus="router" if args.secure else (args.bus or "router"), secure=bool(args.secure),
+        bus=args.bus or "router", secure=bool(args.secure),  # --secure --bus peer: check_conf refuses it
         pki_dir=args.pki, acl_audit=not args.no_acl_audit,
     )
 
@@ -348,5 +348,10 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
 
 def run_zenoh_cli(sc: Scenario, args: argparse.Namespace, env: Settings) -> dict | None:
     """Entry point for ``corral run --transport zenoh`` (see :func:`add_zenoh_arguments`)."""
-    return launch(sc, conf_from_args(args, env), args.scenario, Path(args.out), quiet=bool(args.quiet))
+    conf = conf_from_args(args, env)
+    problem = check_conf(conf)
+    if problem:  # a usage error: exit status 2, one line
+        print(f"corral: {problem}", file=sys.stderr)
+        raise SystemExit(2)
+    return launch(sc, conf, args.scenario, Path(args.out), quiet=bool(args.quiet))
 
