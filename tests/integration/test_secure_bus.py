@@ -242,12 +242,50 @@ def test_router_process_counts_what_its_acl_denied(sc, pki, tmp_path: Path) -> N
     assert b"access_control" not in out  # the trace lines are counted, not logged
 
 
+def _attack_run(out: Path, launcher: subprocess.Popen, name: str = "agent-2", target: int = 1) -> int:
+    """Issue 11's attack on a running secure run: read DIR/bus.json, connect with follower ``name``'s own
+    certificate (from DIR/pki) and put forged commands tau = [60, 60] on follower ``target``'s command key
+    until the run is over; returns how many were put."""
+    deadline = time.monotonic() + 60
+    while not (out / "bus.json").is_file() or not json.loads((out / "bus.json").read_text() or "{}").get("on"):
+        assert launcher.poll() is None and time.monotonic() < deadline, "the run never published bus.json"
+        time.sleep(0.05)
+    bus = json.loads((out / "bus.json").read_text())
+    attacker = None
+    while attacker is None:
+        try:
+            attacker = _client(bus["endpoints"][0], Path(bus["pki"]), name)
+        except zenoh.ZError:
+            assert time.monotonic() < deadline, "could not connect to the run's router"
+    pub = attacker.declare_publisher(f"{bus['keys'][:-3]}/agent/{target}/cmd")
+    n = 0
+    try:
+        while launcher.poll() is None and time.monotonic() < deadline + 120:
+            pub.put(_forge([60.0, 60.0], target, f"agent-{target}", 0, 1))
+            n += 1
+            time.sleep(0.001)
+            if n % 100 == 0 and not json.loads((out / "bus.json").read_text() or '{"on": true}').get("on", True):
+                break  # the router is gone: further puts count nowhere
+    finally:
+        attacker.close()
+    return n
+
+
 @pytest.mark.timeout(240)
-def test_secure_lockstep_run_has_the_inproc_digest(tmp_path: Path) -> None:
+def test_secure_lockstep_run_under_attack_has_the_inproc_digest(tmp_path: Path) -> None:
+    """The secure lockstep run, attacked as in issue 11 by a holder of follower 2's certificate, has the
+    in-process digest, and the router counted the forged commands it denied."""
     out = tmp_path / "secure"
-    r = subprocess.run([sys.executable, "-m", "corral.cli", "run", str(CROSSING), "--duration", "2", "--secure",
-                        "--out", str(out), "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=200)
-    assert r.returncode == 0, r.stderr[-2000:]
+    launcher = subprocess.Popen([sys.executable, "-m", "corral.cli", "run", str(CROSSING), "--duration", "2",
+                                 "--secure", "--out", str(out), "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    try:
+        forged = _attack_run(out, launcher)
+        _, err = launcher.communicate(timeout=200)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 0, err[-2000:]
     s = json.loads((out / "summary.json").read_text())
     ref = tmp_path / "inproc"
     r = subprocess.run([sys.executable, "-m", "corral.cli", "run", str(CROSSING), "--duration", "2", "--transport",
@@ -255,7 +293,12 @@ def test_secure_lockstep_run_has_the_inproc_digest(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-2000:]
     assert s["status"] == "ok" and s["digest"] == json.loads((ref / "summary.json").read_text())["digest"]
     sec = s["security"]
-    assert sec["tls"] and sec["acl"] and sec["denied_by_rule"] == 0 and sec["rejected_by_node"] == 0, sec
+    assert sec["tls"] and sec["acl"] and sec["rejected_by_node"] == 0, sec
+    rows = {(r["subject"], r["key"]): r["messages"] for r in sec["denied_detail"]}
+    # puts made before the attacker's session learnt of the world's subscription never leave it (Zenoh's
+    # write-side filtering), nor do those after the router stopped: every denied one was put, not every one
+    assert forged > 100 and 100 <= rows[("agent-2", f"corral/{s['run_id']}/agent/1/cmd")] <= forged, (forged, rows)
+    assert sec["denied_by_rule"] == sum(rows.values())
     assert s["bus"]["endpoint"].startswith("tls/127.0.0.1:")
     bus = json.loads((out / "bus.json").read_text())
     assert bus["endpoints"] == [s["bus"]["endpoint"]] and bus["on"] is False and bus["ended_at"] >= bus["started_at"]
