@@ -33,6 +33,7 @@ from corral.runtime.conf import RunOptions
 from corral.runtime.node import Node
 from corral.runtime.router import router_conf
 from wire.codec import encode
+from wire.derived import barrier_names
 from wire.messages import CmdMsg, Header
 from wire.overrides import with_overrides
 from wire.scenario import load_scenario
@@ -242,7 +243,8 @@ def test_router_process_counts_what_its_acl_denied(sc, pki, tmp_path: Path) -> N
     assert b"access_control" not in out  # the trace lines are counted, not logged
 
 
-def _attack_run(out: Path, launcher: subprocess.Popen, name: str = "agent-2", target: int = 1) -> int:
+def _attack_run(out: Path, launcher: subprocess.Popen, name: str = "agent-2", target: int = 1,
+                scenario: Path = CROSSING) -> int:
     """Issue 11's attack on a running secure run: read DIR/bus.json, connect with follower ``name``'s own
     certificate (from DIR/pki) and put forged commands tau = [60, 60] on follower ``target``'s command key
     until the run is over; returns how many were put."""
@@ -258,10 +260,11 @@ def _attack_run(out: Path, launcher: subprocess.Popen, name: str = "agent-2", ta
         except zenoh.ZError:
             assert time.monotonic() < deadline, "could not connect to the run's router"
     pub = attacker.declare_publisher(f"{bus['keys'][:-3]}/agent/{target}/cmd")
+    nb = len(barrier_names(load_scenario(scenario)))  # well-formed: were it let through, the world would apply it
     n = 0
     try:
         while launcher.poll() is None and time.monotonic() < deadline + 120:
-            pub.put(_forge([60.0, 60.0], target, f"agent-{target}", 0, 1))
+            pub.put(_forge([60.0, 60.0], target, f"agent-{target}", 0, nb))
             n += 1
             time.sleep(0.001)
             if n % 100 == 0 and not json.loads((out / "bus.json").read_text() or '{"on": true}').get("on", True):
