@@ -5,8 +5,9 @@
 * a client holding follower 5's certificate that puts forged commands on follower 3's command key is
   denied by the router and the world's plant is unaffected; the positive control (the same puts, the same
   TLS, access control off) shows that they arrive and move the plant;
-* a forged payload on follower 5's *own* key (header and agent id of follower 3) passes the router and is
-  rejected by the world (``sender``): what Zenoh's ACL cannot express;
+* a forged payload on follower 5's *own* key (header and agent id of follower 3; an ``abort`` signed
+  "launcher" on its own ctl key) passes the router and is rejected by the world (``sender``): what Zenoh's
+  ACL cannot express;
 * the router process counts the messages its ACL denied;
 * the secure lockstep run has the in-process digest (and, slow, the plain Zenoh run's).
 
@@ -322,3 +323,32 @@ def test_secure_lockstep_run_has_the_plain_run_digest(tmp_path: Path) -> None:
         assert r.returncode == 0, r.stderr[-2000:]
         digests[mode] = json.loads((out / "summary.json").read_text())["digest"]
     assert digests["plain"] is not None and digests["plain"] == digests["secure"]
+
+
+@pytest.mark.timeout(60)
+def test_a_control_message_in_anothers_name_is_rejected_by_the_world(sc, pki, secure_router) -> None:
+    """agent-5 may put on ctl/agent-5; an ``abort`` there signed "launcher" would end the run (the world obeys
+    an abort from anyone) -- the world refuses it (``sender``); agent-5's own ``ready`` there it takes."""
+    from wire.messages import CtlMsg
+
+    ep = secure_router(True)
+    world_bus = ZenohBus(_client(ep, pki.dir, "world"))
+    attacker = _client(ep, pki.dir, "agent-5")
+    loop = WorldLoop(Node("world", RUN, world_bus), sc, RunOptions(), expect=["agent-5"], out=None)
+    try:
+        pub = attacker.declare_publisher(f"corral/{RUN}/ctl/agent-5")
+        deadline = time.monotonic() + WAIT_S
+        while "agent-5" not in loop.sup.ready:  # the positive control: its own ready, in its own name
+            assert time.monotonic() < deadline, "agent-5's ready never reached the world"
+            pub.put(encode(CtlMsg(Header("agent-5", 1, -1, time.time()), "ready")))
+            loop.drain(0.05)
+        pub.put(encode(CtlMsg(Header("launcher", 1, 0, time.time()), "abort", "forged")))
+        pub.put(encode(CtlMsg(Header("agent-3", 1, -1, time.time()), "ready")))
+        while loop.node.codec.rejected["sender"] < 2:  # raises Stop if the abort were obeyed
+            assert time.monotonic() < deadline, f"rejections: {dict(loop.node.codec.rejected)}"
+            loop.drain(0.05)
+        assert "agent-3" not in loop.sup.ready
+    finally:
+        attacker.close()
+        loop.node.close()
+        world_bus.close()
