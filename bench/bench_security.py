@@ -161,7 +161,7 @@ def main() -> int:
             if dur <= 0:
                 continue
             t = Table(title=f"paper scenario, {dur:g} s simulated, {clock}")
-            for col in ("bus", "wall s", "world loop s", "tick min/med/p99 µs", "deadline misses",
+            for col in ("bus", "wall s", "world loop s", "router CPU s", "tick min/med/p99 µs", "deadline misses",
                         "jitter p99 median/max µs", "denied", "digest"):
                 t.add_column(col, justify="right")
             for rep, variant in [(r, v) for r in range(args.repeat) for v in VARIANTS]:
@@ -172,8 +172,10 @@ def main() -> int:
                 res[f"{clock} {variant} #{rep}"] = {
                     "wall_s": s["wall_s"], "loop_wall_s": w.get("loop_wall_s"), "tick_us": [w.get("tick_min_us"),
                     w.get("tick_p50_us"), w.get("tick_p99_us")], "deadline_misses": s["deadline_misses"],
-                    "jitter_p99": jit, "digest": s["digest"], "security": s["security"]}
+                    "jitter_p99": jit, "digest": s["digest"], "security": s["security"],
+                    "router_cpu_s": (s["bus"]["router"] or {}).get("cpu_s")}
                 t.add_row(variant, f"{s['wall_s']:.1f}", f"{w.get('loop_wall_s', 0):.2f}",
+                          f"{(s['bus']['router'] or {}).get('cpu_s') or 0:.2f}",
                           f"{w.get('tick_min_us', 0):.0f}/{w.get('tick_p50_us', 0):.0f}/{w.get('tick_p99_us', 0):.0f}",
                           str(s["deadline_misses"]),
                           f"{jit['p99_median'] or 0:.0f}/{jit['p99_max'] or 0:.0f}",

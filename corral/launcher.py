@@ -183,6 +183,18 @@ def _secure_setup(sc: Scenario, conf: LaunchConf, out: Path, run_id: str) -> Pki
     return pki
 
 
+def _cpu_s(child: Child) -> float | None:
+    """CPU seconds (user + system, every thread) a running child has used, from /proc; None if unknown."""
+    if child.proc is None or child.poll() is not None:
+        return None
+    try:
+        with open(f"/proc/{child.proc.pid}/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _write_bus_json(out: Path, run_id: str, endpoint: str, pki: Pki | None, started_at: float | None = None,
                     ended_at: float | None = None) -> None:
     """DIR/bus.json: where the run's router is (for tools that join the run), and whether it is still on."""
@@ -302,6 +314,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline and len(st.reports) < sum(1 for c in kids if c.name not in SERVICES):
             st.pump(node)
+        router_cpu_s = _cpu_s(kids[0]) if kids[0].name == ROUTER else None  # before it exits (then /proc is gone)
         shutdown([c for c in kids if c.name == ROUTER], lambda: None, lambda: time.sleep(0.02), grace_s=0.0)
         if kids[0].name == ROUTER:
             _write_bus_json(out, run_id, endpoint, pki, ended_at=time.time())
@@ -333,7 +346,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     summary["run_id"] = run_id
     router = next((c for c in kids if c.name == ROUTER), None)
     summary["bus"] = {"mode": conf.bus, "endpoint": endpoint,
-                      "router": None if router is None else {"rc": router.rc, "exit": router.cause()}}
+                      "router": None if router is None else {"rc": router.rc, "exit": router.cause(),
+                                                             "cpu_s": router_cpu_s}}
     summary["security"] = security_summary(pki is not None, pki is not None, st.reports,
                                            out / "logs" / "router-acl.json" if pki and conf.acl_audit else None)
     write_run(out, summary, {}, Path(scenario_path))
