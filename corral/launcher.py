@@ -84,6 +84,7 @@ class LaunchConf:
     secure: bool = False  # mutual TLS on every link and the router's access control (implies bus="router")
     pki_dir: str | None = None  # certificates to use (default: generate DIR/pki/)
     acl_audit: bool = True  # secure: the router traces its ACL decisions and counts the denied messages
+    record_decimate: tuple[str, ...] | None = None  # the bus recorder's KEY=N rules (None: its default; ("none",): all)
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -101,6 +102,9 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
                    help="--secure: take ca.crt and <process>.crt/.key from DIR (default: generate OUT/pki/)")
     g.add_argument("--no-acl-audit", action="store_true",
                    help="--secure: do not trace the router's access-control decisions (no denied count)")
+    g.add_argument("--record-decimate", action="append", default=None, metavar="KEY=N",
+                   help="bus recorder: keep every N-th message on KEY (relative to corral/<run>/, repeatable; "
+                   "'none' records everything; default: the recorder's, docs/observability.md)")
 
 
 def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
@@ -113,6 +117,7 @@ def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
         agent_nice=resolve(None, env.agent_nice, None, AGENT_NICE),
         bus=args.bus or "router", secure=bool(args.secure),  # --secure --bus peer: check_conf refuses it
         pki_dir=args.pki, acl_audit=not args.no_acl_audit,
+        record_decimate=tuple(args.record_decimate) if args.record_decimate else None,
     )
 
 
@@ -152,7 +157,8 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchC
     kids.append(Child("world", py + ["world"] + base + world_bus + _tls_args(pki, "world")
                       + ["--out", str(out), "--expect-alive", RECORDER, "--no-mcap"] + viewer, logs / "world.log"))
     rec_bus = (["--mode", "client"] if conf.bus == "router" else []) + _tls_args(pki, RECORDER)
-    kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, endpoint, conf.log_level) + rec_bus
+    kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, endpoint, conf.log_level,
+                                                      decimate=conf.record_decimate) + rec_bus
                       + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)], logs / f"{RECORDER}.log"))
     kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + node_bus + _tls_args(pki, "leaders"),
                       logs / "leaders.log"))
