@@ -83,14 +83,6 @@ class StepOutput:
     qp_ns: int  # the solver's own run time (0 without a solve); the caller times the whole step
     stale: int
 
-    @property
-    def step_ns(self) -> int:
-        """Transitional: 0.  The step no longer reads a clock; callers time ``step`` themselves.
-
-        Kept only until the runtime rewrite (issue 8) stops reading it; delete then.
-        """
-        return 0
-
 
 class FollowerController:
     """One follower's control law; state is private, inputs arrive as arguments."""

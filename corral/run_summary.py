@@ -31,6 +31,7 @@ __all__ = ["RunState", "read_report_files", "build_summary", "security_summary",
 
 #: the world's metric keys of summary.json (``Metrics.summary``): present even when the world never reported
 METRIC_KEYS = ("containment_error", "min_s", "violations", "violating_pairs", "qp", "tau_max", "min_pair_distance",
+               "pair_violations", "violating_follower_pairs",
                "timing_us", "stale_inputs", "safe_behaviour", "events", "ticks_done", "plant_faults")
 
 # the launcher's logger: these lines belong to its log, as before the split

@@ -46,7 +46,8 @@ def digest_of(*arrays: np.ndarray) -> str:
 class Metrics:
     """Accumulates per-tick observations of the swarm."""
 
-    def __init__(self, follower_ids: list[int], barrier_names: list[str], dt: float) -> None:
+    def __init__(self, follower_ids: list[int], barrier_names: list[str], dt: float,
+                 pair_distance: float = 0.0) -> None:
         self.ids = follower_ids
         self.names = barrier_names
         self.dt = dt
@@ -69,6 +70,9 @@ class Metrics:
         self.ticks = 0
         self.min_pair_distance = np.inf
         self._pairs = np.triu_indices(m, k=1)
+        #: followers closer than this (2 agent_radius) collide; 0: no pair check
+        self.pair_distance = pair_distance
+        self.pair_violated = np.zeros(self._pairs[0].size, dtype=bool)
 
     def observe(self, t: float, s: np.ndarray, err: np.ndarray, modes: list[str], tau: np.ndarray,
                 q: np.ndarray | None = None) -> None:
@@ -77,7 +81,10 @@ class Metrics:
         self.ticks += 1
         if q is not None and self._pairs[0].size:
             gaps = q[self._pairs[0]] - q[self._pairs[1]]
-            self.min_pair_distance = min(self.min_pair_distance, float(np.sqrt(np.einsum("ij,ij->i", gaps, gaps).min())))
+            dist = np.sqrt(np.einsum("ij,ij->i", gaps, gaps))
+            self.min_pair_distance = min(self.min_pair_distance, float(dist.min()))
+            if self.pair_distance > 0:
+                self.pair_violated |= dist < self.pair_distance
         below = s < self.min_s
         self.min_s = np.where(below, s, self.min_s)
         self.min_s_t = np.where(below, t, self.min_s_t)
@@ -129,6 +136,9 @@ class Metrics:
             },
             "tau_max": self.tau_max,
             "min_pair_distance": float(self.min_pair_distance) if np.isfinite(self.min_pair_distance) else None,
+            "pair_violations": int(self.pair_violated.sum()) if self.pair_distance > 0 else None,
+            "violating_follower_pairs": [f"{self.ids[i]}:{self.ids[j]}" for i, j, bad in
+                                         zip(*self._pairs, self.pair_violated) if bad],
             "timing_us": {
                 "control_step": percentiles(self.step_ns),
                 "qp_solve": percentiles(self.qp_ns),
