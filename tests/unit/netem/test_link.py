@@ -1,0 +1,126 @@
+"""netem.link: the seeded impairments of one link, against the definitions written out here.
+
+``unit_hash`` is checked against SplitMix64 (Steele, Lea, Flood 2014) implemented independently
+below with its published test vector; the impairments against their specification: loss drops
+a fraction ``loss``, duplication adds a later copy 1-3 ticks after, reordering holds a message
+1..reorder_ticks ticks, jitter adds a delay in [0, jitter_s]; all as functions of (seed, src,
+dst, seq) only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from netem.link import Impairments, Link, unit_hash
+from netem.schedule import DelaySchedule, due_tick
+from wire.expr import Expr
+
+M64 = (1 << 64) - 1
+
+
+def splitmix64_next(state: int) -> tuple[int, int]:
+    """One step of the SplitMix64 generator: (new state, output)."""
+    state = (state + 0x9E3779B97F4A7C15) & M64
+    z = state
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & M64
+    return state, z ^ (z >> 31)
+
+
+def test_splitmix64_reference_vector() -> None:
+    """The generator written here gives the published first outputs for seed 0 (so it is SplitMix64)."""
+    state, outs = 0, []
+    for _ in range(3):
+        state, z = splitmix64_next(state)
+        outs.append(z)
+    assert outs == [0xE220A8397B1DCDAF, 0x6E789E6AA1B965F4, 0x06C45D188009454F]
+
+
+def test_unit_hash_is_splitmix_chained_over_the_keys() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        keys = [int(k) for k in rng.integers(-(1 << 40), 1 << 40, size=int(rng.integers(1, 6)))]
+        h = 0x1234ABCD
+        for k in keys:
+            h = splitmix64_next(h ^ (k & M64))[1]
+        assert unit_hash(*keys) == (h >> 11) / float(1 << 53)
+        assert 0.0 <= unit_hash(*keys) < 1.0
+
+
+def link(imp: Impairments, seed: int = 3, delay: str = "0.1") -> Link:
+    return Link(2, 5, DelaySchedule(Expr(delay), 0.0, 0.0, seed, 0), 0.02, imp, seed)
+
+
+def test_no_impairment_is_the_schedules_due_tick() -> None:
+    ln = link(Impairments(), delay="0.07 + 0.05*sin(t)")
+    for seq in range(0, 500, 7):
+        assert ln.due_ticks(seq) == [due_tick(seq, 0.07 + 0.05 * np.sin(seq * 0.02), 0.02)]
+    assert ln.due_ticks(10, base_delay_s=0.5) == [due_tick(10, 0.5, 0.02)]
+
+
+@pytest.mark.parametrize("p", [0.1, 0.5])
+def test_loss_drops_the_fraction_it_says_and_only_by_its_own_draw(p: float) -> None:
+    ln = link(Impairments(loss=p))
+    n = 20000
+    lost = [seq for seq in range(n) if ln.due_ticks(seq) == []]
+    assert abs(len(lost) / n - p) < 4 * np.sqrt(p * (1 - p) / n)
+    assert lost == [seq for seq in range(n) if unit_hash(3, 2, 5, seq, 1) < p]
+    kept = [seq for seq in range(n) if seq not in set(lost)][:200]
+    assert all(ln.due_ticks(seq) == [due_tick(seq, 0.1, 0.02)] for seq in kept)
+
+
+def test_duplicates_arrive_one_to_three_ticks_after_the_first_copy() -> None:
+    p = 0.3
+    ln = link(Impairments(duplicate=p))
+    n = 20000
+    gaps = []
+    for seq in range(n):
+        dues = ln.due_ticks(seq)
+        assert dues[0] == due_tick(seq, 0.1, 0.02)
+        if len(dues) == 2:
+            gaps.append(dues[1] - dues[0])
+            assert unit_hash(3, 2, 5, seq, 5) < p
+    assert abs(len(gaps) / n - p) < 4 * np.sqrt(p * (1 - p) / n)
+    assert set(gaps) == {1, 2, 3}
+
+
+def test_reordered_messages_are_held_one_to_reorder_ticks() -> None:
+    p, hold = 0.25, 5
+    ln = link(Impairments(reorder=p, reorder_ticks=hold))
+    n = 20000
+    extra = [ln.due_ticks(seq)[0] - due_tick(seq, 0.1, 0.02) for seq in range(n)]
+    held = [e for e in extra if e]
+    assert abs(len(held) / n - p) < 4 * np.sqrt(p * (1 - p) / n)
+    assert set(held) == set(range(1, hold + 1))
+    # a held message is overtaken by the next ones (that is what reordering means)
+    firsts = [ln.due_ticks(seq)[0] for seq in range(n)]
+    assert any(firsts[i] > firsts[i + 1] for i in range(n - 1))
+
+
+def test_jitter_adds_a_uniform_delay_up_to_jitter_s() -> None:
+    j = 0.1
+    ln = link(Impairments(jitter_s=j))
+    n = 5000
+    extra_ticks = [ln.due_ticks(seq)[0] - due_tick(seq, 0.1, 0.02) for seq in range(n)]
+    assert set(extra_ticks) <= set(range(round(j / 0.02) + 1)) and max(extra_ticks) == round(j / 0.02)
+    for seq in range(0, n, 97):
+        assert ln.due_ticks(seq) == [due_tick(seq, 0.1 + j * unit_hash(3, 2, 5, seq, 2), 0.02)]
+
+
+def test_draws_depend_on_the_seed_and_the_link_not_on_the_call_order() -> None:
+    imp = Impairments(loss=0.3, duplicate=0.3, reorder=0.3, jitter_s=0.05)
+    a, b = link(imp, seed=3), link(imp, seed=4)
+    fwd = [a.due_ticks(s) for s in range(300)]
+    back = [a.due_ticks(s) for s in reversed(range(300))][::-1]
+    assert fwd == back
+    assert fwd != [b.due_ticks(s) for s in range(300)]
+    other_dir = Link(5, 2, a.schedule, 0.02, imp, 3)
+    assert fwd != [other_dir.due_ticks(s) for s in range(300)]
+
+
+def test_last_due_seq_is_the_newest_message_due_by_the_tick() -> None:
+    ln = link(Impairments(loss=0.2, reorder=0.2))
+    for tick in range(40, 200, 13):
+        want = max((s for s in range(10, tick) if ln.due_ticks(s) and min(ln.due_ticks(s)) <= tick), default=None)
+        assert ln.last_due_seq(tick, 9) == want
