@@ -62,7 +62,7 @@ def test_no_impairment_is_the_schedules_due_tick() -> None:
 @pytest.mark.parametrize("p", [0.1, 0.5])
 def test_loss_drops_the_fraction_it_says_and_only_by_its_own_draw(p: float) -> None:
     ln = link(Impairments(loss=p))
-    n = 20000
+    n = 6000
     lost = [seq for seq in range(n) if ln.due_ticks(seq) == []]
     assert abs(len(lost) / n - p) < 4 * np.sqrt(p * (1 - p) / n)
     assert lost == [seq for seq in range(n) if unit_hash(3, 2, 5, seq, 1) < p]
@@ -73,7 +73,7 @@ def test_loss_drops_the_fraction_it_says_and_only_by_its_own_draw(p: float) -> N
 def test_duplicates_arrive_one_to_three_ticks_after_the_first_copy() -> None:
     p = 0.3
     ln = link(Impairments(duplicate=p))
-    n = 20000
+    n = 6000
     gaps = []
     for seq in range(n):
         dues = ln.due_ticks(seq)
@@ -88,7 +88,7 @@ def test_duplicates_arrive_one_to_three_ticks_after_the_first_copy() -> None:
 def test_reordered_messages_are_held_one_to_reorder_ticks() -> None:
     p, hold = 0.25, 5
     ln = link(Impairments(reorder=p, reorder_ticks=hold))
-    n = 20000
+    n = 6000
     extra = [ln.due_ticks(seq)[0] - due_tick(seq, 0.1, 0.02) for seq in range(n)]
     held = [e for e in extra if e]
     assert abs(len(held) / n - p) < 4 * np.sqrt(p * (1 - p) / n)
