@@ -66,7 +66,8 @@ def test_loss_drops_the_fraction_it_says_and_only_by_its_own_draw(p: float) -> N
     lost = [seq for seq in range(n) if ln.due_ticks(seq) == []]
     assert abs(len(lost) / n - p) < 4 * np.sqrt(p * (1 - p) / n)
     assert lost == [seq for seq in range(n) if unit_hash(3, 2, 5, seq, 1) < p]
-    kept = [seq for seq in range(n) if seq not in set(lost)][:200]
+    dropped = set(lost)
+    kept = [seq for seq in range(n) if seq not in dropped][:200]
     assert all(ln.due_ticks(seq) == [due_tick(seq, 0.1, 0.02)] for seq in kept)
 
 
