@@ -6,10 +6,11 @@ schedules and the ECBF gains (docs/safety.md, "Derived margins").  Three pieces:
 
 * :class:`ModelBounds` -- sups over the parameter box and every configuration of
   the model error's ingredients (torque sensitivity ``W``, ``|E|``, ``|dE/dq|``,
-  the Coriolis part, the inertia), computed on a grid.  The controller uses them
-  in the online observer bound (:class:`ObserverBound`) and the sampling margin.
-* :func:`sampling_margin` -- how far the ECBF condition can fall within one
-  period under the held torque (Breeden, Garg, Panagou 2022, first-order form).
+  the Coriolis part, the inertia), computed on a grid.
+* :func:`row_margins` -- the observer bound N and the jerk bound J of every row at
+  the scenario's reference motion: what the default filter uses (agent/obcbf.py).
+* :func:`sampling_margin`, :func:`end_of_period_bound` -- the ZOH margin: the
+  ECBF condition at the end of the period under the held torque.
 * :func:`check_scenario` -- the margins at the scenario's reference motion, every
   passage (pair of barriers) that the inflated safe sets close, with place and
   time, and whether the scenario can be made safe at all.
@@ -31,8 +32,8 @@ from .models import ELModel, make_model
 
 __all__ = [
     "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel", "delay_bound",
-    "RowMargins", "row_margins", "standoff",
-    "ObserverBound", "sampling_margin", "Passage", "ScenarioCheck", "check_scenario",
+    "RowMargins", "row_margins", "standoff", "end_of_period_bound",
+    "state_rate", "sampling_margin", "Passage", "ScenarioCheck", "check_scenario",
 ]
 
 _Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only)
@@ -124,21 +125,21 @@ def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> Mo
         bC_tp = np.einsum("gde,gke->gkd", minv_tp, np.stack([model.minv_h_many(qp, u, grid)[1] for u in dirs], axis=1)
                           - model.minv_h_many(qp, np.zeros(2), grid)[1][:, None, :])
         bG_t = np.einsum("gde,ge->gd", minv_t, h0_t)
-        for th in nominals:
-            mn, g0n = model.minv_h(q, np.zeros(2), th)
-            mnp, _ = model.minv_h(qp, np.zeros(2), th)
-            hCn = np.stack([model.minv_h(q, u, th)[1] - g0n for u in dirs])  # (K, 2)
-            hCnp = np.stack([model.minv_h(qp, u, th)[1] - model.minv_h(qp, np.zeros(2), th)[1] for u in dirs])
-            E = minv_t - mn[None]
-            Ep = minv_tp - mnp[None]
-            W = max(W, float(np.abs(np.einsum("kd,gde->gke", dirs, E)).sum(axis=2).max()))
-            E2 = max(E2, float(np.linalg.svd(E, compute_uv=False).max()))
-            dE2 = max(dE2, float(np.linalg.svd((Ep - E) / dq_eps, compute_uv=False).max()))
-            bC = bC_t - (hCn @ mn.T)[None]
-            bCp = bC_tp - (hCnp @ mnp.T)[None]
-            B2 = max(B2, float(np.linalg.norm(bC, axis=2).max()))
-            dB3 = max(dB3, float(np.linalg.norm((bCp - bC) / dq_eps, axis=2).max()))
-            B0 = max(B0, float(np.linalg.norm(bG_t - (mn @ g0n)[None], axis=1).max()))
+        # every nominal model at once: (m, ...) stacks
+        mn, g0n = model.minv_h_many(q, np.zeros(2), nominals)
+        mnp, g0np = model.minv_h_many(qp, np.zeros(2), nominals)
+        hCn = np.stack([model.minv_h_many(q, u, nominals)[1] for u in dirs], axis=1) - g0n[:, None, :]  # (m, K, 2)
+        hCnp = np.stack([model.minv_h_many(qp, u, nominals)[1] for u in dirs], axis=1) - g0np[:, None, :]
+        E = minv_t[None] - mn[:, None]  # (m, G, 2, 2)
+        Ep = minv_tp[None] - mnp[:, None]
+        W = max(W, float(np.abs(np.einsum("kd,mgde->mgke", dirs, E)).sum(axis=3).max()))
+        E2 = max(E2, float(np.linalg.svd(E.reshape(-1, 2, 2), compute_uv=False).max()))
+        dE2 = max(dE2, float(np.linalg.svd(((Ep - E) / dq_eps).reshape(-1, 2, 2), compute_uv=False).max()))
+        bC = bC_t[None] - np.einsum("mde,mke->mkd", mn, hCn)[:, None]  # (m, G, K, 2)
+        bCp = bC_tp[None] - np.einsum("mde,mke->mkd", mnp, hCnp)[:, None]
+        B2 = max(B2, float(np.linalg.norm(bC, axis=3).max()))
+        dB3 = max(dB3, float(np.linalg.norm((bCp - bC) / dq_eps, axis=3).max()))
+        B0 = max(B0, float(np.linalg.norm(bG_t[None] - np.einsum("mde,me->md", mn, g0n)[:, None], axis=2).max()))
     if model.name != "planar2":
         dE2 = dB3 = 0.0  # M, C independent of q
     return ModelBounds(W=W, E2=E2, dE2=dE2, B2=B2, dB3=dB3, B0=B0, minv_max=minv_max, minv_min=minv_min, C2=C2, G0=G0)
@@ -212,39 +213,6 @@ def delay_bound(sc: Scenario) -> float:
 
 
 # -- the online bounds the controller uses ---------------------------------------------
-class ObserverBound:
-    """Running bound N_k >= |Delta(x_k, tau_{k-1}) - Delta_hat_k| of the observer (53).
-
-    Discretised with the control period T, the observer error obeys
-    ``e_{k+1} = (1 - k1 T) e_k + (Delta_{k+1} - Delta_k) - k1 r_k`` where ``r_k`` is the
-    ZOH integration residual (|r_k| <= T^2/2 sup|psi''|).  So
-
-        N_{k+1} = |1 - k1 T| N_k + W |tau_k - tau_{k-1}|_inf + T L_k + k1 T^2 / 2 J_k,
-
-    ``L_k`` bounding the rate of the state-dependent part of Delta at the current state
-    and ``J_k`` the third derivative of h (see :func:`sampling_margin`).  N_0 bounds
-    |Delta(x_0, 0)| (the observer starts with Delta_hat = 0).  The torque dependence of
-    Delta enters through the actual torque changes: a torque that jumps inflates the
-    bound, one that settles lets it decay at the observer's rate k1.
-    """
-
-    def __init__(self, n_rows: int, k1: float, dt: float, mb: ModelBounds) -> None:
-        self.k1, self.dt, self.mb = float(k1), float(dt), mb
-        self.decay = abs(1.0 - self.k1 * self.dt)
-        self.N = np.zeros(n_rows)
-        self.started = False
-
-    def start(self, speed: float) -> None:
-        mb = self.mb
-        self.N[:] = mb.B2 * speed * speed + mb.B0
-        self.started = True
-
-    def advance(self, dtau_inf: float, rate: np.ndarray, jerk: np.ndarray) -> None:
-        """One period: torque change |tau_k - tau_{k-1}|_inf, state rates L_k and J_k per row."""
-        T = self.dt
-        self.N = self.decay * self.N + self.mb.W * dtau_inf + T * rate + 0.5 * self.k1 * T * T * jerk
-
-
 def state_rate(mb: ModelBounds, speed: float, tau_norm: float, accel: float, turn_rate: np.ndarray) -> np.ndarray:
     """L: |d/dt Delta| at fixed torque, per row (``turn_rate`` = |dn/dt| of the row's normal)."""
     return (turn_rate * (mb.E2 * tau_norm + mb.B2 * speed * speed + mb.B0)
@@ -322,6 +290,18 @@ def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds) -> RowMargins:
     turn = np.where(np.isfinite(radii), rel / np.where(np.isfinite(radii), radii, 1.0), 0.0)
     N = T * state_rate(mb, speed_T, tau, acc, turn) + 0.5 * T * J
     return RowMargins(N=N, J=J, speed=v, accel=acc, tau_norm=tau, dtau=dtau)
+
+
+def end_of_period_bound(hd: np.ndarray, h: np.ndarray, alpha1: float, alpha0: float, T: float, J: np.ndarray
+                        ) -> np.ndarray:
+    """u_T: the bound on -h'' that keeps the ECBF condition at the end of the period.
+
+    Taylor with remainder under the held torque, J bounding the third derivative of h:
+    -h'' (1 + a1 T + a0 T^2/2) <= (a1 + a0 T) h' + a0 h - J (T + a1 T^2/2 + a0 T^3/6).
+    """
+    c_h = 1.0 + alpha1 * T + 0.5 * alpha0 * T * T
+    c_j = T + 0.5 * alpha1 * T * T + alpha0 * T ** 3 / 6.0
+    return ((alpha1 + alpha0 * T) * hd + alpha0 * h - J * c_j) / c_h
 
 
 def standoff(rm: RowMargins, T: float, alpha1: float, alpha0: float) -> np.ndarray:

@@ -8,9 +8,9 @@ Margin: the paper's N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55) with ``[safety] margi
   the torque then applied, up to N = T L + T J / 2 (one period's change of Delta at
   fixed torque and the ZOH residual), evaluated at the scenario's reference motion
   (:func:`agent.margins.row_margins`, the same numbers ``corral check`` prints);
-* the torque dependence of Delta kept exact per vertex theta_v of the parameter box:
+* the torque dependence of Delta kept exact per model theta_v of a 3^p grid over the box:
   Delta(tau) = Delta(tau_prev) + c E_v (tau - tau_prev), E_v = M(theta_v)^{-1} - Mbar^{-1},
-  one row per barrier and vertex (the true model is one point of the box);
+  one row per barrier and grid model (the true model is one point of the box);
 * the ZOH condition at the *end* of the period under the held torque (Taylor with
   remainder, ``J >= |h'''|`` on the period)::
 
@@ -30,7 +30,7 @@ import numpy as np
 from .barriers import BarrierTerms, Geometry
 from .qp import SafetyQP
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
-from .margins import ModelBounds, RowMargins
+from .margins import ModelBounds, RowMargins, end_of_period_bound
 from .deadlock import DeadlockEscape
 from .pairs import PairStates, neighbour_discs
 from .squeeze import stadium_points
@@ -39,7 +39,12 @@ from .uncertainty import DisturbanceObserver, input_sensitivity, parameter_grid
 if TYPE_CHECKING:
     from .controller import FollowerSpec, ObstacleState
 
-__all__ = ["DerivedMargins", "PairParams", "ObCbfParams", "ObCbfFilter"]
+__all__ = ["DerivedMargins", "PairParams", "ObCbfParams", "ObCbfFilter", "vertex_rows", "GRID_POINTS"]
+
+#: models per parameter axis of the box for the torque-dependence rows: the box's vertices alone do
+#: not cover its interior (M^{-1} is not affine in theta; tests/test_filters.py found 0.07 of violation
+#: with 2), 3 per axis did not show any in the same test
+GRID_POINTS = 3
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,18 @@ class ObCbfParams:
     name: str = "ob-cbf"
 
 
+def vertex_rows(c: np.ndarray, g: np.ndarray, minv_nom: np.ndarray, minv_v: np.ndarray, rhs: np.ndarray,
+                tau_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``(g + c E_v) tau <= rhs + c E_v tau_prev`` for every vertex v, E_v = M_v^{-1} - Mbar^{-1}.
+
+    With Delta_hat the (deadbeat) observer's estimate of Delta at ``tau_prev``, the model
+    error at a new torque under vertex v's model is Delta_hat + c E_v (tau - tau_prev).
+    Shapes: c, g (nb, d), minv_v (V, d, d), rhs (nb,) -> (V nb, d), (V nb,).
+    """
+    cE = np.einsum("kd,vde->vke", c, minv_v - minv_nom[None])  # (V, nb, d)
+    return (g[None] + cE).reshape(-1, c.shape[1]), (rhs[None, :] + cE @ tau_prev).reshape(-1)
+
+
 class ObCbfFilter(QPFilter):
     """The observer (53) estimates Delta per row; rows carry N(t) or the derived margins."""
 
@@ -89,7 +106,7 @@ class ObCbfFilter(QPFilter):
 
     def __init__(self, spec: FollowerSpec, params: ObCbfParams) -> None:
         derived = params.derived is not None and params.barrier.kind == "ecbf"
-        self.vertices = parameter_grid(spec.theta_bounds, 2) if derived else np.zeros((0, 0))
+        self.vertices = parameter_grid(spec.theta_bounds, GRID_POINTS) if derived else np.zeros((0, 0))
         rows = spec.geometry.n_barriers * (len(self.vertices) if derived else 1)
         super().__init__(spec, params.barrier, params.qp, rows, params.input_robust)
         self.nb = spec.geometry.n_barriers
@@ -100,13 +117,9 @@ class ObCbfFilter(QPFilter):
         #: the last step's margin per row (u - row bound: observer bound + sampling), diagnostics
         self.last_margin = np.zeros(self.nb)
         if self.derived is not None:
-            T = spec.dt
-            a1, a0 = params.barrier.alpha1, params.barrier.alpha0
             rm = self.derived.rows
-            self.N = rm.N
-            self.c_h = 1.0 + a1 * T + 0.5 * a0 * T * T
-            self.jc = rm.J * (T + 0.5 * a1 * T * T + a0 * T ** 3 / 6.0)
-            self.a1, self.a0 = a1, a0
+            self.N, self.J = rm.N, rm.J
+            self.a1, self.a0 = params.barrier.alpha1, params.barrier.alpha0
             self.W = self.derived.bounds.W
         sweep = None if self.derived is None else self.derived.sweep_s
         self.sweep = sweep if sweep is not None and np.any(sweep > 0) else None
@@ -141,7 +154,7 @@ class ObCbfFilter(QPFilter):
         # prediction's inflation): N and J of the worst obstacle row, or of the worst row without obstacles
         src = slice(0, no) if no else slice(0, self.nb)
         self.N = np.concatenate([self.N[:no], np.full(npair, float(self.N[src].max())), self.N[no:]])
-        self.jc = np.concatenate([self.jc[:no], np.full(npair, float(self.jc[src].max())), self.jc[no:]])
+        self.J = np.concatenate([self.J[:no], np.full(npair, float(self.J[src].max())), self.J[no:]])
         self.keep = np.r_[0:no, no + npair:no + npair + g.con_b.size]  # the rows whose s_k are reported
         self.observer = DisturbanceObserver(ext.n_barriers, params.k1, params.eps0, params.l_delta)
         self.no_real = no
@@ -187,7 +200,7 @@ class ObCbfFilter(QPFilter):
         tau_nom = tau_bar
         if self.escape is not None and self.escape.active:
             tau_bar = tau_bar + self.escape.bias(q, ob_p, minv, tau_bar)
-        u_T = ((self.a1 + self.a0 * self.dt) * bt.sd + self.a0 * bt.s - self.jc) / self.c_h
+        u_T = end_of_period_bound(bt.sd, bt.s, self.a1, self.a0, self.dt, self.J)
         bound = np.minimum(bt.u, u_T) - self.N
         self.last_margin = bt.u - bound
         rhs = bound - bt.f - delta_hat
@@ -201,11 +214,8 @@ class ObCbfFilter(QPFilter):
             if self.escape is not None:
                 self.escape.observe(q, dq, ob_p, minv, tau_nom, tau_c, -1)
             return FilterOutput(tau_c, "nominal", 0, s)
-        # rows per vertex: (g + c E_v) tau <= rhs + c E_v tau_prev
         minv_v, _ = self.model.minv_h_many(q, dq, self.vertices)
-        cE = np.einsum("kd,vde->vke", bt.c, minv_v - minv[None])  # (V, nb, d)
-        G_v = (bt.g[None] + cE).reshape(-1, q.size)
-        h_v = (rhs[None, :] + cE @ tau_prev).reshape(-1)
+        G_v, h_v = vertex_rows(bt.c, bt.g, minv, minv_v, rhs, tau_prev)
         res = self.qp.solve(tau_bar, G_v, h_v, brake, lo=self.lo, hi=self.hi)
         self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
         if self.escape is not None:
