@@ -9,18 +9,8 @@ leaves no simulations running on a shared machine.
 
 from __future__ import annotations
 
-import ctypes
-import signal
+from .processes import die_with_parent
 
 __all__ = ["die_with_parent"]
-
-
-def die_with_parent() -> None:
-    """SIGTERM this process when its parent dies (Linux; a no-op where prctl is missing)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
 
 die_with_parent()
