@@ -274,6 +274,18 @@ def test_records_a_real_zenoh_run(tmp_path: Path) -> None:
         np.testing.assert_allclose(f["err"], ts["err"][k], rtol=0, atol=1e-12)
 
 
+def _record(a, b, out: Path, sc, msgs) -> None:  # noqa: ANN001
+    """Record ``msgs`` put by session ``b`` with a recorder on session ``a`` into ``out``."""
+    rec = BusRecorder(a, "rb", out, sc.run.control_period_s, sc)
+    time.sleep(0.5)  # subscription routing settles (the launcher waits for the recorder's token instead)
+    for key, msg in msgs:
+        b.put(key, encode(msg))
+    deadline = time.time() + 10
+    while rec.received < len(msgs) and time.time() < deadline:
+        time.sleep(0.05)
+    rec.close()
+
+
 def test_replay_bus_republishes_the_recording(tmp_path: Path) -> None:
     """corral replay --bus: every recorded wire message comes back on its key, decodable by the codec."""
     import threading
@@ -287,14 +299,7 @@ def test_replay_bus_republishes_the_recording(tmp_path: Path) -> None:
     b = open_session(BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
     msgs = _messages(sc, 5)
     try:
-        rec = BusRecorder(a, "rb", tmp_path, sc.run.control_period_s, sc)
-        time.sleep(0.5)
-        for key, msg in msgs:
-            b.put(key, encode(msg))
-        deadline = time.time() + 10
-        while rec.received < len(msgs) and time.time() < deadline:
-            time.sleep(0.05)
-        rec.close()
+        _record(a, b, tmp_path, sc, msgs)
     finally:
         b.close()
     got: list[tuple[str, object]] = []
@@ -334,14 +339,7 @@ def test_rerun_loads_the_bus_recording(tmp_path: Path) -> None:
     b = open_session(BusConf(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
     msgs = _messages(sc, 6)
     try:
-        rec = BusRecorder(a, "rb", tmp_path, sc.run.control_period_s, sc)
-        time.sleep(0.5)
-        for key, msg in msgs:
-            b.put(key, encode(msg))
-        deadline = time.time() + 10
-        while rec.received < len(msgs) and time.time() < deadline:
-            time.sleep(0.05)
-        rec.close()
+        _record(a, b, tmp_path, sc, msgs)
     finally:
         b.close()
         a.close()
