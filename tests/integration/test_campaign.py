@@ -31,6 +31,7 @@ def independent_summary(path: Path, duration_s: float, filter: str | None = None
     return run_inproc(msgspec.structs.replace(sc, run=run, safety=safety)).summary
 
 
+@pytest.mark.slow
 def test_two_generated_scenarios_rows_match_independent_runs(tmp_path: Path) -> None:
     out = tmp_path / "camp"
     proc = corral("campaign", "--generate", "2", "--seed", "8", "--duration", "4", "--transport", "inproc",
@@ -59,6 +60,7 @@ def test_two_generated_scenarios_rows_match_independent_runs(tmp_path: Path) -> 
     assert record["violation_rate"] == violated / 2
 
 
+@pytest.mark.slow
 def test_files_with_a_filter_and_the_exit_status(tmp_path: Path) -> None:
     # crossing.toml: the default filter keeps every s > 0 (tests/test_inproc.py), no filter hits the rock
     safe = corral("campaign", str(CROSSING), "--duration", "14", "--out", str(tmp_path / "safe"), "--quiet")
@@ -107,6 +109,7 @@ def _dies_on_the_second(job: Job, progress: object = None) -> dict:
     return run_one(job, progress)
 
 
+@pytest.mark.slow
 def test_a_dying_worker_is_an_error_row_and_the_rest_still_run(tmp_path: Path) -> None:
     jobs = [Job(i, str(CROSSING), str(tmp_path / f"r{i}"), duration_s=1.0) for i in range(3)]
     rows = run_all(jobs, 2, worker=_dies_on_the_second)

@@ -275,6 +275,7 @@ def _attack_run(out: Path, launcher: subprocess.Popen, name: str = "agent-2", ta
     return n
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_secure_lockstep_run_under_attack_has_the_inproc_digest(tmp_path: Path) -> None:
     """The secure lockstep run, attacked as in issue 11 by a holder of follower 2's certificate, has the

@@ -37,6 +37,7 @@ def _run_procs(marker: str) -> list[psutil.Process]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     out = tmp_path / "run"
@@ -62,6 +63,7 @@ def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     assert not _run_procs(summary["run_id"])
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_nodes_by_hand_with_endpoints(tmp_path: Path) -> None:
     """The world, the leaders and one process per follower started by hand (as on several hosts)."""

@@ -157,6 +157,7 @@ def test_lockstep_recording_is_bit_identical_to_inproc(tmp_path) -> None:
     assert len(got["t"]) == round(20.0 / scenario(20.0).run.control_period_s) // 10
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_two_lockstep_runs_same_digest(lockstep_2s, tmp_path) -> None:
     again = run(tmp_path, 2.0)
@@ -179,6 +180,7 @@ def test_measured_delays_match_schedule(lockstep_2s) -> None:
     assert summary["delays"]["tick_err_max_s"] <= dt + 1e-12
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_realtime_speed_10_keeps_s_positive(tmp_path) -> None:
     summary = run(tmp_path, 3.0, clock="realtime", speed=10.0)
@@ -192,6 +194,7 @@ def test_realtime_speed_10_keeps_s_positive(tmp_path) -> None:
     assert_no_orphans(summary)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_garbage_on_agent_keys_is_rejected_and_nothing_stalls(tmp_path) -> None:
     run_id, port = "garbage", free_port()
@@ -227,6 +230,7 @@ def test_garbage_on_agent_keys_is_rejected_and_nothing_stalls(tmp_path) -> None:
     assert_no_orphans(summary)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_killed_agent_is_named_braked_and_everyone_else_exits(tmp_path, capfd) -> None:
     run_id, port = "kill", free_port()

@@ -52,6 +52,7 @@ def _run(**safety: object) -> tuple[float, int, int]:
     return dmin, len(bad), sw.metrics.summary()["violations"]
 
 
+@pytest.mark.slow
 def test_pairs_scenario_collides_without_and_not_with_the_rows() -> None:
     """Fast closed loop (60 s, 4 followers crossing): 2 r = 1.0."""
     dmin_off, bad_off, _ = _run(agent_radius=0.0)

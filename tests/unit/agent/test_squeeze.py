@@ -48,6 +48,7 @@ def test_horizon_is_the_bang_bang_escape_time() -> None:
     assert 2.6 * (T / 2) ** 2 == pytest.approx(30.1, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_squeeze_scenario_is_safe_only_with_the_squeeze_rows() -> None:
     """Fast closed loop (120 s, 2 followers): the disc-only rows are crushed, the strip rows leave in time."""
     sc = load_scenario("scenarios/squeeze.toml")

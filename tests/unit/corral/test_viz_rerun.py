@@ -153,6 +153,7 @@ def test_open_sink_writes_rrd_and_mcap(sc, tmp_path: Path) -> None:
     assert '"frames_logged": 12' in stats
 
 
+@pytest.mark.slow
 def test_corral_run_saves_run_rrd(tmp_path: Path) -> None:
     out = tmp_path / "run"
     subprocess.run([sys.executable, "-m", "corral.cli", "run", str(SCENARIO), "--duration", "2", "--out", str(out),
