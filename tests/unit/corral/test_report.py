@@ -52,6 +52,7 @@ def assert_not_blank(png: Path) -> None:
     assert (np.abs(flat - flat.mean(axis=0)).sum(axis=1) > 0.3).mean() > 0.01, png
 
 
+@pytest.mark.slow
 def test_report_writes_paper_figures(runs, capsys) -> None:
     d = runs["ob-cbf"]
     assert report_main([str(d), "--apf", str(runs["apf"]), "--compare", str(runs["r-cbf"]), "--dpi", "70"]) == 0
@@ -67,6 +68,7 @@ def test_report_writes_paper_figures(runs, capsys) -> None:
     assert "figures/fig4_cbf_vs_apf.png" in md and "| r-cbf |" in md and "| apf |" in md
 
 
+@pytest.mark.slow
 def test_report_without_apf_skips_fig4(runs, tmp_path: Path) -> None:
     import shutil
 
@@ -83,6 +85,7 @@ def test_report_rejects_a_non_run_dir(tmp_path: Path, capsys) -> None:
     assert "summary.json" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_compare_table_and_plots(runs, tmp_path: Path, capsys) -> None:
     out = tmp_path / "cmp"
     dirs = [str(runs[f]) for f in ("ob-cbf", "r-cbf", "apf")]
@@ -99,6 +102,7 @@ def test_compare_table_and_plots(runs, tmp_path: Path, capsys) -> None:
     assert rows[0]["min_s"] == s0["min_s"]["overall"] and rows[0]["wall_s"] == s0["wall_s"]
 
 
+@pytest.mark.slow
 def test_compare_default_out_is_next_to_the_first_run(runs) -> None:
     assert compare_main([str(runs["ob-cbf"]), str(runs["r-cbf"]), "--dpi", "70"]) == 0
     assert (runs["ob-cbf"].parent / "compare" / "compare.md").is_file()
@@ -134,6 +138,7 @@ def test_paper_window_a_end_to_end(tmp_path: Path) -> None:
     assert (dirs["ob-cbf"] / "recording.rrd").stat().st_size > 100_000
 
 
+@pytest.mark.slow
 def test_an_older_scenario_copy_still_gives_the_geometry(runs, tmp_path: Path) -> None:
     """A run's scenario.toml that today's checks reject (written by an older corral) is read for the figures."""
     import shutil
