@@ -146,7 +146,10 @@ class AgentLoop(NodeLoop):
         inb, keys = self.node.inbound, self.node.keys
         inb.subscribe(keys.ctl("world"), "ctl")
         inb.subscribe(keys.ctl("launcher"), "ctl")
-        inb.subscribe(keys.tick, "tick")
+        # in its own slot of the period a follower reads the measurement that is already there: a quiet
+        # subscription (no wake-up when it arrives); stepping on arrival needs the wake-up
+        spread = self.conf.clock == "realtime" and self.conf.agent_phase == "spread"
+        inb.subscribe(keys.tick, "tick", wake=not spread)
         for nid in sorted(self.inbox.neighbours):  # normally there before they are needed: no wake-up each
             inb.subscribe(self.state_keys[nid], "state", wake=False)
         inb.liveliness(keys.all_alive, "alive")
@@ -284,13 +287,18 @@ class AgentLoop(NodeLoop):
                     k_next = max(last + 1, clock.tick_now())
                     self.serve_until(clock.deadline(k_next) + phase)
                 t_wait = time.monotonic()
-                while self.tick is None or self.tick.hdr.seq <= last or (spread and self.tick.hdr.seq < k_next):
-                    self.drain(0.002 if spread else 0.05)
-                    if spread and self.tick is not None and self.tick.hdr.seq > last \
-                            and clock.late_s(k_next + 1) > -0.25 * clock.period_s:
-                        break  # tick k_next's measurement is late: step with the newest one held
-                    if time.monotonic() - t_wait > timeout:
-                        raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
+                self.drain(0)  # everything that came while this follower slept, the measurement among it
+                self.node.inbound.want_quiet = True  # a late measurement: poll for it
+                try:
+                    while self.tick is None or self.tick.hdr.seq <= last or (spread and self.tick.hdr.seq < k_next):
+                        self.drain(0.002 if spread else 0.05)
+                        if spread and self.tick is not None and self.tick.hdr.seq > last \
+                                and clock.late_s(k_next + 1) > -0.25 * clock.period_s:
+                            break  # tick k_next's measurement is late: step with the newest one held
+                        if time.monotonic() - t_wait > timeout:
+                            raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
+                finally:
+                    self.node.inbound.want_quiet = False
                 self.drain(0)  # take the newest measurement if several are queued
                 tick = self.tick
                 k = tick.hdr.seq

@@ -100,7 +100,9 @@ class WorldLoop(NodeLoop):
         self.tick_ns: list[int] = []
         self.loop_t0 = 0.0
         inb, keys = node.inbound, node.keys
-        inb.subscribe(keys.all_cmds, "cmd")
+        # real time: the commands are read at the deadline, a quiet subscription (no wake-up for each of
+        # them); lockstep: the world waits for them, each wakes it
+        inb.subscribe(keys.all_cmds, "cmd", wake=conf.clock == "lockstep")
         inb.subscribe(keys.all_ctl, "ctl")
         inb.liveliness(keys.all_alive, "alive")
         node.declare(keys.tick)

@@ -132,6 +132,16 @@ class Declared(Protocol):
     def undeclare(self) -> None: ...
 
 
+class Polled(Protocol):
+    """A subscription read by polling (see :meth:`Bus.subscribe_polled`)."""
+
+    def try_recv(self) -> tuple[str, bytes] | None:
+        """The oldest sample held, as (key, payload), or None if there is none."""
+        ...
+
+    def undeclare(self) -> None: ...
+
+
 class Bus(Protocol):
     """What a node needs of the bus.
 
@@ -150,6 +160,11 @@ class Bus(Protocol):
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Declared:
         """Call ``callback(key, payload)`` for every sample on the key expression ``key``."""
+        ...
+
+    def subscribe_polled(self, key: str, capacity: int) -> Polled:
+        """Samples on ``key`` kept in a ring of ``capacity`` (the oldest dropped when full), read by
+        :meth:`Polled.try_recv` on the node's own thread: no callback, no thread wake-up per sample."""
         ...
 
     def declare_token(self, key: str) -> Declared:
@@ -197,6 +212,11 @@ class ZenohBus:
 
         return self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=self.indirect))
 
+    def subscribe_polled(self, key: str, capacity: int) -> Polled:
+        # a RingChannel, not a FifoChannel: a full FIFO blocks Zenoh's rx thread (and with it every
+        # subscription of the session) until the node reads; a stopped node must not stall the bus
+        return _ZenohPolled(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity)))
+
     def declare_token(self, key: str) -> Declared:
         return self.session.liveliness().declare_token(key)
 
@@ -215,6 +235,22 @@ class ZenohBus:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _ZenohPolled:
+    """A Zenoh subscriber on a ring channel, as :class:`Polled`."""
+
+    def __init__(self, sub: zenoh.Subscriber) -> None:
+        self._sub = sub
+
+    def try_recv(self) -> tuple[str, bytes] | None:
+        sample = self._sub.try_recv()
+        if sample is None:
+            return None
+        return str(sample.key_expr), sample.payload.to_bytes()
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
 
 
 def open_bus(conf: BusConf, indirect: bool = True) -> ZenohBus:

@@ -57,8 +57,13 @@ def pause_gc() -> None:
 
 
 def collect_in_slack(deadline_mono: float) -> bool:
-    """Collect the young generation if at least :data:`GC_SLACK_S` remain before ``deadline_mono``."""
-    if deadline_mono - time.monotonic() < GC_SLACK_S:
+    """Collect the young generation if it is as full as the collector's own trigger (``gc.get_threshold()[0]``
+    allocations) and at least :data:`GC_SLACK_S` remain before ``deadline_mono``.
+
+    Collecting every period instead costs a collection per tick for a few hundred objects; waiting for
+    the threshold keeps the young generation as small as automatic collection would, in the slack.
+    """
+    if gc.get_count()[0] < gc.get_threshold()[0] or deadline_mono - time.monotonic() < GC_SLACK_S:
         return False
     gc.collect(0)
     return True

@@ -1,20 +1,29 @@
-"""A node's inbound side: every subscription merged into one thread-safe queue.
+"""A node's inbound side: every subscription merged into one queue for the node's loop.
 
-The bus calls subscriber callbacks on its own threads; here each callback only
-appends ``(tag, key, payload bytes)`` to a queue, and the node's main loop does
-the decoding and all the work -- so no corral state is ever touched off the main
-thread.
+Two kinds of subscription.  A waking one: the bus calls a callback on its own thread,
+which only appends ``(tag, key, payload bytes)`` to a queue the loop blocks on (control
+messages, liveliness, inputs a loop waits for with nothing else to do).  A quiet one: the
+samples wait in a ring on the bus side and the loop polls them when it reads its inputs
+(no thread hand-over per sample).  Either way the node's main loop does the decoding and
+all the work -- no corral state is ever touched off the main thread.
 """
 
 from __future__ import annotations
 
 import collections
 import queue
+import time
 from typing import Any
 
-from .bus import Bus
+from .bus import Bus, Polled
 
 __all__ = ["Inbound", "Item"]
+
+#: samples a quiet subscription holds before the oldest is dropped (a node that stops reading --
+#: SIGSTOP, a stall -- must not block the bus; at 100 Hz with 50 neighbours this is > 1 s of input)
+RING = 8192
+#: how often a loop waiting for quiet samples (:attr:`Inbound.want_quiet`) polls them, seconds
+POLL_S = 0.0002
 
 #: one inbound sample: (tag given at subscription, key, payload); liveliness payloads are b"+" / b"-"
 Item = tuple[str, str, bytes]
@@ -31,34 +40,30 @@ class Inbound:
         Honour ``wake=False`` subscriptions (``CORRAL_QUIET``; off: every sample wakes the loop).
     """
 
-    def __init__(self, bus: Bus, quiet: bool = True) -> None:
+    def __init__(self, bus: Bus, quiet: bool = True, poll_s: float = POLL_S) -> None:
         self.bus = bus
         self.quiet_enabled = quiet
+        self.poll_s = poll_s
         self.q: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
         self._quiet: collections.deque[Item] = collections.deque()
-        #: set while the main loop waits for quiet samples: then they wake it too
+        self._polled: list[tuple[str, Polled]] = []
+        #: set while the main loop waits for quiet samples: it then re-polls them every ``poll_s``
         self.want_quiet = False
         self._subs: list[Any] = []
 
     def subscribe(self, key: str, tag: str, wake: bool = True) -> None:
         """Queue every sample on ``key`` (may contain wildcards) under ``tag``.
 
-        ``wake=False``: the sample is kept without waking the main loop (unless it set
-        :attr:`want_quiet`); it is returned by the next :meth:`get` -- for inputs that are
-        normally there before they are needed (neighbour states in lockstep), this saves a
-        thread wake-up per message.
+        ``wake=False``: a quiet subscription -- the samples wait in a ring on the bus side
+        (:meth:`Bus.subscribe_polled`, ``RING`` deep) and are read by the next :meth:`get`,
+        without a callback or a thread wake-up per sample (each costs two context switches
+        and a GIL hand-over).  For inputs that are read at known times: neighbour states,
+        the world's commands in real time, the measurement in a follower's slot.
         """
-        put = self.q.put
         if not wake and self.quiet_enabled:
-            quiet = self._quiet
-
-            def on_quiet(k: str, data: bytes) -> None:
-                quiet.append((tag, k, data))
-                if self.want_quiet:
-                    put(None)  # wake the waiting loop
-
-            self._subs.append(self.bus.subscribe(key, on_quiet))
+            self._polled.append((tag, self.bus.subscribe_polled(key, RING)))
             return
+        put = self.q.put
 
         def on_sample(k: str, data: bytes) -> None:
             put((tag, k, data))
@@ -74,20 +79,48 @@ class Inbound:
 
         self._subs.append(self.bus.watch_tokens(key, on_token))
 
+    def poll(self) -> None:
+        """Move what the quiet subscriptions hold into the queue of quiet samples (in order per key)."""
+        quiet = self._quiet
+        for tag, sub in self._polled:
+            while (got := sub.try_recv()) is not None:
+                quiet.append((tag, got[0], got[1]))
+
     def get(self, timeout_s: float | None) -> Item | None:
-        """Next sample (quiet ones first), or None after ``timeout_s`` (or on a wake-up marker)."""
+        """Next sample (quiet ones first), or None after ``timeout_s``.
+
+        While :attr:`want_quiet` is set, the wait is cut into slices of ``poll_s`` and the
+        quiet subscriptions are polled after each.
+        """
+        if not self._quiet and self._polled:
+            self.poll()
         if self._quiet:
             return self._quiet.popleft()
+        if timeout_s is not None and timeout_s <= 0:
+            try:
+                return self.q.get_nowait()
+            except queue.Empty:
+                return None
+        if self.want_quiet and self._polled:
+            deadline = None if timeout_s is None else time.monotonic() + timeout_s
+            while True:
+                left = self.poll_s if deadline is None else min(self.poll_s, deadline - time.monotonic())
+                if left <= 0:
+                    return None
+                try:
+                    return self.q.get(timeout=left)
+                except queue.Empty:
+                    self.poll()
+                    if self._quiet:
+                        return self._quiet.popleft()
         try:
-            item = self.q.get(timeout=timeout_s) if timeout_s is None or timeout_s > 0 else self.q.get_nowait()
+            return self.q.get(timeout=timeout_s)
         except queue.Empty:
             return None
-        if item is None:
-            return self._quiet.popleft() if self._quiet else None
-        return item
 
     def close(self) -> None:
         """Undeclare every subscription (the bus's own close would too; this keeps a node's close complete)."""
         subs, self._subs = self._subs, []
-        for sub in subs:
+        polled, self._polled = self._polled, []
+        for sub in [*subs, *(p for _, p in polled)]:
             sub.undeclare()

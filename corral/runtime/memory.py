@@ -10,6 +10,7 @@ so several loops can run in threads of one test.
 
 from __future__ import annotations
 
+import collections
 import itertools
 import threading
 from dataclasses import dataclass
@@ -31,6 +32,27 @@ class _Decl:
 
     def undeclare(self) -> None:
         self.hub._undeclare(self)
+
+
+class _MemoryPolled:
+    """A polled subscription on the hub: a ring filled by the putting thread."""
+
+    def __init__(self, capacity: int) -> None:
+        self.ring: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=capacity)
+        self.decl: _Decl | None = None
+
+    def push(self, key: str, data: bytes) -> None:
+        self.ring.append((key, data))
+
+    def try_recv(self) -> tuple[str, bytes] | None:
+        try:
+            return self.ring.popleft()
+        except IndexError:
+            return None
+
+    def undeclare(self) -> None:
+        if self.decl is not None:
+            self.decl.undeclare()
 
 
 class MemoryHub:
@@ -124,6 +146,11 @@ class MemoryBus:
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> _Decl:
         return self.hub._subscribe(self._owner, key, callback)
+
+    def subscribe_polled(self, key: str, capacity: int) -> _MemoryPolled:
+        polled = _MemoryPolled(capacity)
+        polled.decl = self.hub._subscribe(self._owner, key, polled.push)
+        return polled
 
     def declare_token(self, key: str) -> _Decl:
         return self.hub._token(self._owner, key)

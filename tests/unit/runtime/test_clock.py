@@ -34,8 +34,13 @@ def test_collect_only_with_slack() -> None:
     pause_gc()
     try:
         assert not gc.isenabled()
+        assert not collect_in_slack(time.monotonic() + 10 * GC_SLACK_S)  # nothing young to collect yet
+        garbage = [[i] for i in range(2 * gc.get_threshold()[0])]  # container objects: the young count grows
+        assert gc.get_count()[0] >= gc.get_threshold()[0]
+        assert not collect_in_slack(time.monotonic() + 0.1 * GC_SLACK_S)  # full, but no slack
         assert collect_in_slack(time.monotonic() + 10 * GC_SLACK_S)
-        assert not collect_in_slack(time.monotonic() + 0.1 * GC_SLACK_S)
+        assert gc.get_count()[0] < gc.get_threshold()[0]
+        del garbage
     finally:
         gc.enable()
         gc.unfreeze()
