@@ -249,21 +249,28 @@ def _starts(rng: random.Random, centre: Vec, radius: float, n: int, world: _Worl
     return out
 
 
-def generate(seed: int, duration_s: float = 120.0) -> list[Block]:
-    """Draw the scenario of ``seed`` for a run of ``duration_s`` (obstacle encounters fall inside it)."""
+def generate(seed: int, duration_s: float = 120.0, followers: int | None = None) -> list[Block]:
+    """Draw the scenario of ``seed`` for a run of ``duration_s`` (obstacle encounters fall inside it).
+
+    ``followers`` fixes the number of followers (scale tests: 50 followers, one process each);
+    otherwise it is drawn from :data:`FOLLOWERS`.  Every other draw is the same either way.
+    """
+    if followers is not None and followers < 1:
+        raise ValueError(f"followers must be >= 1, got {followers}")
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be > 0, got {duration_s}")
     for attempt in range(_ATTEMPTS):
         rng = random.Random(f"corral-generate:{int(seed)}:{attempt}")
-        blocks = _draw(rng, int(seed), float(duration_s))
+        blocks = _draw(rng, int(seed), float(duration_s), followers)
         if blocks is not None:
             return blocks
     raise RuntimeError(f"seed {seed}: no feasible start positions in {_ATTEMPTS} draws")  # pragma: no cover
 
 
-def _draw(rng: random.Random, seed: int, duration: float) -> list[Block] | None:
+def _draw(rng: random.Random, seed: int, duration: float, followers: int | None = None) -> list[Block] | None:
     kind = rng.choice(MODELS)
     n_lead, n_fol, n_cls = rng.randint(*LEADERS), rng.randint(*FOLLOWERS), rng.randint(*DELAY_CLASSES)
+    n_fol = n_fol if followers is None else int(followers)
     radius = rng.uniform(6.0, 12.0)
     speed = rng.uniform(0.1, 0.3)
     curv = 0.0 if rng.random() < 0.5 else rng.choice([-1.0, 1.0]) / rng.uniform(40.0, 90.0)
@@ -307,9 +314,9 @@ def _draw(rng: random.Random, seed: int, duration: float) -> list[Block] | None:
 
 
 
-def generate_toml(seed: int, duration_s: float = 120.0) -> str:
+def generate_toml(seed: int, duration_s: float = 120.0, followers: int | None = None) -> str:
     """The file text of :func:`generate` (``corral generate --seed N`` writes exactly this)."""
-    blocks = generate(seed, duration_s)
+    blocks = generate(seed, duration_s, followers)
     header = [f"A generated scenario (seed {seed}): moving leaders, followers with parameter mismatch,",
               "obstacles and half-planes timed to meet the swarm during the run, delay classes of",
               "Section V.  Keys as in scenarios/paper.toml; see docs/campaign.md."]

@@ -13,7 +13,7 @@ from .generate import generate_toml
 __all__ = ["main", "write_generated"]
 
 
-def write_generated(seed: int, out: Path, duration_s: float = 120.0) -> Path:
+def write_generated(seed: int, out: Path, duration_s: float = 120.0, followers: int | None = None) -> Path:
     """Generate the scenario of ``seed``, check it against the scenario contract, write it to ``out``.
 
     Raises
@@ -21,7 +21,7 @@ def write_generated(seed: int, out: Path, duration_s: float = 120.0) -> Path:
     ScenarioError
         If the generated text does not load (a generator bug: nothing is written).
     """
-    text = generate_toml(seed, duration_s)
+    text = generate_toml(seed, duration_s, followers)
     loads_scenario(text, str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
@@ -36,6 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="-", help="scenario file to write (default: - = standard output)")
     p.add_argument("--duration", type=float, default=120.0,
                    help="run.duration_s; the obstacle encounters are timed inside it (default 120)")
+    p.add_argument("--followers", type=int, default=None,
+                   help="the number of followers (default: drawn, 3-12); e.g. 50 for a scale test")
     return p
 
 
@@ -47,13 +49,16 @@ def main(argv: list[str]) -> int:
     if args.seed < 0:
         print(f"corral generate: --seed: must be >= 0, got {args.seed}", file=sys.stderr)
         return 2
+    if args.followers is not None and args.followers < 1:
+        print(f"corral generate: --followers: must be >= 1, got {args.followers}", file=sys.stderr)
+        return 2
     try:
         if args.out == "-":
-            text = generate_toml(args.seed, args.duration)
+            text = generate_toml(args.seed, args.duration, args.followers)
             loads_scenario(text, "<generated>")
             sys.stdout.write(text)
         else:
-            write_generated(args.seed, Path(args.out), args.duration)
+            write_generated(args.seed, Path(args.out), args.duration, args.followers)
     except ScenarioError as exc:  # the generator broke the contract: say so, write nothing
         print(f"corral generate: seed {args.seed}: invalid scenario: {exc}", file=sys.stderr)
         return 1

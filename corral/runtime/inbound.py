@@ -24,6 +24,8 @@ __all__ = ["Inbound", "Item"]
 RING = 8192
 #: how often a loop waiting for quiet samples (:attr:`Inbound.want_quiet`) polls them, seconds
 POLL_S = 0.0002
+#: the longest slice a long wait backs off to (each slice is a wake-up)
+POLL_MAX_S = 0.002
 
 #: one inbound sample: (tag given at subscription, key, payload); liveliness payloads are b"+" / b"-"
 Item = tuple[str, str, bytes]
@@ -89,8 +91,8 @@ class Inbound:
     def get(self, timeout_s: float | None) -> Item | None:
         """Next sample (quiet ones first), or None after ``timeout_s``.
 
-        While :attr:`want_quiet` is set, the wait is cut into slices of ``poll_s`` and the
-        quiet subscriptions are polled after each.
+        While :attr:`want_quiet` is set, the wait is cut into slices (``poll_s``, doubling up to
+        :data:`POLL_MAX_S`) and the quiet subscriptions are polled after each.
         """
         if not self._quiet and self._polled:
             self.poll()
@@ -103,8 +105,10 @@ class Inbound:
                 return None
         if self.want_quiet and self._polled:
             deadline = None if timeout_s is None else time.monotonic() + timeout_s
+            slice_s = self.poll_s
             while True:
-                left = self.poll_s if deadline is None else min(self.poll_s, deadline - time.monotonic())
+                left = slice_s if deadline is None else min(slice_s, deadline - time.monotonic())
+                slice_s = min(2.0 * slice_s, POLL_MAX_S)  # a long wait (an overloaded machine) backs off
                 if left <= 0:
                     return None
                 try:
