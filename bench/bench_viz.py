@@ -131,8 +131,16 @@ class _FakeSession:
         def undeclare(self) -> None:
             pass
 
-    def declare_subscriber(self, key, cb):  # noqa: ANN001, ANN201
-        return self._Handle()
+    class _Sub(_Handle):
+        def __init__(self) -> None:
+            self.held: list = []
+
+        def try_recv(self):  # noqa: ANN201
+            return self.held.pop() if self.held else None
+
+    def declare_subscriber(self, key, handler):  # noqa: ANN001, ANN201
+        self.sub = self._Sub()
+        return self.sub
 
     def liveliness(self):  # noqa: ANN201
         return self
@@ -153,7 +161,7 @@ class _Sample:
 
 
 def bench_bus(n: int) -> dict:
-    """Bus recorder: msgpack CmdMsg samples -> header peek + MCAP, bytes unchanged (callback cost, end-to-end rate)."""
+    """Bus recorder: msgpack CmdMsg samples -> header peek + MCAP, bytes unchanged (poll cost per message, end-to-end rate)."""
     from corral.record.bus_recorder import BusRecorder
     from wire.codec import encode, header
     from wire.messages import CmdMsg
@@ -163,14 +171,16 @@ def bench_bus(n: int) -> dict:
                                                                   s=[100.0] * 8, step_ns=90_000, qp_ns=0, stale=0)))
                for k in range(100) for i in range(1, 11)]
     with tempfile.TemporaryDirectory() as d:
-        rec = BusRecorder(_FakeSession(), "b", Path(d), 0.01, None, queue_size=1 << 20)
+        session = _FakeSession()
+        rec = BusRecorder(session, "b", Path(d), 0.01, None, queue_size=1 << 20)
         t0 = time.perf_counter()
-        for k in range(n):
-            rec._on_sample(samples[k % len(samples)])
+        for k in range(0, n, 100):  # polled in batches of 100 (about one tick of a 50-follower swarm)
+            session.sub.held = [samples[(k + j) % len(samples)] for j in range(min(100, n - k))][::-1]
+            rec.poll()
         t1 = time.perf_counter()
         stats = rec.close()
         t2 = time.perf_counter()
-    return {"messages": n, "callback_us": (t1 - t0) / n * 1e6, "end_to_end_msgs_per_s": stats["written"] / (t2 - t0),
+    return {"messages": n, "poll_us": (t1 - t0) / n * 1e6, "end_to_end_msgs_per_s": stats["written"] / (t2 - t0),
             "dropped": stats["dropped"], "rejected": sum(v for k, v in stats.items() if k.startswith("rejected_"))}
 
 

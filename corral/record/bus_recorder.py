@@ -76,6 +76,10 @@ RECORD_MAX_BYTES = 256 << 20
 #: paper run (~3 k messages/s) -- a 900 s run on the loaded 2-core box dropped 4 382
 #: messages in one burst with McapRecorder's default of 4096 (items are ~300 B each)
 BUS_QUEUE_SIZE = 1 << 16
+#: the subscription's ring (messages held between two polls; ~10 s of a 50-follower swarm at 50 Hz)
+RING = 1 << 16
+#: how often the recorder's main loop hands what arrived to the writer thread, seconds
+POLL_S = 0.02
 
 
 class WirePeek(msgspec.Struct):
@@ -237,7 +241,10 @@ class BusRecorder:
                 scenario=scenario_builtins(scenario)), 0)
         # built on the writer thread after the last message, so the counts are final
         self.recorder.add_metadata("corral.bus", self.stamper.metadata)
-        self._sub = session.declare_subscriber(f"corral/{run_id}/**", self._on_sample)
+        # a ring the main loop drains every POLL_S, not a callback per message: the swarm's ~100 messages a
+        # tick cost the recorder one hand-over a poll instead of a GIL acquisition and a wake-up each; a ring,
+        # not a FIFO, so that a stalled recorder drops its oldest input instead of blocking the bus
+        self._sub = session.declare_subscriber(f"corral/{run_id}/**", zenoh.handlers.RingChannel(RING))
         # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
         self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
 
@@ -249,8 +256,19 @@ class BusRecorder:
                                       {"decimate": str(n)} if n > 1 else {}, message_encoding="msgpack")
         return route
 
-    def _on_sample(self, sample: Any) -> None:
-        """The Zenoh callback: the payload's bytes go into the queue; the writer thread does the rest."""
+    def poll(self) -> int:
+        """Hand every sample the subscription holds to the writer thread, as one batch; returns how many."""
+        batch = []
+        while (sample := self._sub.try_recv()) is not None:
+            item = self._take(sample)
+            if item is not None:
+                batch.append(item)
+        if batch:
+            self.received += len(batch)
+            self.recorder.submit(partial(self._stamp_all, batch), len(batch))
+        return len(batch)
+
+    def _take(self, sample: Any) -> tuple[str, tuple[type, str, int, str], bytes] | None:
         key = str(sample.key_expr)
         try:
             route = self._routes[key]
@@ -258,12 +276,20 @@ class BusRecorder:
             route = self._routes[key] = self._route(key)
         if route is None:
             self.skipped += 1
-            return
-        self.received += 1
-        self.recorder.submit(partial(self.stamper.stamp, key, route, sample.payload.to_bytes()), 1)
+            return None
+        return key, route, sample.payload.to_bytes()
+
+    def _stamp_all(self, batch: list[tuple[str, tuple[type, str, int, str], bytes]]) -> list[Msg]:
+        """On the writer thread: the header peek of every message of a batch (see :meth:`WireStamper.stamp`)."""
+        stamp = self.stamper.stamp
+        return [m for key, route, data in batch for m in stamp(key, route, data)]
 
     def close(self) -> dict[str, int]:
         """Stop listening, finish the file; returns the counters."""
+        try:
+            self.poll()  # what arrived since the last poll
+        except zenoh.ZError as exc:
+            log.debug("last poll: %s", exc)
         for handle in (self._token, self._sub):
             try:
                 handle.undeclare()
@@ -361,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     session = open_session(bus_conf_from_args(args))
     rec = BusRecorder(session, args.run, out, dt, sc, decimate=decimate)
     t0 = time.monotonic()
-    while not done.wait(0.2):
+    while not done.wait(POLL_S):
+        rec.poll()
         if rec.stop_seen.is_set():
             time.sleep(1.0)  # the last reports are still on their way
             break

@@ -72,6 +72,7 @@ def test_bus_recorder_writes_every_key(tmp_path: Path) -> None:
         b.put("corral/rb/world/tick", b"\x00garbage")  # rejected by the codec, counted
         deadline = time.time() + 10
         while rec.received < len(msgs) + 1 and time.time() < deadline:
+            rec.poll()
             time.sleep(0.05)
         stats = rec.close()
     finally:
@@ -203,6 +204,7 @@ def test_decimation_keeps_aligned_ticks_and_counts_the_rest(tmp_path: Path) -> N
         b.put("corral/rb/ctl/world", encode(CtlMsg(hdr=header("world", 0, 3, time.time()), what="stop")))
         deadline = time.time() + 10
         while rec.received < len(msgs) + 1 and time.time() < deadline:
+            rec.poll()
             time.sleep(0.05)
         assert rec.received == len(msgs) + 1
         stats = rec.close()
@@ -282,6 +284,7 @@ def _record(a, b, out: Path, sc, msgs) -> None:  # noqa: ANN001
         b.put(key, encode(msg))
     deadline = time.time() + 10
     while rec.received < len(msgs) and time.time() < deadline:
+        rec.poll()
         time.sleep(0.05)
     rec.close()
 
