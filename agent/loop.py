@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corral.runtime.clock import TickClock, collect_in_slack, pause_gc
+from corral.runtime.clock import TickClock, collect_in_slack
 from corral.runtime.conf import RunOptions
 from corral.runtime.loop import NodeLoop
 from corral.runtime.metrics import percentiles
@@ -280,7 +280,7 @@ class AgentLoop(NodeLoop):
         phase = self.phase_s(clock.period_s) if spread else 0.0
         last = -1
         timeout = self.conf.wait_timeout_s
-        pause_gc()
+        self.enter_realtime(self.conf.rt_priority)
         try:
             while last < self.n - 1:
                 if spread:  # sleep to this follower's slot of the next tick (or of the current one, if behind)

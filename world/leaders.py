@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from corral.runtime.bus import Bus
-from corral.runtime.clock import TickClock, collect_in_slack, pause_gc
+from corral.runtime.clock import TickClock, collect_in_slack
 from corral.runtime.conf import NodeConf, RunOptions
 from corral.runtime.loop import NodeLoop, outcome
 from corral.runtime.metrics import percentiles
@@ -105,7 +105,7 @@ class LeaderLoop(NodeLoop):
                 self.publish(k)
         else:
             clock = TickClock(start.t0_wall, self.dt / self.conf.speed)
-            pause_gc()
+            self.enter_realtime(self.conf.rt_priority)
             try:
                 k = 0
                 while k < self.n:

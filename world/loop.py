@@ -33,7 +33,7 @@ from typing import Callable
 import numpy as np
 
 from agent.barriers import safety_terms
-from corral.runtime.clock import TickClock, collect_in_slack, pause_gc
+from corral.runtime.clock import TickClock, collect_in_slack
 from corral.runtime.conf import RunOptions
 from corral.runtime.loop import NodeLoop
 from corral.runtime.metrics import percentiles
@@ -246,7 +246,7 @@ class WorldLoop(NodeLoop):
         period = clock.period_s
         self.loop_t0 = time.perf_counter()
         lp, ob = None, None
-        pause_gc()
+        self.enter_realtime(self.conf.rt_priority)
         try:
             for k in range(self.n + 1):
                 self.k = k

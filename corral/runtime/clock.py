@@ -78,8 +78,16 @@ def set_realtime_priority(priority: int) -> str:
     if priority <= 0:
         return "SCHED_OTHER"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        # every thread of the process, not only the caller (Linux applies the policy per thread): the bus's
+        # receive threads hand the loop its inputs and must not wait behind other processes' loops
+        tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
     except (AttributeError, PermissionError, OSError) as exc:
         log.warning("SCHED_FIFO %d not granted (%s): running under the normal policy", priority, exc)
         return "SCHED_OTHER"
+    log.info("SCHED_FIFO %d for %d threads", priority, len(tids))
     return f"SCHED_FIFO:{priority}"

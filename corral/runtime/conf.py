@@ -14,6 +14,7 @@ Configuration order: command line > environment > scenario > default
 from __future__ import annotations
 
 import argparse
+import math
 import logging
 import os
 import tomllib
@@ -55,6 +56,9 @@ class RunOptions:
     agent_phase : str
         Realtime: ``spread`` (each follower steps in its own slot of the period) or ``tick``
         (every follower steps when the world's measurement arrives).
+    rt_priority : int
+        Realtime: ask for ``SCHED_FIFO`` at this priority for every node (0: the normal policy;
+        without the privilege a node warns and runs under the normal policy).
     """
 
     clock: str = "lockstep"
@@ -65,6 +69,7 @@ class RunOptions:
     reorder: float = 0.0
     jitter_ms: float = 0.0
     agent_phase: str = "spread"
+    rt_priority: int = 0
 
     def impairments(self) -> Impairments:
         return Impairments(loss=self.loss, duplicate=self.duplicate, reorder=self.reorder,
@@ -104,11 +109,33 @@ class NodeConf:
     report_dir: str | None = None
 
 
+def _priority(text: str) -> int:
+    """``--rt-priority``: an integer 0-99 (SCHED_FIFO's range on Linux)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"must be 0-99, got {value}")
+    return value
+
+
+def _positive(text: str) -> float:
+    """A finite number > 0 (``--speed``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
 def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """The options of :class:`RunOptions` (defaults None: the environment or the default decides)."""
     p.add_argument("--clock", choices=["lockstep", "realtime"], default=None,
                    help="lockstep (deterministic, as fast as possible) or realtime (wall-clock loops)")
-    p.add_argument("--speed", type=float, default=None, help="realtime: simulated seconds per wall second")
+    p.add_argument("--speed", type=_positive, default=None, help="realtime: simulated seconds per wall second")
     p.add_argument("--wait-timeout", type=float, default=None, help="seconds to wait for an input before failing")
     p.add_argument("--loss", type=float, default=0.0, help="netem: loss probability per message")
     p.add_argument("--duplicate", type=float, default=0.0, help="netem: duplication probability")
@@ -116,6 +143,8 @@ def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
     p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
     p.add_argument("--agent-phase", choices=["spread", "tick"], default="spread",
                    help="realtime: followers step in their own slot of the period (spread) or all on the tick")
+    p.add_argument("--rt-priority", type=_priority, default=0, metavar="N",
+                   help="realtime: SCHED_FIFO priority N (1-99) for every node when allowed (default 0: normal policy)")
 
 
 def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions:
@@ -125,7 +154,7 @@ def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions
         clock=resolve(args.clock, env.clock, None, d.clock), speed=float(resolve(args.speed, env.speed, None, d.speed)),
         wait_timeout_s=float(resolve(args.wait_timeout, env.wait_timeout_s, None, d.wait_timeout_s)),
         loss=float(args.loss), duplicate=float(args.duplicate), reorder=float(args.reorder),
-        jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase,
+        jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase, rt_priority=int(args.rt_priority),
     )
 
 
@@ -168,6 +197,8 @@ def node_args(conf: NodeConf) -> list[str]:
             out += [flag, repr(value)]
     if o.agent_phase != RunOptions.agent_phase:
         out += ["--agent-phase", o.agent_phase]
+    if o.rt_priority:
+        out += ["--rt-priority", str(o.rt_priority)]
     if not conf.validate:
         out.append("--prevalidated")
     if conf.report_dir:

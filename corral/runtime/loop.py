@@ -16,6 +16,7 @@ from typing import Callable, NoReturn
 
 from wire.messages import CtlMsg
 
+from .clock import pause_gc, set_realtime_priority
 from .node import Node, Stop
 
 __all__ = ["NodeLoop", "outcome", "WORLD_GONE_GRACE_S"]
@@ -33,6 +34,14 @@ class NodeLoop:
         self.node = node
         self.k = 0  # the tick this loop is at (reports, control messages)
         self._ru_start: resource.struct_rusage | None = None
+        self.rt_priority = 0  # the SCHED_FIFO priority the loop got (0: the normal policy)
+
+    def enter_realtime(self, priority: int) -> None:
+        """Before a realtime loop's first tick: the collector out of the loop (:func:`pause_gc`) and, if
+        ``priority`` > 0, SCHED_FIFO for every thread when the process may have it (a warning if not)."""
+        pause_gc()
+        policy = set_realtime_priority(priority)
+        self.rt_priority = priority if policy.startswith("SCHED_FIFO") else 0
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         """Dispatch one inbound sample (decoding happens here, on the loop thread)."""
@@ -55,7 +64,8 @@ class NodeLoop:
         switches in all and since :meth:`mark_loop_start`, peak RSS."""
         ru = resource.getrusage(resource.RUSAGE_SELF)
         out = {"cpu_s": ru.ru_utime + ru.ru_stime, "ctx_voluntary": float(ru.ru_nvcsw),
-               "ctx_involuntary": float(ru.ru_nivcsw), "rss_max_mb": ru.ru_maxrss / 1024.0}
+               "ctx_involuntary": float(ru.ru_nivcsw), "rss_max_mb": ru.ru_maxrss / 1024.0,
+               "rt_priority": float(self.rt_priority)}
         if self._ru_start is not None:
             r0 = self._ru_start
             out["loop_cpu_s"] = out["cpu_s"] - (r0.ru_utime + r0.ru_stime)

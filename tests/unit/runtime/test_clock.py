@@ -48,3 +48,29 @@ def test_collect_only_with_slack() -> None:
 
 def test_realtime_priority_zero_leaves_the_policy() -> None:
     assert set_realtime_priority(0) == "SCHED_OTHER"
+
+
+def test_realtime_priority_covers_every_thread_or_none() -> None:
+    import os
+    import threading
+
+    stop = threading.Event()
+    worker = threading.Thread(target=stop.wait)
+    worker.start()
+    try:
+        got = set_realtime_priority(3)
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+        policies = {os.sched_getscheduler(t) for t in tids}
+        if got.startswith("SCHED_FIFO"):  # allowed here (root): every thread, the worker's too
+            assert got == "SCHED_FIFO:3" and policies == {os.SCHED_FIFO}
+            assert {os.sched_getparam(t).sched_priority for t in tids} == {3}
+        else:  # not allowed: a warning, and nothing changed
+            assert got == "SCHED_OTHER" and os.SCHED_FIFO not in policies
+    finally:
+        for t in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setscheduler(int(t), os.SCHED_OTHER, os.sched_param(0))
+            except (ProcessLookupError, PermissionError):
+                pass
+        stop.set()
+        worker.join()

@@ -1,0 +1,39 @@
+"""Run options on the command line: validated at the edge, passed on to every node unchanged."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from corral.runtime.conf import RunOptions, add_node_arguments, node_args, node_conf_from_args
+from corral.runtime.settings import Settings
+
+
+def _parse(*argv: str):
+    p = argparse.ArgumentParser()
+    add_node_arguments(p)
+    return node_conf_from_args(p.parse_args(["s.toml", "--run-id", "r", *argv]), Settings.from_env({}))
+
+
+def test_options_round_trip_through_node_args() -> None:
+    conf = _parse("--clock", "realtime", "--speed", "0.5", "--agent-phase", "tick", "--rt-priority", "20",
+                  "--loss", "0.1", "--seed", "7")
+    o = conf.options
+    assert (o.clock, o.speed, o.agent_phase, o.rt_priority, o.loss) == ("realtime", 0.5, "tick", 20, 0.1)
+    again = _parse(*node_args(conf)[1:])  # what the launcher passes is what the node gets
+    assert again.options == o and again.seed == 7
+
+
+def test_defaults() -> None:
+    o = _parse().options
+    assert o == RunOptions() and o.rt_priority == 0 and "--rt-priority" not in node_args(_parse())
+
+
+@pytest.mark.parametrize("flag, value", [("--rt-priority", "100"), ("--rt-priority", "-1"), ("--rt-priority", "x"),
+                                         ("--speed", "0"), ("--speed", "-2"), ("--speed", "inf"), ("--speed", "nan")])
+def test_bad_values_exit_2(flag: str, value: str, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        _parse(flag, value)
+    assert exc.value.code == 2
+    assert flag in capsys.readouterr().err
