@@ -6,7 +6,11 @@ Rows (``--rows``, comma-separated; default all):
   a process; nodes clients of one router, or a mesh of peers) against the in-process run of
   the same duration and seed in this process: wall and loop ratio, digests equal;
 * ``rt50-spread`` / ``rt50-tick`` / ``rt100-spread``: realtime at 50 or 100 Hz (speed 1), followers
-  in their own slots of the period (``--agent-phase spread``) or all waking on the tick.
+  in their own slots of the period (``--agent-phase spread``) or all waking on the tick;
+* ``rt50-secure``: 50 Hz with mutual TLS and the router's access control (``--secure``);
+* ``rt50-fifo`` / ``rt100-fifo``: with ``--rt-priority 10`` (SCHED_FIFO when allowed; not by default);
+* ``scaleN`` (only when named): a generated scenario (seed 1) with N followers, 50 Hz, one
+  process per follower -- where the 2 cores run out.
 
 Columns: wall ratio (lockstep: Zenoh loop / in-process), CPU per tick of the world and of the
 median follower (every thread of the process, from tick 0 on), voluntary context switches
@@ -30,6 +34,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,20 +44,48 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from corral.generate_cli import write_generated  # noqa: E402
 from corral.inproc import run_inproc  # noqa: E402
 from corral.launcher import LaunchConf, launch  # noqa: E402
 from corral.runtime.conf import RunOptions  # noqa: E402
 from wire.overrides import with_overrides  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
-#: row name -> (clock, control period s or None for the scenario's, bus, agent phase)
+@dataclass(frozen=True)
+class Row:
+    """One configuration of the table."""
+
+    clock: str
+    period_s: float | None  # None: the scenario's control period
+    bus: str = "router"
+    phase: str = "spread"
+    secure: bool = False
+    rt_priority: int = 0
+    followers: int = 0  # > 0: a generated scenario (seed 1) with this many followers instead of --scenario
+
+
 ROWS = {
-    "lockstep-router": ("lockstep", None, "router", "spread"),
-    "lockstep-peer": ("lockstep", None, "peer", "spread"),
-    "rt50-spread": ("realtime", 0.02, "router", "spread"),
-    "rt50-tick": ("realtime", 0.02, "router", "tick"),
-    "rt100-spread": ("realtime", 0.01, "router", "spread"),
+    "lockstep-router": Row("lockstep", None),
+    "lockstep-peer": Row("lockstep", None, bus="peer"),
+    "rt50-spread": Row("realtime", 0.02),
+    "rt50-tick": Row("realtime", 0.02, phase="tick"),
+    "rt50-secure": Row("realtime", 0.02, secure=True),
+    "rt50-fifo": Row("realtime", 0.02, rt_priority=10),
+    "rt100-spread": Row("realtime", 0.01),
+    "rt100-fifo": Row("realtime", 0.01, rt_priority=10),
 }
+#: rows run unless --rows says otherwise (``scaleN`` rows -- N followers of a generated scenario at 50 Hz,
+#: e.g. ``scale50`` -- are only run when named)
+DEFAULT_ROWS = ["lockstep-router", "lockstep-peer", "rt50-spread", "rt50-tick", "rt50-secure", "rt100-spread"]
+
+
+def row_spec(name: str) -> Row:
+    """The configuration of a row name (``scaleN``: N followers, realtime 50 Hz, SCHED_FIFO off)."""
+    if name in ROWS:
+        return ROWS[name]
+    if name.startswith("scale") and name[5:].isdigit() and int(name[5:]) > 0:
+        return Row("realtime", 0.02, followers=int(name[5:]))
+    raise KeyError(name)
 
 
 def _per_tick(stats: dict, key: str, ticks: int) -> float:
@@ -61,17 +94,21 @@ def _per_tick(stats: dict, key: str, ticks: int) -> float:
 
 def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: dict) -> dict:
     """One configuration: run it, return its row."""
-    clock, period, bus, phase = ROWS[name]
+    spec = row_spec(name)
+    clock, period = spec.clock, spec.period_s
+    if spec.followers:
+        path = write_generated(1, out / f"{name}.toml", duration_s, spec.followers)
     sc = with_overrides(load_scenario(path), duration_s=duration_s, control_period_s=period)
     n = round(duration_s / sc.run.control_period_s)
-    row: dict = {"row": name, "ticks": n}
+    row: dict = {"row": name, "ticks": n, "followers": len(sc.follower)}
     if clock == "lockstep":
         key = (duration_s, period)
         if key not in inproc_cache:
             t0 = time.perf_counter()
             inproc_cache[key] = (run_inproc(sc).summary, time.perf_counter() - t0)
         ref, inproc_s = inproc_cache[key]
-    conf = LaunchConf(options=RunOptions(clock=clock, agent_phase=phase), bus=bus)
+    conf = LaunchConf(options=RunOptions(clock=clock, agent_phase=spec.phase, rt_priority=spec.rt_priority),
+                      bus=spec.bus, secure=spec.secure)
     summary = launch(sc, conf, str(path), out / name, quiet=True)
     if summary is None:
         raise SystemExit(f"{name}: the run failed; see {out / name / 'logs'}")
@@ -100,14 +137,13 @@ def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: d
 
 
 def table(rows: list[dict], duration_s: float) -> Table:
-    t = Table(title=f"Zenoh transport, paper scenario, {duration_s:g} s simulated per row (10 followers, "
-                    f"one process each)")
-    for col in ("row", "ratio loop (wall)", "world cpu/tick ms", "follower cpu/tick ms", "wake-ups/follower tick",
+    t = Table(title=f"Zenoh transport, {duration_s:g} s simulated per row, one process per follower")
+    for col in ("row", "followers", "ratio loop (wall)", "world cpu/tick ms", "follower cpu/tick ms", "wake-ups/follower tick",
                 "misses %", "jitter p50 / p99 / max ms", "watchdog", "violations", "digest =="):
         t.add_column(col, justify="right")
     for r in rows:
         lock = "ratio_loop" in r
-        t.add_row(r["row"], f"{r['ratio_loop']:.2f} ({r['ratio_wall']:.2f})" if lock else "-",
+        t.add_row(r["row"], str(r["followers"]), f"{r['ratio_loop']:.2f} ({r['ratio_wall']:.2f})" if lock else "-",
                   f"{r['world_cpu_ms']:.2f}", f"{r['agent_cpu_ms']:.3f}", f"{r['agent_wakeups']:.1f}",
                   "-" if lock else f"{r['misses_pct']:.3f}",
                   "-" if lock else " / ".join(f"{x:.2f}" for x in r["jitter_ms"]), str(r["watchdog"]),
@@ -119,13 +155,19 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per row")
-    p.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated, of: {', '.join(ROWS)}")
+    p.add_argument("--rows", default=",".join(DEFAULT_ROWS),
+                   help=f"comma-separated, of: {', '.join(ROWS)}, scaleN (default: {','.join(DEFAULT_ROWS)})")
     p.add_argument("--out", default=None, help="directory for the run directories (default: a temp dir)")
     p.add_argument("--profile", default="", help="comma-separated process names to run under cProfile")
     p.add_argument("--json", default=None, help="write the rows here")
     args = p.parse_args(argv)
     names = [x for x in args.rows.split(",") if x]
-    unknown = [x for x in names if x not in ROWS]
+    unknown = []
+    for x in names:
+        try:
+            row_spec(x)
+        except KeyError:
+            unknown.append(x)
     if unknown:
         p.error(f"unknown row(s): {', '.join(unknown)}")
     out = Path(args.out or tempfile.mkdtemp(prefix="bench_zenoh_"))

@@ -147,7 +147,9 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchC
             secure = _tls_args(pki, ROUTER) + ["--acl", str(out / "acl.json")]
             if conf.acl_audit:
                 secure += ["--acl-log", "--acl-count", str(logs / "router-acl.json")]
-        kids.append(Child(ROUTER, py + ["router", "--listen", endpoint, "--log-level", conf.log_level] + secure,
+        # every message passes the router: with the world, above the followers' loops
+        rt = ["--rt-priority", str(min(nconf.options.rt_priority + 1, 99))] if nconf.options.rt_priority else []
+        kids.append(Child(ROUTER, py + ["router", "--listen", endpoint, "--log-level", conf.log_level] + secure + rt,
                           logs / f"{ROUTER}.log"))
         world_bus = node_bus = ["--mode", "client", "--connect", endpoint]
     else:  # the world listens; the others are peers that connect to it and find each other by gossip

@@ -246,7 +246,7 @@ class WorldLoop(NodeLoop):
         period = clock.period_s
         self.loop_t0 = time.perf_counter()
         lp, ob = None, None
-        self.enter_realtime(self.conf.rt_priority)
+        self.enter_realtime(min(self.conf.rt_priority + 1, 99) if self.conf.rt_priority else 0)  # the clock: above the followers
         try:
             for k in range(self.n + 1):
                 self.k = k

@@ -35,6 +35,7 @@ import threading
 from collections import Counter
 
 from .bus import BusConf, open_session, tls_conf
+from .clock import set_realtime_priority
 
 __all__ = ["main", "router_conf", "ACL_LOG_FILTER", "AclAudit"]
 
@@ -142,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--acl-log", action="store_true", help="trace Zenoh's access-control decisions and count denials")
     p.add_argument("--acl-count", default=None, metavar="FILE", help="with --acl-log: write the counts (JSON) here "
                    "when the router stops")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority for the router's threads when allowed (a realtime run's --rt-priority)")
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s router %(name)s: %(message)s")
@@ -168,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda signum, _frame: done.set())
     conf = router_conf(tuple(args.listen), args.zenoh_config, tuple(args.connect), args.pki, args.cert_name, acl)
     session = open_session(conf)
+    if args.rt_priority > 0:  # every message of the run passes here: it must not wait behind the nodes' loops
+        set_realtime_priority(args.rt_priority)
     log.info("router %s listening on %s%s%s", session.zid(), ", ".join(args.listen),
              f", linked to {', '.join(args.connect)}" if args.connect else "",
              f"; mutual TLS ({args.pki}/{args.cert_name}.crt)" if args.pki else "")
