@@ -336,6 +336,7 @@ class AgentLoop(NodeLoop):
             "stale": c.stale,
             "stale_meas": c.stale_meas,
             "ticks": len(c.step_ns),
+            "ring_full": node.inbound.ring_full,
             **line.counters(),
             **node.codec.counts(),
         }

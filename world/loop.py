@@ -287,7 +287,7 @@ class WorldLoop(NodeLoop):
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
                     "deadline_misses": self.deadline_misses, "brake_ticks": self.sup.brake_ticks,
-                    "watchdog_ticks": self.sup.watchdog_ticks,
+                    "watchdog_ticks": self.sup.watchdog_ticks, "ring_full": node.inbound.ring_full,
                     "rejected": node.codec.total_rejected, **node.codec.counts()}
         tick = percentiles(self.tick_ns)
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],

@@ -227,6 +227,7 @@ class BusRecorder:
         self.recorder = McapRecorder(Path(out) / "recording.mcap", **recorder_kw)
         self.received = 0
         self.skipped = 0
+        self.ring_full = 0  # polls that found the ring full
         self._routes: dict[str, tuple[type, str, int, str] | None] = {}
         if scenario is not None:
             from corral.viz.rerun_sink import barrier_labels, recording_id_for
@@ -259,10 +260,15 @@ class BusRecorder:
     def poll(self) -> int:
         """Hand every sample the subscription holds to the writer thread, as one batch; returns how many."""
         batch = []
+        n = 0
         while (sample := self._sub.try_recv()) is not None:
+            n += 1
             item = self._take(sample)
             if item is not None:
                 batch.append(item)
+        if n >= RING:  # the ring was full: the oldest messages may have been dropped (the recorder stalled)
+            self.ring_full += 1
+            log.warning("the subscription's ring was full (%d messages): some may have been dropped", n)
         if batch:
             self.received += len(batch)
             self.recorder.submit(partial(self._stamp_all, batch), len(batch))
@@ -298,6 +304,7 @@ class BusRecorder:
         stats = self.recorder.close().as_dict()
         stats.update(self.stamper.codec.counts())
         stats["skipped_keys"] = self.skipped
+        stats["ring_full"] = self.ring_full
         stats["skipped_other_kind"] = self.stamper.other_kind
         stats["decimated"] = sum(self.stamper.decimated.values())
         return stats

@@ -49,6 +49,8 @@ class Inbound:
         self.q: queue.SimpleQueue[Item | None] = queue.SimpleQueue()
         self._quiet: collections.deque[Item] = collections.deque()
         self._polled: list[tuple[str, Polled]] = []
+        #: polls that found a quiet ring full (samples may have been dropped while the loop did not read)
+        self.ring_full = 0
         #: set while the main loop waits for quiet samples: it then re-polls them every ``poll_s``
         self.want_quiet = False
         self._subs: list[Any] = []
@@ -85,8 +87,12 @@ class Inbound:
         """Move what the quiet subscriptions hold into the queue of quiet samples (in order per key)."""
         quiet = self._quiet
         for tag, sub in self._polled:
+            n = 0
             while (got := sub.try_recv()) is not None:
                 quiet.append((tag, got[0], got[1]))
+                n += 1
+            if n >= RING:  # the ring was full: its oldest samples may have been dropped (a stalled loop)
+                self.ring_full += 1
 
     def get(self, timeout_s: float | None) -> Item | None:
         """Next sample (quiet ones first), or None after ``timeout_s``.

@@ -66,3 +66,19 @@ def test_quiet_off_makes_every_subscription_wake() -> None:
     inb.subscribe("r/x", "x", wake=False)
     hub.bus("a").publisher("r/x")(b"1")
     assert inb.q.qsize() == 1 and inb.get(0) == ("x", "r/x", b"1")
+
+
+def test_a_full_ring_is_counted(monkeypatch) -> None:
+    monkeypatch.setattr(inbound, "RING", 3)
+    hub = MemoryHub()
+    inb = Inbound(hub.bus("me"))
+    inb.subscribe("r/x", "x", wake=False)
+    put = hub.bus("a").publisher("r/x")
+    put(b"1")
+    put(b"2")
+    inb.poll()
+    assert inb.ring_full == 0
+    for i in range(4):
+        put(bytes([i]))
+    inb.poll()
+    assert inb.ring_full == 1
