@@ -121,8 +121,11 @@ class FollowerController:
         A neighbour never heard from contributes nothing (no information, no term); one
         whose newest sample is older than the history is stale and dropped.
         """
-        rows = [r for r, sq in enumerate(self._nbr_seq) if sq >= 0 and k - sq < HISTORY]
-        known = sum(1 for sq in self._nbr_seq if sq >= 0)
+        seqs = self._nbr_seq
+        if seqs and min(seqs) >= 0 and k - min(seqs) < HISTORY:  # the common case: every neighbour fresh
+            return np.add.reduce(self.hist[[sq % HISTORY for sq in seqs]] - self._nbr, axis=0), 0
+        rows = [r for r, sq in enumerate(seqs) if sq >= 0 and k - sq < HISTORY]
+        known = sum(1 for sq in seqs if sq >= 0)
         if not rows:
             return np.zeros(3 * self.d), known
         hist_rows = [self._nbr_seq[r] % HISTORY for r in rows]
