@@ -133,6 +133,7 @@ class AgentLoop(NodeLoop):
         self.heard: set[int] = set()
         self.tick: TickMsg | None = None
         self.c = _Counts()
+        self.hosted = 1  # followers in this process (--agents-per-process): the process figures are shared
         self.state_key = node.keys.agent_state(agent_id)
         self.cmd_key = node.keys.agent_cmd(agent_id)
         self.tick_path = False  # the world's ping arrived on the tick key
@@ -341,7 +342,8 @@ class AgentLoop(NodeLoop):
             **node.codec.counts(),
         }
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
-                 "step_p50_us": step["p50"], "step_p99_us": step["p99"], "wait_s": c.waits_s, **line.stats.as_dict()}
+                 "step_p50_us": step["p50"], "step_p99_us": step["p99"], "wait_s": c.waits_s,
+                 "agents_in_process": float(self.hosted), **line.stats.as_dict()}
         stats = {k: float(v) for k, v in {**stats, **self.process_stats()}.items() if np.isfinite(v)}
         return ReportMsg(node.hdr(len(c.step_ns)), agent_proc(self.id), "agent", status, reason, counters, stats,
                          self.ctrl.state_vector().tolist(), delays=line.records[:3000])

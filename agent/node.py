@@ -5,6 +5,10 @@ The launcher starts one per follower; by hand (for instance on another host)::
     corral agent scenarios/paper.toml --id 3 --run-id demo --connect tcp/10.0.0.1:7447
     corral agent scenarios/paper.toml --id 3 --run-id demo --zenoh-config deploy/client.json5
 
+``--id`` repeated (``--id 3 --id 4``; the launcher's ``--agents-per-process K``) hosts several
+followers in one process for scale: one bus session, each follower its own node (its own name,
+liveliness token, subscriptions and report) and loop, in a thread of its own.
+
 Exit status: 0 after the world's ``stop`` or an ``abort`` from the world or the
 launcher (it did its part), 1 when it fails itself (missing input past the wait
 timeout, world lost), 2 for a bad scenario or arguments.
@@ -16,6 +20,8 @@ import argparse
 import logging
 import os
 import sys
+import threading
+from typing import Callable
 
 from corral.runtime.bus import Bus
 from corral.runtime.conf import (
@@ -30,21 +36,26 @@ from corral.runtime.loop import outcome
 from corral.runtime.node import Node, Stop, install_signal_handlers
 from corral.runtime.process import node_bus, prepare_process
 from corral.runtime.settings import Settings
-from wire.keys import agent_proc
+from wire.codec import encode, header
+from wire.keys import agent_proc, group_proc
+from wire.messages import CtlMsg
 from wire.scenario import ScenarioError
 
 from .loop import AgentLoop
 
-__all__ = ["main", "run_agent", "build_parser"]
+__all__ = ["build_parser", "main", "run_agent", "run_agents"]
 
 log = logging.getLogger("agent.node")
 
 
-def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bus | None = None) -> int:
+def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bus | None = None,
+              on_node: Callable[[Node], None] | None = None, hosted: int = 1) -> int:
     """Run follower ``agent_id`` until the run ends; returns the exit status.
 
-    ``bus``: an open bus to use (a test's :class:`~corral.runtime.memory.MemoryBus`); by default a
-    Zenoh session for ``conf.bus`` is opened and closed here.
+    ``bus``: an open bus to use (a test's :class:`~corral.runtime.memory.MemoryBus`, or the session a
+    process hosting several followers shares); by default a Zenoh session for ``conf.bus`` is opened
+    and closed here.  ``on_node`` is called with the follower's node once it exists; ``hosted``: how
+    many followers this process hosts (its report's process figures are the whole process's).
     """
     try:
         sc = load_node_scenario(conf)
@@ -58,6 +69,9 @@ def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bu
     with node_bus(conf, env, bus) as b, Node(proc, conf.run_id, b, report_dir=conf.report_dir,
                                              quiet=env.quiet is not False) as node:
         loop = AgentLoop(node, sc, agent_id, conf.options)
+        loop.hosted = hosted
+        if on_node is not None:
+            on_node(node)
         node.declare_alive()
         status, reason, code = outcome(loop.run)
         (log.info if code == 0 else log.error)("%s: %s", proc, reason or status)
@@ -73,23 +87,70 @@ def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bu
     return code
 
 
+def run_agents(conf: NodeConf, agent_ids: list[int], env: Settings = Settings(), bus: Bus | None = None) -> int:
+    """Several followers in this process, one thread each on one shared bus; the worst exit status.
+
+    A signal (:class:`Stop` in the main thread) is passed to every follower as an ``abort`` queued
+    on its own node only (nobody else on the bus sees it), so each ends as it would alone.
+    """
+    nodes: list[Node] = []
+    lock = threading.Lock()
+    codes: dict[int, int] = {}
+
+    def register(node: Node) -> None:
+        with lock:
+            nodes.append(node)
+
+    def body(aid: int) -> None:
+        try:
+            codes[aid] = run_agent(conf, aid, env, shared, on_node=register, hosted=len(agent_ids))
+        except Exception:  # a follower's bug must not leave the others' threads orphaned silently
+            log.exception("%s: failed", agent_proc(aid))
+            codes[aid] = 1
+
+    with node_bus(conf, env, bus) as shared:
+        threads = [threading.Thread(target=body, args=(aid,), name=agent_proc(aid), daemon=True) for aid in agent_ids]
+        for t in threads:
+            t.start()
+        try:
+            for t in threads:
+                while t.is_alive():
+                    t.join(0.2)
+        except Stop as stop:
+            log.info("%s: passing it to %d followers", stop.reason, len(nodes))
+            with lock:
+                for node in nodes:
+                    abort = encode(CtlMsg(header("launcher", 0, -1, 0.0), "abort", reason=stop.reason))
+                    node.inbound.q.put(("ctl", node.keys.ctl("launcher"), abort))
+            for t in threads:
+                t.join(conf.options.wait_timeout_s)
+    return max((codes.get(aid, 1) for aid in agent_ids), default=0)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="corral agent", description="Run one follower agent node on the Zenoh bus.")
-    p.add_argument("--id", type=int, required=True, help="follower id in the scenario")
+    p = argparse.ArgumentParser(prog="corral agent", description="Run follower agent node(s) on the Zenoh bus.")
+    p.add_argument("--id", type=int, action="append", required=True,
+                   help="follower id in the scenario (repeat to host several followers in this process)")
     add_node_arguments(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    proc = agent_proc(args.id)
+    ids: list[int] = args.id
+    if len(set(ids)) != len(ids):
+        print(f"corral agent: --id: repeated ids {sorted(ids)}", file=sys.stderr)
+        return 2
+    proc = agent_proc(ids[0]) if len(ids) == 1 else group_proc(ids)
     setup_logging(args.log_level, proc)
     env = prepare_process(os.environ)
     if env is None:
         return 2
     install_signal_handlers()
     try:
-        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), args.id, env), env)
+        if len(ids) > 1:
+            return profiled(proc, lambda: run_agents(node_conf_from_args(args, env), ids, env), env)
+        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), ids[0], env), env)
     except Stop as stop:  # signal during setup
         log.info("%s", stop.reason)
         return stop.code

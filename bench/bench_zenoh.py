@@ -10,7 +10,8 @@ Rows (``--rows``, comma-separated; default all):
 * ``rt50-secure``: 50 Hz with mutual TLS and the router's access control (``--secure``);
 * ``rt50-fifo`` / ``rt100-fifo``: with ``--rt-priority 10`` (SCHED_FIFO when allowed; not by default);
 * ``scaleN`` (only when named): a generated scenario (seed 1) with N followers, 50 Hz, one
-  process per follower -- where the 2 cores run out.
+  process per follower -- where the 2 cores run out; ``scaleNxK``: K followers per process
+  (``--agents-per-process K``).
 
 Columns: wall ratio (lockstep: Zenoh loop / in-process), CPU per tick of the world and of the
 median follower (every thread of the process, from tick 0 on), voluntary context switches
@@ -62,6 +63,7 @@ class Row:
     secure: bool = False
     rt_priority: int = 0
     followers: int = 0  # > 0: a generated scenario (seed 1) with this many followers instead of --scenario
+    per_process: int = 1  # followers hosted per agent process (--agents-per-process)
 
 
 ROWS = {
@@ -80,11 +82,13 @@ DEFAULT_ROWS = ["lockstep-router", "lockstep-peer", "rt50-spread", "rt50-tick", 
 
 
 def row_spec(name: str) -> Row:
-    """The configuration of a row name (``scaleN``: N followers, realtime 50 Hz, SCHED_FIFO off)."""
+    """The configuration of a row name (``scaleN``: N followers, realtime 50 Hz, SCHED_FIFO off;
+    ``scaleNxK``: the same with K followers per agent process)."""
     if name in ROWS:
         return ROWS[name]
-    if name.startswith("scale") and name[5:].isdigit() and int(name[5:]) > 0:
-        return Row("realtime", 0.02, followers=int(name[5:]))
+    n, _, k = name[5:].partition("x")
+    if name.startswith("scale") and n.isdigit() and int(n) > 0 and (not k or (k.isdigit() and int(k) > 0)):
+        return Row("realtime", 0.02, followers=int(n), per_process=int(k or 1))
     raise KeyError(name)
 
 
@@ -108,7 +112,7 @@ def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: d
             inproc_cache[key] = (run_inproc(sc).summary, time.perf_counter() - t0)
         ref, inproc_s = inproc_cache[key]
     conf = LaunchConf(options=RunOptions(clock=clock, agent_phase=spec.phase, rt_priority=spec.rt_priority),
-                      bus=spec.bus, secure=spec.secure)
+                      bus=spec.bus, secure=spec.secure, agents_per_process=spec.per_process)
     summary = launch(sc, conf, str(path), out / name, quiet=True)
     if summary is None:
         raise SystemExit(f"{name}: the run failed; see {out / name / 'logs'}")
@@ -116,8 +120,12 @@ def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: d
     world = procs["world"]
     followers = [p for k, p in procs.items() if k.startswith("agent-")]
     row["world_cpu_ms"] = 1e3 * _per_tick(world["stats"], "loop_cpu_s", n)
-    row["agent_cpu_ms"] = float(np.median([1e3 * _per_tick(p["stats"], "loop_cpu_s", n) for p in followers]))
-    row["agent_wakeups"] = float(np.median([_per_tick(p["stats"], "loop_ctx_voluntary", n) for p in followers]))
+    # a process hosting K followers reports its own figures with each of them: per follower, divide by K
+    share = [max(p["stats"].get("agents_in_process", 1.0), 1.0) for p in followers]
+    row["agent_cpu_ms"] = float(np.median([1e3 * _per_tick(p["stats"], "loop_cpu_s", n) / k
+                                           for p, k in zip(followers, share)]))
+    row["agent_wakeups"] = float(np.median([_per_tick(p["stats"], "loop_ctx_voluntary", n) / k
+                                            for p, k in zip(followers, share)]))
     row["violations"] = summary["violations"]
     row["watchdog"] = world["counters"].get("watchdog_ticks", 0)
     if clock == "lockstep":

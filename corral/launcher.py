@@ -50,7 +50,7 @@ from corral.runtime.conf import NodeConf, RunOptions, add_run_arguments, node_ar
 from corral.runtime.node import Node
 from corral.runtime.settings import Settings, resolve
 from wire.derived import n_ticks
-from wire.keys import agent_proc
+from wire.keys import agent_proc, group_proc
 from wire.scenario import Scenario
 
 from .pki import Pki, ensure_pki, run_names
@@ -58,7 +58,7 @@ from .processes import Child, shutdown
 from .record.bus_recorder import recorder_command
 from .run_summary import RunState, build_summary, read_report_files, security_summary, write_delays
 
-__all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "run_zenoh_cli", "launch"]
+__all__ = ["LaunchConf", "add_zenoh_arguments", "conf_from_args", "launch", "run_zenoh_cli"]
 
 log = logging.getLogger("corral.launcher")
 
@@ -85,6 +85,7 @@ class LaunchConf:
     pki_dir: str | None = None  # certificates to use (default: generate DIR/pki/)
     acl_audit: bool = True  # secure: the router traces its ACL decisions and counts the denied messages
     record_decimate: tuple[str, ...] | None = None  # the bus recorder's KEY=N rules (None: its default; ("none",): all)
+    agents_per_process: int = 1  # followers hosted per agent process (scale; 1: every follower its own process)
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -100,6 +101,9 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
                    "(deny by default; implies --bus router; docs/security.md)")
     g.add_argument("--pki", default=None, metavar="DIR",
                    help="--secure: take ca.crt and <process>.crt/.key from DIR (default: generate OUT/pki/)")
+    g.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                   help="host K followers per agent process (one session, a thread each; for scale -- the "
+                   "default 1 is one process per follower; not with --secure)")
     g.add_argument("--no-acl-audit", action="store_true",
                    help="--secure: do not trace the router's access-control decisions (no denied count)")
     g.add_argument("--record-decimate", action="append", default=None, metavar="KEY=N",
@@ -118,6 +122,7 @@ def conf_from_args(args: argparse.Namespace, env: Settings) -> LaunchConf:
         bus=args.bus or "router", secure=bool(args.secure),  # --secure --bus peer: check_conf refuses it
         pki_dir=args.pki, acl_audit=not args.no_acl_audit,
         record_decimate=tuple(args.record_decimate) if args.record_decimate else None,
+        agents_per_process=int(args.agents_per_process),
     )
 
 
@@ -127,6 +132,11 @@ def check_conf(conf: LaunchConf) -> str:
         return "--secure needs --bus router (every link to one router that enforces the access control)"
     if conf.pki_dir and not conf.secure:
         return "--pki is for --secure runs"
+    if conf.agents_per_process < 1:
+        return f"--agents-per-process must be >= 1, got {conf.agents_per_process}"
+    if conf.secure and conf.agents_per_process > 1:
+        return ("--agents-per-process > 1 cannot be --secure: certificates and access control are per process "
+                "(a process holding several followers' keys is what the ACL keeps apart)")
     return ""
 
 
@@ -164,12 +174,15 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchC
                       + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)], logs / f"{RECORDER}.log"))
     kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + node_bus + _tls_args(pki, "leaders"),
                       logs / "leaders.log"))
-    for f in sc.follower:
-        name = agent_proc(f.id)
-        # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade
-        nice = conf.agent_nice if nconf.options.clock == "realtime" else 0
-        kids.append(Child(name, py + ["agent", "--id", str(f.id)] + base + node_bus + _tls_args(pki, name),
-                          logs / f"{name}.log", nice=nice))
+    # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade
+    nice = conf.agent_nice if nconf.options.clock == "realtime" else 0
+    per = max(1, conf.agents_per_process)
+    ids = sc.follower_ids
+    for group in (ids[i:i + per] for i in range(0, len(ids), per)):
+        name = agent_proc(group[0]) if len(group) == 1 else group_proc(group)
+        id_args = [a for fid in group for a in ("--id", str(fid))]
+        kids.append(Child(name, py + ["agent", *id_args] + base + node_bus + _tls_args(pki, name),
+                          logs / f"{name}.log", nice=nice, members=tuple(agent_proc(f) for f in group)))
     return kids
 
 
@@ -320,7 +333,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
         shutdown([c for c in kids if c.name != ROUTER], lambda: node.ctl("abort", failure), lambda: st.pump(node))
         # reports published just before a child exited may still be in flight
         deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline and len(st.reports) < sum(1 for c in kids if c.name not in SERVICES):
+        while time.monotonic() < deadline and len(st.reports) < sum(len(c.members or (c,)) for c in kids
+                                                                     if c.name not in SERVICES):
             st.pump(node)
         router_cpu_s = _cpu_s(kids[0]) if kids[0].name == ROUTER else None  # before it exits (then /proc is gone)
         shutdown([c for c in kids if c.name == ROUTER], lambda: None, lambda: time.sleep(0.02), grace_s=0.0)
@@ -346,9 +360,13 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
             failure = "; ".join(f"{c.name} {c.cause()}" for c in bad)
         elif "world" not in st.reports or st.reports["world"].status != "ok":
             failure = "no successful report from the world"
-    summary = build_summary(sc, opts, st.reports, [(c.name, c.rc, c.cause()) for c in nodes], wall, n, failure, st.lost)
+    summary = build_summary(sc, opts, st.reports, [(m, c.rc, c.cause()) for c in nodes for m in c.members or (c.name,)],
+                            wall, n, failure, st.lost)
     for c in nodes:
-        summary["processes"][c.name]["pid"] = c.proc.pid if c.proc else None
+        for m in c.members or (c.name,):
+            summary["processes"][m]["pid"] = c.proc.pid if c.proc else None
+            if c.members:
+                summary["processes"][m]["process"] = c.name
     summary["recorder"] = {"rc": rec.rc, "exit": rec.cause(), "pid": rec.proc.pid if rec.proc else None,
                            "path": str(out / "recording.mcap"), "warning": rec_warning}
     summary["run_id"] = run_id

@@ -49,6 +49,7 @@ class Child:
     ended_at: float = 0.0
 
     nice: int = 0
+    members: tuple[str, ...] = ()  # the nodes a process hosting several followers runs (their reports' names)
 
     def start(self) -> None:
         self.log_file = open(self.log_path, "wb")

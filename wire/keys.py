@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["Keys", "agent_proc", "check_run_id", "key_matches"]
+__all__ = ["Keys", "agent_proc", "check_run_id", "group_proc", "key_matches"]
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
@@ -46,6 +46,11 @@ def key_matches(expr: str, key: str) -> bool:
 def agent_proc(agent_id: int) -> str:
     """Process name of follower ``agent_id``."""
     return f"agent-{agent_id}"
+
+
+def group_proc(ids: list[int]) -> str:
+    """The name of a process hosting several followers (its log; each follower's node keeps ``agent-<id>``)."""
+    return f"agents-{ids[0]}-{ids[-1]}"
 
 
 class Keys:

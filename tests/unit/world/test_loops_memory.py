@@ -181,3 +181,27 @@ def test_an_abort_stops_every_loop_with_status_zero(tmp_path) -> None:
     reps = swarm.reports()
     assert reps["world"].status == "aborted" and "test says stop" in reps["world"].reason
     assert reps["world"].body["ticks_done"] < round(30.0 / sc.run.control_period_s)
+
+
+@pytest.mark.slow  # ~6 s: ten followers' set-up twice (here and in the in-process reference)
+def test_several_followers_in_one_process_share_its_bus(tmp_path) -> None:
+    """``corral agent --id 1 --id 2 ...`` (``--agents-per-process``): the followers of one process on one
+    shared bus, each its own node, give the in-process run's digest; each reports under its own name."""
+    from agent.node import run_agents
+
+    sc = small(0.6)
+    swarm = Swarm(sc, tmp_path)
+    ids = sc.follower_ids
+    groups = [ids[:4], ids[4:]]
+    swarm.start(skip=tuple(agent_proc(f) for f in ids))
+    for g in groups:
+        swarm._start(f"group-{g[0]}", lambda b, g=g: run_agents(swarm.conf, g, bus=b))
+    swarm.join()
+    assert all(code == 0 for code in swarm.codes.values()), swarm.codes
+    reps = swarm.reports()
+    world = reps["world"]
+    agents = [reps[agent_proc(f)] for f in ids]
+    assert [a.stats["agents_in_process"] for a in agents] == [float(len(g)) for g in groups for _ in g]
+    digest = digest_of(np.asarray(world.final_q), np.asarray(world.final_dq),
+                       *[np.asarray(a.state_vector) for a in agents])
+    assert digest == run_inproc(sc).summary["digest"]
