@@ -64,6 +64,11 @@ log = logging.getLogger("corral.launcher")
 
 RECORDER = "recorder"  # the bus recorder's process name (and liveliness token corral/<run>/alive/recorder)
 ROUTER = "router"  # the Zenoh router of --bus router
+#: Zenoh's runtimes in a node (one link to the router, a handful of messages a tick): one worker thread
+#: each instead of one per core -- fewer thread wake-ups per message (docs/transport.md); a ZENOH_RUNTIME
+#: of the user's own wins, and the router keeps Zenoh's default (it serves every link)
+NODE_ZENOH_RUNTIME = ("(rx: (worker_threads: 1), tx: (worker_threads: 1), app: (worker_threads: 1), "
+                      "net: (worker_threads: 1), acc: (worker_threads: 1))")
 #: processes that are infrastructure, not nodes: no report, not in summary["processes"]
 SERVICES = (RECORDER, ROUTER)
 RECORDER_WAIT_S = 10.0  # after the others exited: time for the recorder to finish recording.mcap by itself
@@ -166,14 +171,16 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchC
         world_bus = ["--listen", endpoint]
         node_bus = ["--listen", "tcp/127.0.0.1:0", "--connect", endpoint]
     # the world waits for the recorder's liveliness token before tick 0, so recording.mcap misses nothing
+    zenv = None if os.environ.get("ZENOH_RUNTIME") else {"ZENOH_RUNTIME": NODE_ZENOH_RUNTIME}
     kids.append(Child("world", py + ["world"] + base + world_bus + _tls_args(pki, "world")
-                      + ["--out", str(out), "--expect-alive", RECORDER, "--no-mcap"] + viewer, logs / "world.log"))
+                      + ["--out", str(out), "--expect-alive", RECORDER, "--no-mcap"] + viewer, logs / "world.log",
+                      env=zenv))
     rec_bus = (["--mode", "client"] if conf.bus == "router" else []) + _tls_args(pki, RECORDER)
     kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, endpoint, conf.log_level,
                                                       decimate=conf.record_decimate) + rec_bus
                       + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)], logs / f"{RECORDER}.log"))
     kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + node_bus + _tls_args(pki, "leaders"),
-                      logs / "leaders.log"))
+                      logs / "leaders.log", env=zenv))
     # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade
     nice = conf.agent_nice if nconf.options.clock == "realtime" else 0
     per = max(1, conf.agents_per_process)
@@ -182,7 +189,7 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchC
         name = agent_proc(group[0]) if len(group) == 1 else group_proc(group)
         id_args = [a for fid in group for a in ("--id", str(fid))]
         kids.append(Child(name, py + ["agent", *id_args] + base + node_bus + _tls_args(pki, name),
-                          logs / f"{name}.log", nice=nice, members=tuple(agent_proc(f) for f in group)))
+                          logs / f"{name}.log", nice=nice, members=tuple(agent_proc(f) for f in group), env=zenv))
     return kids
 
 

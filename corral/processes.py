@@ -50,6 +50,7 @@ class Child:
 
     nice: int = 0
     members: tuple[str, ...] = ()  # the nodes a process hosting several followers runs (their reports' names)
+    env: dict[str, str] | None = None  # variables added to the launcher's environment for this child
 
     def start(self) -> None:
         self.log_file = open(self.log_path, "wb")
@@ -60,7 +61,8 @@ class Child:
             if nice:
                 os.nice(nice)
 
-        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self.log_file,
+        env = None if self.env is None else {**os.environ, **self.env}
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self.log_file, env=env,
                                      stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=pre)
 
     def poll(self) -> int | None:
