@@ -150,6 +150,18 @@ class FollowerController:
         for s in range(last + 1, min(k, last + HISTORY)):
             self.hist[s % HISTORY] = src
 
+    def rejoin(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """Start a restarted controller from the measured state of the tick it rejoins at.
+
+        A controller that joins a running swarm has no past: its observer starts from the
+        measured velocity (v_hat = dq) and its whole own history from the measured state, so
+        that neighbour samples sent before it rejoined are paired with that state rather than
+        with zeros; the estimate theta_hat starts from the nominal parameters as at tick 0.
+        """
+        self.v_hat = np.array(dq, dtype=float)
+        self.hist[:] = np.concatenate([np.asarray(q, dtype=float), self.v_hat, self.v_hat])
+        self.tau_prev = np.zeros(self.d)
+
     def step(self, k: int, q: np.ndarray, dq: np.ndarray, inbox: list[NeighborState], obstacles: ObstacleState) -> StepOutput:
         """Compute the torque for tick ``k`` from measured (q, dq) and delivered messages."""
         spec, g = self.spec, self.spec.gains

@@ -13,13 +13,18 @@ from __future__ import annotations
 
 import numpy as np
 
+import logging
+
 from agent.controller import NeighborState
+from netem.faults import FaultPlan
 from netem.link import Link
 from netem.node import DelayLine
 from wire.codec import Codec
 from wire.messages import StateMsg
 
 __all__ = ["NeighbourInbox"]
+
+log = logging.getLogger("agent.inbox")
 
 
 class NeighbourInbox:
@@ -39,19 +44,28 @@ class NeighbourInbox:
         Realtime clock speed.
     wall_clock : bool
         Release by wall clock (realtime) instead of by due tick (lockstep).
+    plan : FaultPlan, optional
+        Scheduled network faults (``corral soak``).
+
+    Incarnations: each sender's messages carry its process incarnation (its start time in ns,
+    so a restarted process has a larger one).  The first message of a larger incarnation is a
+    rejoin (the sender's numbering starts over: :meth:`netem.node.DelayLine.rejoin`); a message
+    of a smaller one is a stale process's and is rejected (reason ``incarnation``).
     """
 
     def __init__(self, links: list[Link], dt: float, dof: int, codec: Codec, speed: float = 1.0,
-                 wall_clock: bool = False) -> None:
+                 wall_clock: bool = False, plan: FaultPlan | None = None) -> None:
         self.line: DelayLine[NeighborState] = DelayLine({ln.src: ln for ln in links}, dt, speed,
-                                                        wall_clock=wall_clock)
+                                                        wall_clock=wall_clock, plan=plan)
         self.dof = dof
         self.codec = codec
         self.neighbours = frozenset(ln.src for ln in links)
         self.dead: set[int] = set()
+        self.incarnation: dict[int, int] = {}
+        self.rejoined = 0
 
-    def take(self, msg: StateMsg, where: str = "") -> bool:
-        """Accept a state message from the bus (False if it is rejected)."""
+    def take(self, msg: StateMsg, where: str = "", now_wall: float | None = None) -> bool:
+        """Accept a state message from the bus (False if it is rejected); ``now_wall``: receipt time."""
         d = self.dof
         if msg.agent_id not in self.neighbours:
             self.codec.reject("kind", where)
@@ -59,9 +73,18 @@ class NeighbourInbox:
         if len(msg.q) != d or len(msg.dq) != d or len(msg.v) != d or msg.hdr.seq < 0:
             self.codec.reject("shape", where)
             return False
+        inc, known = msg.hdr.incarnation, self.incarnation.get(msg.agent_id)
+        if known is not None and inc != known:
+            if inc < known:  # a stale process (paused past its restart, or a replay): not the sender any more
+                self.codec.reject("incarnation", where)
+                return False
+            log.info("in-neighbour %d rejoined (new incarnation) at seq %d", msg.agent_id, msg.hdr.seq)
+            self.line.rejoin(msg.agent_id)
+            self.rejoined += 1
+        self.incarnation[msg.agent_id] = inc
         ns = NeighborState(msg.agent_id, msg.hdr.seq, np.array(msg.q, dtype=float), np.array(msg.dq, dtype=float),
                            np.array(msg.v, dtype=float))
-        self.line.push(msg.agent_id, msg.hdr.seq, ns, msg.hdr.t_send)
+        self.line.push(msg.agent_id, msg.hdr.seq, ns, msg.hdr.t_send, now_wall)
         return True
 
     def complete_through(self, tick: int) -> bool:

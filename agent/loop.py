@@ -39,6 +39,7 @@ from corral.runtime.conf import RunOptions
 from corral.runtime.loop import NodeLoop
 from corral.runtime.metrics import percentiles
 from corral.runtime.node import Node, Stop
+from netem.faults import FaultPlan, load_plan
 from netem.topology import build_links
 from wire.derived import n_ticks
 from wire.keys import agent_proc
@@ -113,10 +114,16 @@ class AgentLoop(NodeLoop):
         This follower's id.
     conf : RunOptions
         Clock, waits and the netem impairments on top of the delay classes.
+    rejoin_t0 : float, optional
+        Realtime: join a run already going, started at this wall time (a restart after a crash:
+        no handshake, the controller starts from the first measurement, :meth:`FollowerController.rejoin`).
     """
 
-    def __init__(self, node: Node, sc: Scenario, agent_id: int, conf: RunOptions) -> None:
+    def __init__(self, node: Node, sc: Scenario, agent_id: int, conf: RunOptions,
+                 rejoin_t0: float | None = None) -> None:
         super().__init__(node)
+        self.rejoin_t0 = rejoin_t0
+        self.first_tick = -1  # the first tick this process stepped (not 0 after a restart)
         self.sc, self.id, self.conf = sc, agent_id, conf
         self.index = sc.follower_ids.index(agent_id)
         spec = follower_specs(sc, only=self.index)[0]
@@ -127,8 +134,9 @@ class AgentLoop(NodeLoop):
         self.dof = sc.dof
         links = build_links(sc, conf.impairments())
         self.out_degree = sum(1 for _, ln in links if ln.src == agent_id)
+        self.plan = load_plan(conf.netem_faults, frozenset(sc.follower_ids)) if conf.netem_faults else FaultPlan()
         self.inbox = NeighbourInbox([ln for _, ln in links if ln.dst == agent_id], self.dt, self.dof, node.codec,
-                                    conf.speed, wall_clock=conf.clock == "realtime")
+                                    conf.speed, wall_clock=conf.clock == "realtime", plan=self.plan)
         self.leaders = frozenset(sc.leader_ids)
         self.heard: set[int] = set()
         self.tick: TickMsg | None = None
@@ -163,7 +171,7 @@ class AgentLoop(NodeLoop):
                 if key != self.state_keys.get(msg.agent_id):  # a state must come on its sender's own key
                     codec.reject("kind", key)
                 else:
-                    self.inbox.take(msg, key)
+                    self.inbox.take(msg, key, time.time())
             elif isinstance(msg, CtlMsg) and msg.what == "probe":
                 self.heard.add(msg.value)
         elif tag == "tick":
@@ -180,6 +188,8 @@ class AgentLoop(NodeLoop):
                     self.tick = tick
         elif tag == "ctl":
             self.handle_ctl(key, data)
+        elif tag == "alive" and data == b"+":  # an in-neighbour (back) on the bus: wait for it again
+            self.inbox.dead -= set(proc_ids(key.rsplit("/", 1)[-1], self.sc.leader_ids))
         elif tag == "alive" and data == b"-":
             if self.is_world_gone(tag, key, data):
                 self.world_gone()
@@ -201,9 +211,13 @@ class AgentLoop(NodeLoop):
     # -- one control step ----------------------------------------------------------------
     def _step(self, k: int, tick: TickMsg) -> int:
         """Phases 2-4 of tick k; returns the step time in ns."""
+        if self.first_tick < 0:
+            self.first_tick = k
         node, ctrl, i, d = self.node, self.ctrl, self.index, self.dof
         q = np.array(tick.q[i], dtype=float)
         dq = np.array(tick.dq[i], dtype=float)
+        if self.plan:
+            node.clock_offset_s = self.plan.clock_offset_s(self.id, k)
         node.put(self.state_key, StateMsg(node.hdr(k), self.id, tick.q[i], tick.dq[i], ctrl.v_hat.tolist()))
         if self.conf.clock == "lockstep":
             self._wait_neighbours(k)
@@ -240,6 +254,14 @@ class AgentLoop(NodeLoop):
     # -- clocks ------------------------------------------------------------------------------
     def run(self) -> None:
         """Handshake, then run every tick of the scenario with the configured clock."""
+        if self.rejoin_t0 is not None:
+            if self.conf.clock != "realtime":
+                raise Stop(f"agent {self.id}: --rejoin needs the realtime clock (a lockstep run cannot take a "
+                           "restarted controller: it would no longer be the in-process run)", 2)
+            log.info("agent %d: rejoining the run started at %.3f", self.id, self.rejoin_t0)
+            self.mark_loop_start()
+            self._run_realtime(self.rejoin_t0)
+            return
         start = self.node.wait_start(self.handle, self._ready, self._probe, self.conf.wait_timeout_s * 3,
                                      self._reply_ready)
         log.info("agent %d: start (%s clock, %d ticks)", self.id, self.conf.clock, self.n)
@@ -300,6 +322,9 @@ class AgentLoop(NodeLoop):
                     self.c.deadline_misses += k - last - 1
                     self.ctrl.hold_history(last, k)
                 self.k = k
+                if last < 0 and self.rejoin_t0 is not None:  # a restart: start from what is measured now
+                    self.ctrl.rejoin(np.array(tick.q[self.index], dtype=float),
+                                     np.array(tick.dq[self.index], dtype=float))
                 self.c.step_ns.append(self._step(k, tick))
                 if clock.late_s(k + 1) > 0:
                     self.c.deadline_misses += 1
@@ -330,9 +355,12 @@ class AgentLoop(NodeLoop):
             "ticks": len(c.step_ns),
             **line.counters(),
             **node.codec.counts(),
+            "rejoined_neighbours": self.inbox.rejoined,
         }
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
                  "step_p50_us": step["p50"], "step_p99_us": step["p99"], "wait_s": c.waits_s, **line.stats.as_dict()}
         stats = {k: float(v) for k, v in {**stats, **self.process_stats()}.items() if np.isfinite(v)}
+        body = {"detections": line.detect.buckets(), "rejected_at": sorted([k, n] for k, n in self.rejected_at.items()),
+                "first_tick": self.first_tick}
         return ReportMsg(node.hdr(len(c.step_ns)), agent_proc(self.id), "agent", status, reason, counters, stats,
-                         self.ctrl.state_vector().tolist(), delays=line.records[:3000])
+                         self.ctrl.state_vector().tolist(), delays=line.records[:3000], body=body)

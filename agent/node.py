@@ -40,11 +40,13 @@ __all__ = ["main", "run_agent", "build_parser"]
 log = logging.getLogger("agent.node")
 
 
-def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bus | None = None) -> int:
+def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bus | None = None,
+              rejoin_t0: float | None = None) -> int:
     """Run follower ``agent_id`` until the run ends; returns the exit status.
 
     ``bus``: an open bus to use (a test's :class:`~corral.runtime.memory.MemoryBus`); by default a
-    Zenoh session for ``conf.bus`` is opened and closed here.
+    Zenoh session for ``conf.bus`` is opened and closed here.  ``rejoin_t0``: join a realtime run
+    already going (a restart, :class:`~agent.loop.AgentLoop`).
     """
     try:
         sc = load_node_scenario(conf)
@@ -57,7 +59,11 @@ def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bu
     proc = agent_proc(agent_id)
     with node_bus(conf, env, bus) as b, Node(proc, conf.run_id, b, report_dir=conf.report_dir,
                                              quiet=env.quiet is not False) as node:
-        loop = AgentLoop(node, sc, agent_id, conf.options)
+        try:
+            loop = AgentLoop(node, sc, agent_id, conf.options, rejoin_t0)
+        except ValueError as exc:  # an unreadable --netem-faults file
+            print(f"corral agent: {exc}", file=sys.stderr)
+            return 2
         node.declare_alive()
         status, reason, code = outcome(loop.run)
         (log.info if code == 0 else log.error)("%s: %s", proc, reason or status)
@@ -76,6 +82,8 @@ def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bu
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="corral agent", description="Run one follower agent node on the Zenoh bus.")
     p.add_argument("--id", type=int, required=True, help="follower id in the scenario")
+    p.add_argument("--rejoin", type=float, default=None, metavar="T0_WALL",
+                   help="realtime: join the run already going that started at wall time T0_WALL (a restart)")
     add_node_arguments(p)
     return p
 
@@ -89,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     install_signal_handlers()
     try:
-        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), args.id, env), env)
+        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), args.id, env, rejoin_t0=args.rejoin), env)
     except Stop as stop:  # signal during setup
         log.info("%s", stop.reason)
         return stop.code

@@ -28,6 +28,8 @@ import logging
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
+from .detect import LinkDetector
+from .faults import FaultPlan
 from .link import Inbox, Link
 
 __all__ = ["DelayLine", "DelayStats"]
@@ -77,10 +79,12 @@ class DelayLine(Generic[T]):
     wall_clock : bool
         Release at the wall time ``t_send + (due - s) dt / speed`` (realtime clock: the
         delay counts from the actual send time) instead of at the due tick (lockstep).
+    plan : FaultPlan, optional
+        Scheduled network faults (a soak's nemeses) on top of the links' impairments.
     """
 
     def __init__(self, links: dict[int, Link], dt: float, speed: float = 1.0, record_max: int = 20000,
-                 wall_clock: bool = False) -> None:
+                 wall_clock: bool = False, plan: FaultPlan | None = None) -> None:
         self.links = links
         self.dt = dt
         self.speed = speed
@@ -99,17 +103,27 @@ class DelayLine(Generic[T]):
         self.records: list[list[float]] = []
         self.record_max = record_max
         self.stats = DelayStats()
+        self.plan = plan or FaultPlan()
+        self.detect = LinkDetector(dt)
 
-    def push(self, src: int, seq: int, item: T, t_send_wall: float) -> bool:
-        """Take a message from the bus; False if ``src`` is not an in-neighbour."""
+    def push(self, src: int, seq: int, item: T, t_send_wall: float, now_wall: float | None = None) -> bool:
+        """Take a message from the bus; False if ``src`` is not an in-neighbour.
+
+        ``now_wall`` (realtime): the receipt time; a ``t_send_wall`` further from it than the
+        detector's skew bound is a skewed sender clock, and the delay counts from receipt.
+        """
         link = self.links.get(src)
         if link is None:
             self.unknown += 1
             return False
         self.received += 1
+        if self.wall_clock and now_wall is not None:
+            t_send_wall = self.detect.sent_time(t_send_wall, now_wall, seq)
         self._advance_watermark(src, seq)
         configured = link.schedule(seq * self.dt)  # T_a(s dt), evaluated once per message
         dues = link.due_ticks(seq, configured)
+        if self.plan:
+            dues = self.plan.apply(src, link.dst, seq, dues, self.dt)
         if not dues:
             self.dropped += 1
             return True
@@ -134,8 +148,18 @@ class DelayLine(Generic[T]):
             out.append(entry)
         return out
 
+    def rejoin(self, src: int) -> None:
+        """``src`` came back as a new incarnation: its numbering restarts where it rejoined (the
+        watermark of the lockstep clock and the detector's newest seq start over)."""
+        self.watermark[src] = -1
+        self._above[src] = set()
+        self.detect.forget(src)
+
     def _advance_watermark(self, src: int, seq: int) -> None:
         wm = self.watermark[src]
+        if self.wall_clock:  # realtime does not wait for gaps to fill: keep no set of seqs above one
+            self.watermark[src] = max(wm, seq)
+            return
         if seq == wm + 1:
             wm = seq
             above = self._above[src]
@@ -168,6 +192,7 @@ class DelayLine(Generic[T]):
             tick_delay = (tick - seq) * dt
             wall_delay = (now_wall - t_send) * speed
             te, we = tick_delay - configured, wall_delay - configured
+            self.detect.released(src, seq, tick, wall_delay if self.wall_clock else tick_delay, configured)
             st.n += 1
             st.tick_err_min_s = min(st.tick_err_min_s, te)
             st.tick_err_max_s = max(st.tick_err_max_s, te)
@@ -191,4 +216,5 @@ class DelayLine(Generic[T]):
             "unknown_sender": self.unknown,
             "late": self.late,
             "pending": len(self.inbox) + len(self._wall),
+            **{f"detect_{k}": v for k, v in self.detect.counts.items()},
         }

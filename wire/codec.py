@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from typing import Any, TypeVar
+from typing import Any, Callable, TypeVar
 
 import msgspec
 
@@ -31,7 +31,7 @@ log = logging.getLogger("wire.codec")
 
 #: default size limit of an inbound payload (a tick of 100 followers is ~20 kB)
 MAX_PAYLOAD_BYTES = 1 << 20
-REJECT_REASONS = ("oversize", "malformed", "schema", "kind", "nonfinite", "shape", "sender")
+REJECT_REASONS = ("oversize", "malformed", "schema", "kind", "nonfinite", "shape", "sender", "incarnation")
 
 M = TypeVar("M")
 
@@ -102,10 +102,14 @@ class Codec:
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
         self._warned: set[str] = set()
+        #: called with the reason of every rejection (a node counts them per tick: ``corral soak``)
+        self.on_reject: Callable[[str], None] | None = None
 
     def reject(self, reason: str, where: str = "") -> None:
         """Count a rejection (the node calls this for checks only it can make, e.g. ``shape``)."""
         self.rejected[reason] += 1
+        if self.on_reject is not None:
+            self.on_reject(reason)
         if reason not in self._warned:  # log the first of each reason, count the rest
             self._warned.add(reason)
             log.warning("rejected a message (%s) on %s; further ones are only counted", reason, where or "?")

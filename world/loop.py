@@ -27,6 +27,7 @@ from __future__ import annotations
 import gc
 import logging
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Callable
 
@@ -99,6 +100,9 @@ class WorldLoop(NodeLoop):
         self.jitter_ns: list[int] = []
         self.tick_ns: list[int] = []
         self.loop_t0 = 0.0
+        self.incarnation: dict[int, int] = {}  # newest incarnation of each follower's controller
+        # per simulated second: stale commands, brake ticks, the world's own deadline misses (corral soak)
+        self.per_s: dict[str, Counter[int]] = {"stale": Counter(), "brake": Counter(), "world_miss": Counter()}
         inb, keys = node.inbound, node.keys
         inb.subscribe(keys.all_cmds, "cmd")
         inb.subscribe(keys.all_ctl, "ctl")
@@ -127,6 +131,15 @@ class WorldLoop(NodeLoop):
             if cmd.agent_id not in self.index or len(cmd.tau) != self.d or len(cmd.s) != len(self.names):
                 codec.reject("shape", key)
                 return
+            inc, known = cmd.hdr.incarnation, self.incarnation.get(cmd.agent_id)
+            if known is not None and inc < known:  # a stale process: its controller has been replaced
+                codec.reject("incarnation", key)
+                return
+            if known is not None and inc > known:  # a restarted controller: its numbering starts over
+                self.cmds.pop(cmd.agent_id, None)
+            self.incarnation[cmd.agent_id] = inc
+            if cmd.agent_id in self.sup.dead and cmd.hdr.seq >= self.k - 1:
+                self.sup.on_rejoin(cmd.agent_id, self.k, known is not None and inc > known)
             cur = self.cmds.get(cmd.agent_id)
             if cur is None or cmd.hdr.seq > cur.hdr.seq:
                 self.cmds[cmd.agent_id] = cmd
@@ -187,6 +200,7 @@ class WorldLoop(NodeLoop):
             cmd = self.cmds.get(fid)
             why = self.sup.override(fid, cmd, k, exact)
             if why is not None:  # lost, or silent too long: the safe behaviour drives the plant
+                self.per_s["brake"][int(k * self.dt)] += 1
                 taus[i] = self.sup.brake(w.dq[i])
                 modes.append("brake")
                 if exact:  # no controller s for this follower: compute it from the true state
@@ -197,6 +211,7 @@ class WorldLoop(NodeLoop):
             assert cmd is not None  # override() brakes a follower without any command
             if cmd.hdr.seq != k:
                 self.stale_cmds += 1
+                self.per_s["stale"][int(k * self.dt)] += 1
             taus[i] = cmd.tau
             modes.append(cmd.mode)
             if len(cmd.theta_hat) == self.theta_hat.shape[1]:
@@ -254,6 +269,7 @@ class WorldLoop(NodeLoop):
                 self.jitter_ns.append(int(late * 1e9))
                 if late > period:
                     self.deadline_misses += 1
+                    self.per_s["world_miss"][int(k * self.dt)] += 1
                 if lp is not None and ob is not None:
                     self.close_tick(k - 1, lp, ob, exact=False)
                     self.progress(k)
@@ -282,6 +298,10 @@ class WorldLoop(NodeLoop):
         summary["events"] = self.sup.events
         summary["ticks_done"] = self.metrics.ticks
         summary["plant_faults"] = self.world.fault_summary(self.ids)
+        summary["supervision"] = {"timeline": self.sup.timeline,
+                                  "rejected_at": sorted([k, n] for k, n in self.rejected_at.items()),
+                                  **{f"{name}_per_s": sorted([s, n] for s, n in c.items())
+                                     for name, c in self.per_s.items()}}
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
                     "deadline_misses": self.deadline_misses, "brake_ticks": self.sup.brake_ticks,

@@ -26,6 +26,11 @@ must not hang.
 Command watchdog (realtime): a follower's last command is held for at most
 ``CMD_TIMEOUT_TICKS`` ticks; after that (a starved or stuck controller) the world
 applies the same brake until a fresh command arrives.  Counted as ``watchdog_ticks``.
+
+Rejoin (realtime): a lost follower whose controller comes back -- a restarted process
+(a larger incarnation) or the same one whose token reappeared -- gets its plant back
+with its first fresh command (:meth:`Supervision.on_rejoin`).  Every change (lost,
+rejoined, watchdog on/off) goes into :attr:`Supervision.timeline` with its tick.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ log = logging.getLogger("world.node")
 ABORTED_LOST = 3  # exit status: lockstep run ended because a follower was lost
 #: realtime command watchdog: a follower's last command is held at most this many ticks, then the brake
 CMD_TIMEOUT_TICKS = 5
+TIMELINE_MAX = 20000  # supervision changes kept for the report
 #: the safe behaviour, as the summary states it
 BRAKE_LAW = "tau = clip(-K dq, -tau_max, tau_max)"
 
@@ -85,6 +91,15 @@ class Supervision:
         self.brake_ticks = 0
         self.watchdog_ticks = 0
         self.events: list[str] = []
+        #: [tick, what, process] of every supervision change (bounded): lost, rejoined, watchdog_on, watchdog_off
+        self.timeline: list[list] = []
+        self.watchdogged: set[int] = set()
+        self.returned: set[int] = set()  # lost followers whose token reappeared
+        self.rejoins = 0
+
+    def note(self, k: int, what: str, fid: int) -> None:
+        if len(self.timeline) < TIMELINE_MAX:
+            self.timeline.append([k, what, agent_proc(fid)])
 
     # -- what the bus says -------------------------------------------------------------
     def on_ready(self, sender: str) -> None:
@@ -95,6 +110,8 @@ class Supervision:
         proc = key.rsplit("/", 1)[-1]
         if data == b"+":
             self.alive.add(proc)
+            if proc.startswith("agent-") and proc[6:].isdigit() and int(proc[6:]) in self.dead:
+                self.returned.add(int(proc[6:]))
             return
         self.alive.discard(proc)
         if self.finished:  # leaving after stop is normal
@@ -106,6 +123,23 @@ class Supervision:
                   f"braking its plant: tau = clip(-K dq, +-tau_max)"
             log.error("%s", why)
             self.events.append(why)
+            self.note(k, "lost", fid)
+
+    def on_rejoin(self, fid: int, k: int, new_incarnation: bool) -> bool:
+        """A fresh command from follower ``fid`` at tick ``k``: a lost follower that came back (a new
+        incarnation, or its token reappeared) drives its plant again; True if it had been lost."""
+        if fid not in self.dead or not (new_incarnation or fid in self.returned):
+            return False
+        lost_at = self.dead.pop(fid)
+        self.braked.discard(fid)
+        self.returned.discard(fid)
+        self.rejoins += 1
+        why = f"{agent_proc(fid)} rejoined at tick {k} (t = {k * self.dt:.2f} s; lost at tick {lost_at}); " \
+              "its commands drive its plant again"
+        log.warning("%s", why)
+        self.events.append(why)
+        self.note(k, "rejoined", fid)
+        return True
 
     # -- before tick 0 / after stop ----------------------------------------------------------
     def all_ready(self) -> bool:
@@ -142,7 +176,13 @@ class Supervision:
         if cmd is None or (not exact and k - cmd.hdr.seq > CMD_TIMEOUT_TICKS):
             # command watchdog (realtime): no command yet, or too old to hold -> brake
             self.watchdog_ticks += 1
+            if cmd is not None and fid not in self.watchdogged:
+                self.watchdogged.add(fid)
+                self.note(k, "watchdog_on", fid)
             return "watchdog"
+        if fid in self.watchdogged:
+            self.watchdogged.discard(fid)
+            self.note(k, "watchdog_off", fid)
         return None
 
     def waiting_for(self, fid: int) -> bool:
@@ -159,4 +199,4 @@ class Supervision:
     def summary(self) -> dict:
         """``summary["safe_behaviour"]`` of the run."""
         return {"lost": {str(f): k for f, k in self.dead.items()}, "brake_ticks": self.brake_ticks,
-                "law": BRAKE_LAW}
+                "law": BRAKE_LAW, "rejoins": self.rejoins, "watchdog_ticks": self.watchdog_ticks}

@@ -55,6 +55,8 @@ class RunOptions:
     agent_phase : str
         Realtime: ``spread`` (each follower steps in its own slot of the period) or ``tick``
         (every follower steps when the world's measurement arrives).
+    netem_faults : str
+        A JSON file of scheduled network faults (:mod:`netem.faults`; ``corral soak`` writes it), or "".
     """
 
     clock: str = "lockstep"
@@ -65,6 +67,7 @@ class RunOptions:
     reorder: float = 0.0
     jitter_ms: float = 0.0
     agent_phase: str = "spread"
+    netem_faults: str = ""
 
     def impairments(self) -> Impairments:
         return Impairments(loss=self.loss, duplicate=self.duplicate, reorder=self.reorder,
@@ -116,6 +119,8 @@ def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
     p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
     p.add_argument("--agent-phase", choices=["spread", "tick"], default="spread",
                    help="realtime: followers step in their own slot of the period (spread) or all on the tick")
+    p.add_argument("--netem-faults", default="", metavar="FILE",
+                   help="scheduled network faults (JSON list of netem.faults.NetFault; written by corral soak)")
 
 
 def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions:
@@ -125,7 +130,7 @@ def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions
         clock=resolve(args.clock, env.clock, None, d.clock), speed=float(resolve(args.speed, env.speed, None, d.speed)),
         wait_timeout_s=float(resolve(args.wait_timeout, env.wait_timeout_s, None, d.wait_timeout_s)),
         loss=float(args.loss), duplicate=float(args.duplicate), reorder=float(args.reorder),
-        jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase,
+        jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase, netem_faults=args.netem_faults or "",
     )
 
 
@@ -168,6 +173,8 @@ def node_args(conf: NodeConf) -> list[str]:
             out += [flag, repr(value)]
     if o.agent_phase != RunOptions.agent_phase:
         out += ["--agent-phase", o.agent_phase]
+    if o.netem_faults:
+        out += ["--netem-faults", o.netem_faults]
     if not conf.validate:
         out.append("--prevalidated")
     if conf.report_dir:

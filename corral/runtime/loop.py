@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
+from collections import Counter
 from typing import Callable, NoReturn
 
 from wire.messages import CtlMsg
@@ -33,6 +34,12 @@ class NodeLoop:
         self.node = node
         self.k = 0  # the tick this loop is at (reports, control messages)
         self._ru_start: resource.struct_rusage | None = None
+        #: codec rejections per block of 10 ticks (when, not only how many: ``corral soak`` attributes them)
+        self.rejected_at: Counter[int] = Counter()
+        node.codec.on_reject = self._on_reject
+
+    def _on_reject(self, _reason: str) -> None:
+        self.rejected_at[self.k - self.k % 10] += 1
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         """Dispatch one inbound sample (decoding happens here, on the loop thread)."""

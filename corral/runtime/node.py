@@ -74,7 +74,10 @@ class Node:
         self.bus = bus
         self.codec = Codec(max_bytes)
         self.inbound = Inbound(bus, quiet)
-        self.incarnation = (os.getpid() << 16) ^ (time.time_ns() & 0xFFFF)
+        # the process's start time in ns: a restarted process (same name) has a larger incarnation, so
+        # receivers can tell the new one (accept, start over) from a stale one (reject)
+        self.incarnation = time.time_ns()
+        self.clock_offset_s = 0.0  # added to every t_send (corral soak's clock_offset nemesis)
         self.published: Counter[str] = Counter()
         self._pubs: dict[str, Callable[[bytes], None]] = {}
         self._token: Declared | None = None
@@ -87,7 +90,7 @@ class Node:
         self.close()
 
     def hdr(self, seq: int) -> Header:
-        return Header(self.proc, self.incarnation, seq, time.time())
+        return Header(self.proc, self.incarnation, seq, time.time() + self.clock_offset_s)
 
     def declare(self, key: str) -> Callable[[bytes], None]:
         """The publisher of ``key`` (reliable, blocking congestion control: nothing is dropped).
