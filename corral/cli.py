@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     "compare": ("corral.compare_cli", "Compare several runs in one table and one set of plots."),
     "generate": ("corral.generate_cli", "Write a seeded random scenario (valid, non-trivial)."),
     "campaign": ("corral.campaign_cli", "Run many (generated) scenarios in-process; one table, campaign.json."),
+    "soak": ("corral.soak_cli", "A realtime run under a seeded fault schedule (kills, pauses, netem, garbage); soak.json."),
     "check": ("corral.check_cli", "Derived safety margins and the passages they close, before a run."),
 }
 

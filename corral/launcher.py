@@ -41,6 +41,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import msgspec
 
@@ -68,6 +69,19 @@ ROUTER = "router"  # the Zenoh router of --bus router
 SERVICES = (RECORDER, ROUTER)
 RECORDER_WAIT_S = 10.0  # after the others exited: time for the recorder to finish recording.mcap by itself
 AGENT_NICE = 5  # realtime: agents yield the CPU to the world (CORRAL_AGENT_NICE)
+
+
+class LaunchHooks(Protocol):
+    """What a supervisor on top of the launcher (``corral soak``) is told and asked during a run."""
+
+    def attach(self, kids: list[Child], node: Node, st: RunState, out: Path) -> None:
+        """The children are started (``kids`` is the launcher's list: a restarted child replaces its entry)."""
+
+    def poll(self) -> None:
+        """Called every ~50 ms of the launcher's loop."""
+
+    def excused(self, child: Child) -> bool:
+        """Whether ``child``'s death was caused by the supervisor (and is its to heal), not a failure."""
 
 
 @dataclass(frozen=True)
@@ -226,10 +240,11 @@ def _await_world(node: Node, st: RunState, kids: list[Child], name: str, timeout
 
 
 def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet: bool = False,
-           run_id: str | None = None, port: int | None = None) -> dict | None:
+           run_id: str | None = None, port: int | None = None, hooks: LaunchHooks | None = None) -> dict | None:
     """Run ``sc`` as processes; returns the summary, or None when the run failed (message on stderr).
 
-    ``run_id`` and ``port`` (the world's loopback port) are chosen when not given.
+    ``run_id`` and ``port`` (the world's loopback port) are chosen when not given; ``hooks``: a
+    supervisor that injects faults and heals them (:class:`LaunchHooks`, ``corral soak``).
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -279,6 +294,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                 c.start()
         log.info("run %s: %d processes, %s on %s%s", run_id, len(kids),
                  "router" if conf.bus == "router" else "world", endpoint, " (mutual TLS, access control)" if pki else "")
+        if hooks is not None:
+            hooks.attach(kids, node, st, out)
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
                       TimeElapsedColumn(), TimeRemainingColumn(), disable=quiet, transient=False) as bar:
             task = bar.add_task(f"zenoh {opts.clock} {len(kids)} procs", total=n)
@@ -288,9 +305,11 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                     st.handle(node, *item)
                     item = node.inbound.get(0)
                 bar.update(task, completed=st.progress[0], total=st.progress[1])
+                if hooks is not None:
+                    hooks.poll()
                 # the recorder is fatal only before tick 0 (the world would wait for it); later, a warning
                 crashed = [c for c in kids if c.poll() not in (None, 0) and not (c.name == "world" and st.world_abort)
-                           and not (c.name == RECORDER and st.started)]
+                           and not (c.name == RECORDER and st.started) and not (hooks and hooks.excused(c))]
                 crashed += [c for c in kids if c.name == ROUTER and c.poll() is not None and c not in crashed]
                 if crashed:
                     first = min(crashed, key=lambda c: c.ended_at)
@@ -298,7 +317,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
                     if first.name.startswith("agent-"):
                         _await_world(node, st, kids, first.name)
                     break
-                if all(c.poll() is not None for c in kids if c.name not in SERVICES):
+                if all(c.poll() is not None for c in kids if c.name not in SERVICES
+                       and not (hooks and hooks.excused(c))):
                     break
                 if st.world_abort:
                     failure = f"run aborted by {st.world_abort}"

@@ -48,6 +48,7 @@ class RunState:
     lost: list[str] = field(default_factory=list)
     stopped: bool = False
     started: bool = False
+    t0_wall: float = 0.0  # the run's shared start time (the world's ``start``)
 
     def handle(self, node: Node, tag: str, key: str, data: bytes) -> None:
         """Take one inbound ``(tag, key, data)`` of the launcher's subscriptions into account."""
@@ -69,6 +70,7 @@ class RunState:
                 self.stopped = True
             elif msg.what == "start":
                 self.started = True
+                self.t0_wall = msg.t0_wall
 
     def pump(self, node: Node, timeout_s: float = 0.05) -> None:
         """Handle at most one inbound message, waiting up to ``timeout_s`` for it."""

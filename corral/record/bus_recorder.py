@@ -57,6 +57,7 @@ from wire.scenario import Scenario
 
 from .bus_reader import WIRE_SCHEMA_PREFIX, frames_from_bus, wire_type_for_key
 from .mcap_recorder import McapRecorder, Msg, json_schema
+from .segments import CappedFile, note_event, segment_path
 
 __all__ = ["BusRecorder", "WireStamper", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command",
            "parse_decimate", "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES", "BUS_QUEUE_SIZE"]
@@ -215,31 +216,69 @@ class BusRecorder:
     """
 
     def __init__(self, session: Any, run_id: str, out: Path, dt: float, scenario: Scenario | None = None,
-                 decimate: Sequence[tuple[str, int]] = (), **recorder_kw: Any) -> None:
+                 decimate: Sequence[tuple[str, int]] = (), segment: int = 0, **recorder_kw: Any) -> None:
         recorder_kw.setdefault("queue_size", BUS_QUEUE_SIZE)
         self.run_id = run_id
+        self.out, self.segment, self.rotation = Path(out), segment, 0
+        self.scenario = scenario
+        self._kw = recorder_kw
         self.stamper = WireStamper(run_id, dt, decimate)
         self.stop_seen = self.stamper.stop_seen
-        self.recorder = McapRecorder(Path(out) / "recording.mcap", **recorder_kw)
         self.received = 0
         self.skipped = 0
+        self.disk_full_events = 0
         self._routes: dict[str, tuple[type, str, int, str] | None] = {}
+        self.recorder = self._open()
+        self._sub = session.declare_subscriber(f"corral/{run_id}/**", self._on_sample)
+        # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
+        self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
+
+    def _open(self) -> McapRecorder:
+        """A recorder on this segment's next file (a capped stream: see :mod:`corral.record.segments`)."""
+        path = segment_path(self.out, self.segment, self.rotation)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.stream = CappedFile(path) if "stream" not in self._kw else None
+        kw = dict(self._kw)
+        kw.setdefault("stream", self.stream)
+        rec = McapRecorder(path, **kw)
+        rec.on_failure = lambda exc: note_event(self.out, "write_failed", path=str(path), error=str(exc))
+        self._meta(rec)
+        return rec
+
+    def disk_full(self) -> None:
+        """The disk is full (emulated: SIGUSR1): from now on every write of the file fails with ENOSPC."""
+        if self.stream is not None:
+            self.stream.full = True
+            self.disk_full_events += 1
+
+    def space_back(self) -> None:
+        """Space is back (SIGUSR2): finish with the refused file, go on in the next segment file."""
+        if self.recorder.failed is None and not (self.stream and self.stream.full):
+            return
+        old, old_stream = self.recorder, self.stream
+        self.rotation += 1
+        self._routes = {}  # channels are registered again in the new file
+        self.recorder = self._open()
+        note_event(self.out, "new_segment", path=str(self.recorder.path))
+        old.close()
+        if old_stream is not None:
+            old_stream.close()
+
+    def _meta(self, rec: McapRecorder) -> None:
+        scenario, run_id, out = self.scenario, self.run_id, self.out
         if scenario is not None:
             from corral.viz.rerun_sink import barrier_labels, recording_id_for
 
             from .frames import ScenarioInfo, scenario_builtins
 
             topic = f"corral/{run_id}/meta/scenario"
-            self.recorder.add_channel(topic, "corral.ScenarioInfo", json_schema(ScenarioInfo))
-            self.recorder.publish(topic, ScenarioInfo(
+            rec.add_channel(topic, "corral.ScenarioInfo", json_schema(ScenarioInfo))
+            rec.publish(topic, ScenarioInfo(
                 run=run_id, recording_id=recording_id_for(out), barriers=barrier_labels(scenario),
                 delay_classes=[dc.name or f"class{i}" for i, dc in enumerate(scenario.delay_class)],
                 scenario=scenario_builtins(scenario)), 0)
         # built on the writer thread after the last message, so the counts are final
-        self.recorder.add_metadata("corral.bus", self.stamper.metadata)
-        self._sub = session.declare_subscriber(f"corral/{run_id}/**", self._on_sample)
-        # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
-        self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
+        rec.add_metadata("corral.bus", self.stamper.metadata)
 
     def _route(self, key: str) -> tuple[type, str, int, str] | None:
         route = self.stamper.route(key)
@@ -270,6 +309,9 @@ class BusRecorder:
             except zenoh.ZError as exc:  # the session is closed already: nothing left to undeclare
                 log.debug("undeclare: %s", exc)
         stats = self.recorder.close().as_dict()
+        if self.stream is not None:
+            self.stream.close()
+        stats["disk_full_events"] = self.disk_full_events
         stats.update(self.stamper.codec.counts())
         stats["skipped_keys"] = self.skipped
         stats["skipped_other_kind"] = self.stamper.other_kind
@@ -321,6 +363,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "relative to corral/<run>/, e.g. 'agent/*/state=10'; repeatable or comma-separated; "
                         f"'none' records everything; default: {','.join(DEFAULT_DECIMATE)})")
     p.add_argument("--max-s", type=float, default=None, help="stop after this many wall seconds")
+    p.add_argument("--segment", type=int, default=0,
+                   help="write recording.<N>.mcap (a restarted recorder: the earlier segments stay as they are)")
     p.add_argument("--log-level", default="INFO")
     add_bus_arguments(p)
     return p
@@ -359,9 +403,19 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
     session = open_session(bus_conf_from_args(args))
-    rec = BusRecorder(session, args.run, out, dt, sc, decimate=decimate)
+    rec = BusRecorder(session, args.run, out, dt, sc, decimate=decimate, segment=args.segment)
+    # corral soak's emulated full disk: SIGUSR1 the disk is full, SIGUSR2 the space is back
+    disk = {"full": threading.Event(), "back": threading.Event()}
+    signal.signal(signal.SIGUSR1, lambda *_: disk["full"].set())
+    signal.signal(signal.SIGUSR2, lambda *_: disk["back"].set())
     t0 = time.monotonic()
     while not done.wait(0.2):
+        if disk["full"].is_set():
+            disk["full"].clear()
+            rec.disk_full()
+        if disk["back"].is_set():
+            disk["back"].clear()
+            rec.space_back()
         if rec.stop_seen.is_set():
             time.sleep(1.0)  # the last reports are still on their way
             break

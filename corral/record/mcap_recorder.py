@@ -19,6 +19,7 @@ in ns (given by the producer, default: the time of the ``publish`` call).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import queue
@@ -80,6 +81,7 @@ class RecorderStats:
     unknown_topic: int = 0
     bytes: int = 0
     flushes: int = 0
+    disk_dropped: int = 0  # messages dropped after the file refused a write (ENOSPC, EIO): never a stall
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -141,6 +143,9 @@ class McapRecorder:
         self._writer = Writer(stream, chunk_size=chunk_size, compression=comp)
         self._writer.start(profile=profile, library="corral")
         self._closed = False
+        #: the write error that ended this file (ENOSPC...): the file stays readable to its last whole chunk
+        self.failed: OSError | None = None
+        self.on_failure: Callable[[OSError], None] | None = None
         self._thread = threading.Thread(target=self._run, name="corral-mcap", daemon=True)
         self._thread.start()
 
@@ -249,6 +254,14 @@ class McapRecorder:
             self._channel_ids[topic] = self._writer.register_channel(
                 topic=topic, message_encoding=encoding, schema_id=sid, metadata=meta)
 
+    def _fail(self, exc: OSError, count: int) -> None:
+        self.failed = exc
+        self.stats.disk_dropped += count
+        log.error("mcap: %s refused a write (%s); dropping what follows, the file is readable to its last "
+                  "complete chunk", self.path, exc)
+        if self.on_failure is not None:
+            self.on_failure(exc)
+
     def _write(self, msgs: Iterable[Msg]) -> None:
         for topic, payload, log_ns, pub_ns in msgs:
             cid = self._channel_ids.get(topic)
@@ -278,18 +291,30 @@ class McapRecorder:
                 if item is _STOP:
                     done = True
                     break
-                self._register_pending()
                 body, count = item
+                if self.failed is not None:  # the disk refused: drop and count, keep draining (never stall)
+                    self.stats.disk_dropped += count
+                    continue
                 try:
+                    self._register_pending()
                     self._write(body() if callable(body) else body)
+                except OSError as exc:
+                    self._fail(exc, count)
                 except Exception:
                     self.stats.errors += count
                     log.exception("mcap: writing a batch of %d messages failed", count)
             now = time.monotonic()
-            if not done and now - last_flush >= self._flush_interval:
-                self._writer.flush()  # closes the chunk in progress: readable after a SIGKILL
-                self.stats.flushes += 1
+            if not done and now - last_flush >= self._flush_interval and self.failed is None:
+                try:
+                    self._writer.flush()  # closes the chunk in progress: readable after a SIGKILL
+                    self.stats.flushes += 1
+                except OSError as exc:
+                    self._fail(exc, 0)
                 last_flush = now
+        if self.failed is not None:  # no summary can be written: the file ends after its last whole chunk
+            with contextlib.suppress(OSError):
+                self._stream.close() if self._own_stream else None
+            return
         self._register_pending()
         with self._lock:
             metadata, self._metadata = self._metadata, []

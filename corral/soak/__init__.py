@@ -1,0 +1,1 @@
+"""``corral soak``: a realtime run under a seeded fault schedule (schedule, injector, verdict, report)."""
