@@ -113,4 +113,5 @@ def gather(out: Path, faults: list[Fault], inj: Injector, dt: float, duration_s:
     return Evidence(faults=faults, dt=dt, duration_s=duration_s, t=t, s=s, err=err, timeline=sup.get("timeline", []),
                     per_s=per_s, detections=detections, rejected_at=rejected, recorder_events=events, segments=segs,
                     rss=inj.rss, summary=summary, progress_gap_s=inj.progress_gap_s,
-                    garbage_puts=sum(a.puts for a in inj.done))
+                    garbage_puts=sum(a.puts for a in inj.done),
+                    rss_from_wall=t0_wall + (faults[0].t_start if faults else 0.0) / speed)

@@ -224,8 +224,8 @@ class Injector:
                 pub(data)  # type: ignore[operator]
                 act.puts += 1
 
-    def _sample_rss(self, now: float) -> None:
-        t = now
+    def _sample_rss(self, _now: float) -> None:
+        t = time.time()  # wall time: the verdict compares it with the run's start
         for c in self.kids:
             if c.proc is None or c.poll() is not None:
                 continue

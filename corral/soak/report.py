@@ -36,8 +36,8 @@ def write_markdown(path: Path, doc: dict, ev: Evidence) -> None:
     lines += [f"| {name} | {'yes' if ok else '**NO**'} |" for name, ok in doc["invariants"].items()]
     if doc["violations"]:
         lines += ["", "Violations:", ""] + [f"* {v}" for v in doc["violations"]]
-    lines += ["", "## Memory (RSS growth after the first samples, MB)", "", "| process | growth MB |", "|---|---|"]
-    lines += [f"| {name} | {g:.1f} |" for name, g in sorted(rss_growth(ev.rss).items())]
+    lines += ["", "## Memory (RSS growth from the first fault to the end, MB)", "", "| process | growth MB |", "|---|---|"]
+    lines += [f"| {name} | {g:.1f} |" for name, g in sorted(rss_growth(ev.rss, ev.rss_from_wall).items())]
     lines += ["", "## Recording segments", "", "| file | messages | complete | nonfinite (garbage) |", "|---|---|---|---|"]
     lines += [f"| {s['path']} | {s['messages']} | {s['complete']} | {s['nonfinite']} |" for s in ev.segments]
     path.write_text("\n".join(lines) + "\n")

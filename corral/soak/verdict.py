@@ -64,6 +64,7 @@ class Evidence:
     summary: dict = field(default_factory=dict)
     progress_gap_s: float = 0.0
     garbage_puts: int = 0
+    rss_from_wall: float = 0.0  # RSS growth counts from this wall time (the end of the warm-up)
 
 
 def _window(e: Evidence, t0: float, t1: float) -> np.ndarray:
@@ -88,7 +89,9 @@ def detected(e: Evidence, f: Fault, t_next: float) -> bool:
     if f.kind == "kill":
         return bool(_events(e, "lost", f.target, t0, t1))
     if f.kind == "pause" and f.target.startswith("agent-"):
-        return bool(_events(e, "watchdog_on", f.target, t0, t1) or _events(e, "lost", f.target, t0, t1))
+        before = [w for k, w, p in e.timeline if p == f.target and k * e.dt < t0 and w.startswith("watchdog")]
+        in_force = bool(before) and before[-1] == "watchdog_on"  # braked already (a starved machine): still braked
+        return bool(_events(e, "watchdog_on", f.target, t0, t1) or _events(e, "lost", f.target, t0, t1) or in_force)
     if f.kind == "pause":  # the leaders: their followers see the gap (or the late burst) on their in-links
         return any(_count(e.detections.get(k, {}), t0, t1) for k in ("gap", "late"))
     if f.kind in DETECTORS:
@@ -144,13 +147,15 @@ def _stalls(e: Evidence) -> list[str]:
     return out
 
 
-def rss_growth(rss: dict[str, list[list[float]]], skip: int = 3) -> dict[str, float]:
-    """Per process: RSS at the end minus RSS after the first ``skip`` samples (per pid, the largest)."""
+def rss_growth(rss: dict[str, list[list[float]]], t_from: float = 0.0, skip: int = 0) -> dict[str, float]:
+    """Per process: its last RSS sample minus its first one at or after the wall time ``t_from`` (the end
+    of the warm-up: start-up allocations are not growth), ``skip`` samples later; per pid, the largest."""
     out: dict[str, float] = {}
     for name, samples in rss.items():
         by_pid: dict[float, list[float]] = {}
-        for _t, mb, pid in samples:
-            by_pid.setdefault(pid, []).append(mb)
+        for t, mb, pid in samples:
+            if t >= t_from:
+                by_pid.setdefault(pid, []).append(mb)
         growth = [v[-1] - v[min(skip, len(v) - 1)] for v in by_pid.values() if v]
         out[name] = round(max(growth), 2) if growth else 0.0
     return out
@@ -182,7 +187,7 @@ def invariants(e: Evidence, rows: list[dict]) -> tuple[dict[str, bool], list[str
     why["no_stall"] = stalls
     why["all_detected"] = [f"{r['kind']} on {r['target']} at t = {r['t_start']} s not detected"
                            for r in rows if not r["detected"]]
-    growth = rss_growth(e.rss)
+    growth = rss_growth(e.rss, e.rss_from_wall)
     why["rss_bounded"] = [f"{name} RSS grew {g:.0f} MB" for name, g in growth.items() if g > RSS_GROWTH_MB]
     why["recording_readable"] = [f"{seg['path']}: {seg.get('error') or 'no messages'}" for seg in e.segments
                                  if not seg.get("messages") or (seg.get("error") and not seg.get("torn_tail_ok"))]
