@@ -145,6 +145,7 @@ class McapRecorder:
         self._closed = False
         #: the write error that ended this file (ENOSPC...): the file stays readable to its last whole chunk
         self.failed: OSError | None = None
+        self._unflushed = 0  # messages in the open chunk (lost if its write fails)
         self.on_failure: Callable[[OSError], None] | None = None
         self._thread = threading.Thread(target=self._run, name="corral-mcap", daemon=True)
         self._thread.start()
@@ -256,7 +257,10 @@ class McapRecorder:
 
     def _fail(self, exc: OSError, count: int) -> None:
         self.failed = exc
-        self.stats.disk_dropped += count
+        # the messages of the chunk that could not be written are lost with it
+        self.stats.written -= self._unflushed
+        self.stats.disk_dropped += count + self._unflushed
+        self._unflushed = 0
         log.error("mcap: %s refused a write (%s); dropping what follows, the file is readable to its last "
                   "complete chunk", self.path, exc)
         if self.on_failure is not None:
@@ -275,6 +279,7 @@ class McapRecorder:
                 payload, enc_hook=enc_hook)
             self._writer.add_message(channel_id=cid, log_time=log_ns, data=bytes(data), publish_time=pub_ns)
             self.stats.written += 1
+            self._unflushed += 1
             self.stats.bytes += len(data)
 
     def _run(self) -> None:
@@ -308,6 +313,7 @@ class McapRecorder:
                 try:
                     self._writer.flush()  # closes the chunk in progress: readable after a SIGKILL
                     self.stats.flushes += 1
+                    self._unflushed = 0
                 except OSError as exc:
                     self._fail(exc, 0)
                 last_flush = now
