@@ -11,9 +11,9 @@ inbox gives it.
 
 from __future__ import annotations
 
-import numpy as np
-
 import logging
+
+import numpy as np
 
 from agent.controller import NeighborState
 from netem.faults import FaultPlan

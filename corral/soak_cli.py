@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     return run_soak(sc, args, faults, nemeses, duration_s, plan)
 
 
-def run_soak(sc, args: argparse.Namespace, faults: list, nemeses: list[str], duration_s: float, plan: Path) -> int:  # noqa: ANN001
+def run_soak(sc, args: argparse.Namespace, faults: list, nemeses: list[str], duration_s: float, plan: Path) -> int:
     from corral.launcher import LaunchConf, launch
     from corral.runtime.conf import RunOptions
 

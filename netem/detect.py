@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections import Counter, deque
 
-__all__ = ["LinkDetector", "DETECT_KINDS"]
+__all__ = ["DETECT_KINDS", "LinkDetector"]
 
 DETECT_KINDS = ("gap", "duplicate", "reorder", "late", "clock")
 

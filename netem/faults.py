@@ -37,7 +37,7 @@ import msgspec
 
 from .link import unit_hash
 
-__all__ = ["NetFault", "FaultPlan", "NET_KINDS", "load_plan"]
+__all__ = ["NET_KINDS", "FaultPlan", "NetFault", "load_plan"]
 
 NetKind = Literal["loss", "delay_spike", "duplicate", "reorder", "partition", "clock_offset"]
 NET_KINDS: tuple[str, ...] = ("loss", "delay_spike", "duplicate", "reorder", "partition", "clock_offset")

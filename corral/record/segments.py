@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import IO
 
-__all__ = ["CappedFile", "segment_path", "segments", "note_event"]
+__all__ = ["CappedFile", "note_event", "segment_path", "segments"]
 
 
 class CappedFile:

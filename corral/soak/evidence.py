@@ -18,7 +18,7 @@ from .inject import Injector
 from .schedule import Fault
 from .verdict import Evidence
 
-__all__ = ["gather", "check_segment"]
+__all__ = ["check_segment", "gather"]
 
 log = logging.getLogger("corral.soak")
 

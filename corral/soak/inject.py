@@ -27,6 +27,7 @@ import logging
 import math
 import os
 import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,9 +93,11 @@ class Injector:
         self._next = 0
         self._active: Applied | None = None
         self._rogue: ZenohBus | None = None
+        self._own_rogue = False
         self._pubs: dict[str, object] = {}
         self._next_rss = 0.0
-        self._next_garbage = 0.0
+        self._garbage_stop = threading.Event()
+        self._garbage_thread: threading.Thread | None = None
         self._last_progress = (0, time.monotonic())
 
     # -- the launcher's hooks -------------------------------------------------------------
@@ -118,9 +121,6 @@ class Injector:
             if t_sim >= act.fault.t_end:
                 self._heal(act)
                 self._active = None
-            elif act.fault.kind == "garbage" and now >= self._next_garbage:
-                self._garbage(act)
-                self._next_garbage = now + GARBAGE_EVERY_S
         if self._active is None and self._next < len(self.faults) and t_sim >= self.faults[self._next].t_start:
             act = Applied(self.faults[self._next], applied_wall=time.time())
             self._next += 1
@@ -133,9 +133,10 @@ class Injector:
         if self._active is not None:
             self._heal(self._active)
             self._active = None
-        if self._rogue is not None:
+        self._stop_garbage()
+        if self._rogue is not None and self._own_rogue:
             self._rogue.close()
-            self._rogue = None
+        self._rogue = None
 
     # -- faults ----------------------------------------------------------------------------
     def _kid(self, name: str) -> Child | None:
@@ -152,8 +153,11 @@ class Injector:
             kid.signal_group(signal.SIGSTOP)
         elif f.kind == "disk_full" and kid is not None:
             kid.signal_group(signal.SIGUSR1)
-        elif f.kind == "garbage":
-            self._garbage(act, oversize=True)
+        elif f.kind == "garbage":  # on its own thread: blocking puts must not hold up the supervisor
+            self._garbage_stop.clear()
+            self._garbage_thread = threading.Thread(target=self._garbage_loop, args=(act,), name="soak-garbage",
+                                                    daemon=True)
+            self._garbage_thread.start()
         if f.kind in ("kill", "pause", "recorder_kill", "disk_full") and kid is None:
             act.note = f"no process {f.target}"
 
@@ -161,7 +165,9 @@ class Injector:
         f = act.fault
         act.healed_wall = time.time()
         log.info("soak: heal %s on %s (t = %.2f s)", f.kind, f.target, f.t_end)
-        if f.kind == "pause":
+        if f.kind == "garbage":
+            self._stop_garbage()
+        elif f.kind == "pause":
             kid = self._kid(f.target)
             if kid is not None:
                 kid.signal_group(signal.SIGCONT)
@@ -193,14 +199,31 @@ class Injector:
         self.kids[i] = new
         return f"restarted as pid {new.proc.pid if new.proc else '?'} (restart {n})"
 
+    def _stop_garbage(self) -> None:
+        self._garbage_stop.set()
+        if self._garbage_thread is not None:
+            self._garbage_thread.join(10.0)
+            self._garbage_thread = None
+
+    def _garbage_loop(self, act: Applied) -> None:
+        oversize = True
+        try:
+            while not self._garbage_stop.is_set():
+                self._garbage(act, oversize)
+                oversize = False  # the 1.5 MiB payloads once per window: enough to be counted, not a flood
+                self._garbage_stop.wait(GARBAGE_EVERY_S)
+        except Exception as exc:  # the rogue's own trouble must not end the soak
+            act.note = f"garbage stopped: {exc}"
+            log.warning("soak: %s", act.note)
+
     def _garbage(self, act: Applied, oversize: bool = False) -> None:
         """One round of garbage on every key of the run, from a rogue session."""
         if self._rogue is None:
-            self._rogue = _rogue_bus(self.out, self.node)
+            self._rogue, self._own_rogue = _rogue_bus(self.out, self.node)
         keys = self.node.keys
         ids, leaders = self.sc.follower_ids, self.sc.leader_ids
         nan = math.nan
-        hdr = lambda who: Header(who, 1, 10**9, time.time())  # noqa: E731
+        hdr = lambda who: Header(who, 1, 10**9, time.time())
         m = len(ids)
         payloads: dict[str, list[bytes]] = {
             keys.tick: [encode(TickMsg(hdr("world"), 0.0, [[nan, 0.0]] * m, [[0.0, 0.0]] * m, [], [], []))],
@@ -248,11 +271,12 @@ def _without(argv: list[str], flag: str) -> list[str]:
     return out
 
 
-def _rogue_bus(out: Path, node: Node) -> ZenohBus:
-    """A Zenoh session of its own (the rogue participant), on the run's router (``DIR/bus.json``)."""
+def _rogue_bus(out: Path, node: Node) -> tuple[ZenohBus, bool]:
+    """A Zenoh session of its own (the rogue participant), on the run's router (``DIR/bus.json``); and
+    whether it is its own (False: the launcher's session, when there is no router to join)."""
     try:
         doc = json.loads((out / "bus.json").read_text())
-        return open_bus(BusConf(mode="client", listen=(), connect=tuple(doc["endpoints"])))
+        return open_bus(BusConf(mode="client", listen=(), connect=tuple(doc["endpoints"]))), True
     except (OSError, ValueError, KeyError):
         log.warning("soak: no DIR/bus.json; the garbage goes out from the launcher's own session")
-        return node.bus  # type: ignore[return-value]
+        return node.bus, False  # type: ignore[return-value]

@@ -8,7 +8,7 @@ import numpy as np
 
 from .verdict import RECOVERY_ERR, Evidence, rss_growth
 
-__all__ = ["write_markdown", "write_plot", "print_table"]
+__all__ = ["print_table", "write_markdown", "write_plot"]
 
 
 def _f(x: object, fmt: str = ".3g") -> str:

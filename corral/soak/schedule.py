@@ -25,7 +25,7 @@ from wire.bounds import value_bound
 from wire.expr import Expr
 from wire.scenario import Scenario
 
-__all__ = ["Fault", "KINDS", "parse_nemeses", "build_schedule", "net_plan", "delay_bound_s", "WARMUP_S", "TAIL_S"]
+__all__ = ["KINDS", "TAIL_S", "WARMUP_S", "Fault", "build_schedule", "delay_bound_s", "net_plan", "parse_nemeses"]
 
 FaultKind = Literal["kill", "pause", "loss", "delay_spike", "duplicate", "reorder", "partition", "clock_offset",
                     "garbage", "disk_full", "recorder_kill"]

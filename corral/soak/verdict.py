@@ -32,7 +32,7 @@ import numpy as np
 
 from .schedule import Fault
 
-__all__ = ["Evidence", "fault_rows", "invariants", "RECOVERY_ERR", "STALL_S", "RSS_GROWTH_MB"]
+__all__ = ["RECOVERY_ERR", "RSS_GROWTH_MB", "STALL_S", "Evidence", "fault_rows", "invariants"]
 
 RECOVERY_ERR = 0.05  # containment error back below this: recovered
 STALL_S = 3.0  # a process that makes no progress this long (outside its own fault) stalled
@@ -178,8 +178,10 @@ def invariants(e: Evidence, rows: list[dict]) -> tuple[dict[str, bool], list[str
                for seg in e.segments if seg.get("nonfinite_own")]
     why["finite"] = finite
     stalls = _stalls(e)
-    if e.progress_gap_s > STALL_S:
-        stalls.append(f"the world's progress stopped for {e.progress_gap_s:.1f} s")
+    world = ((e.summary.get("processes") or {}).get("world") or {}).get("stats") or {}
+    late_s = (world.get("jitter_max_us") or 0.0) / 1e6
+    if late_s > STALL_S:  # the world's own clock: a tick published this late is a stalled plant simulator
+        stalls.append(f"the world published a tick {late_s:.1f} s late")
     for r in rows:
         if r["kind"] == "kill" and (r.get("rejoin_s") is None or r["rejoin_s"] > REJOIN_S):
             back = "never" if r.get("rejoin_s") is None else f"only after {r['rejoin_s']} s"

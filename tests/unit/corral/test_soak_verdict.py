@@ -70,3 +70,10 @@ def test_rss_growth_per_pid_from_the_warm_up_on() -> None:
     ev = evidence(rss=rss, rss_from_wall=10.0)
     ok, violations = invariants(ev, fault_rows(ev))
     assert not ok["rss_bounded"] and violations == ["rss_bounded: agent-1 RSS grew 140 MB"]
+
+
+def test_a_world_tick_published_seconds_late_is_a_stall() -> None:
+    ev = evidence(summary={"violations": 0, "min_s": {}, "containment_error": {}, "status": "ok", "failure": None,
+                           "processes": {"world": {"stats": {"jitter_max_us": 4.5e6}}}})
+    ok, violations = invariants(ev, fault_rows(ev))
+    assert not ok["no_stall"] and violations == ["no_stall: the world published a tick 4.5 s late"]

@@ -13,8 +13,8 @@ from agent.setup import follower_specs
 from corral.runtime.conf import RunOptions
 from corral.runtime.memory import MemoryHub
 from corral.runtime.node import Node
-from netem.topology import build_links
 from netem.link import Impairments
+from netem.topology import build_links
 from wire.codec import Codec, encode
 from wire.messages import CmdMsg, Header, StateMsg
 from wire.scenario import load_scenario
@@ -57,7 +57,7 @@ def test_neighbour_inbox_starts_over_for_a_new_incarnation_and_rejects_the_old(s
     src = links[0].src
     codec = Codec()
     inbox = NeighbourInbox(links, 0.02, 2, codec)
-    state = lambda inc, seq: StateMsg(Header(f"agent-{src}", inc, seq, 0.0), src, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])  # noqa: E731
+    state = lambda inc, seq: StateMsg(Header(f"agent-{src}", inc, seq, 0.0), src, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
     assert inbox.take(state(10, 0)) and inbox.take(state(10, 1))
     assert inbox.line.watermark[src] == 1
     assert inbox.take(state(20, 500))  # a rejoin: lockstep's watermark starts over
