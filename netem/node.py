@@ -117,8 +117,9 @@ class DelayLine(Generic[T]):
             self.unknown += 1
             return False
         self.received += 1
-        if self.wall_clock and now_wall is not None:
-            t_send_wall = self.detect.sent_time(t_send_wall, now_wall, seq)
+        if now_wall is not None:  # a skewed sender clock is counted in both clocks; only realtime releases by it
+            checked = self.detect.sent_time(t_send_wall, now_wall, seq)
+            t_send_wall = checked if self.wall_clock else t_send_wall
         self._advance_watermark(src, seq)
         configured = link.schedule(seq * self.dt)  # T_a(s dt), evaluated once per message
         dues = link.due_ticks(seq, configured)

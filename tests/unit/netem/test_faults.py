@@ -95,3 +95,16 @@ def test_detector_counts_gaps_copies_disorder_lateness_and_skew() -> None:
     d.released(1, 900, 901, 0.04, 0.04)
     assert d.counts["gap"] == 2
     assert d.buckets()["gap"] == [[0, 2]]
+
+
+def test_delay_line_counts_a_skewed_sender_in_both_clocks_and_releases_realtime_from_receipt() -> None:
+    from netem.link import Impairments, Link
+    from netem.node import DelayLine
+
+    link = Link(1, 2, lambda t: 0.1, 0.02, Impairments(), 0)
+    for wall in (False, True):
+        line: DelayLine[str] = DelayLine({1: link}, 0.02, wall_clock=wall)
+        line.push(1, 0, "a", t_send_wall=995.0, now_wall=1000.0)  # the sender's clock 5 s behind
+        assert line.detect.counts["clock"] == 1
+        if wall:  # released 0.1 s after receipt, not 4.9 s early
+            assert line.pop_due(0, 1000.05) == [] and line.pop_due(0, 1000.11) == ["a"]
