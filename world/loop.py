@@ -53,6 +53,9 @@ __all__ = ["WorldLoop"]
 # the world process's logger (its log lines keep the name they always had)
 log = logging.getLogger("world.node")
 
+#: a command whose t_send is further than this from the world's clock comes from a skewed clock (counted)
+CLOCK_SKEW_S = 0.25
+
 
 class WorldLoop(NodeLoop):
     """The world process's state and loops.
@@ -102,7 +105,8 @@ class WorldLoop(NodeLoop):
         self.loop_t0 = 0.0
         self.incarnation: dict[int, int] = {}  # newest incarnation of each follower's controller
         # per simulated second: stale commands, brake ticks, the world's own deadline misses (corral soak)
-        self.per_s: dict[str, Counter[int]] = {"stale": Counter(), "brake": Counter(), "world_miss": Counter()}
+        self.per_s: dict[str, Counter[int]] = {"stale": Counter(), "brake": Counter(), "world_miss": Counter(),
+                                               "clock_skew": Counter()}
         inb, keys = node.inbound, node.keys
         inb.subscribe(keys.all_cmds, "cmd")
         inb.subscribe(keys.all_ctl, "ctl")
@@ -131,6 +135,8 @@ class WorldLoop(NodeLoop):
             if cmd.agent_id not in self.index or len(cmd.tau) != self.d or len(cmd.s) != len(self.names):
                 codec.reject("shape", key)
                 return
+            if abs(cmd.hdr.t_send - time.time()) > CLOCK_SKEW_S:  # a follower's clock is off (one host: sub-ms)
+                self.per_s["clock_skew"][int(self.k * self.dt)] += 1
             inc, known = cmd.hdr.incarnation, self.incarnation.get(cmd.agent_id)
             if known is not None and inc < known:  # a stale process: its controller has been replaced
                 codec.reject("incarnation", key)
@@ -300,7 +306,7 @@ class WorldLoop(NodeLoop):
         summary["plant_faults"] = self.world.fault_summary(self.ids)
         summary["supervision"] = {"timeline": self.sup.timeline,
                                   "rejected_at": sorted([k, n] for k, n in self.rejected_at.items()),
-                                  **{f"{name}_per_s": sorted([s, n] for s, n in c.items())
+                                  **{f"{name}_per_s": sorted([sec, n] for sec, n in c.items())
                                      for name, c in self.per_s.items()}}
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,

@@ -82,7 +82,7 @@ def gather(out: Path, faults: list[Fault], inj: Injector, dt: float, duration_s:
     world = reps.get("world")
     sup = (world.body.get("supervision") if world is not None else None) or {}
     per_s = {}
-    for name in ("stale", "brake", "world_miss"):
+    for name in ("stale", "brake", "world_miss", "clock_skew"):
         per_s[name] = {}
         _pairs(sup.get(f"{name}_per_s", []), per_s[name])
     rejected: dict[int, int] = {}

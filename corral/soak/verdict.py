@@ -17,7 +17,8 @@ pause          agent: the world's command watchdog on that follower; leaders: th
 loss           the agents' ``gap`` detections           partition  the same
 delay_spike    the agents' ``late`` detections          duplicate  ``duplicate``
 reorder        ``reorder`` (or ``gap``: a held-back copy overtaken)
-clock_offset   the agents' ``clock`` (skewed ``t_send``) detections
+clock_offset   the agents' ``clock`` (skewed ``t_send``) detections, or the world's on the
+               follower's commands (a receiver that was killed since lost its counts)
 garbage        codec rejections in the world and the agents during the window
 disk_full      the recorder's ``write_failed`` event    recorder_kill  a new segment
 =============  ==================================================================
@@ -94,6 +95,8 @@ def detected(e: Evidence, f: Fault, t_next: float) -> bool:
         return bool(_events(e, "watchdog_on", f.target, t0, t1) or _events(e, "lost", f.target, t0, t1) or in_force)
     if f.kind == "pause":  # the leaders: their followers see the gap (or the late burst) on their in-links
         return any(_count(e.detections.get(k, {}), t0, t1) for k in ("gap", "late"))
+    if f.kind == "clock_offset" and _count(e.per_s.get("clock_skew", {}), t0, t1):
+        return True  # the world saw the follower's commands stamped off its clock
     if f.kind in DETECTORS:
         return any(_count(e.detections.get(k, {}), t0, t1) for k in DETECTORS[f.kind])
     if f.kind == "garbage":

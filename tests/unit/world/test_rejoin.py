@@ -74,3 +74,18 @@ def test_a_rejoining_controller_pairs_old_neighbour_samples_with_its_measured_st
     # every row of the own history, whatever tick a neighbour sample names, is the measured state
     assert np.array_equal(ctrl.hist[1234], np.concatenate([q, dq, dq]))
     assert np.array_equal(ctrl.theta_hat, spec.theta0)
+
+
+def test_world_counts_commands_stamped_off_its_clock(sc) -> None:
+    import time
+
+    hub = MemoryHub()
+    node = Node("world", "t", hub.bus("world"))
+    w = WorldLoop(node, sc, RunOptions(clock="realtime"), [], None)
+    nb = len(w.names)
+    w.k = 500  # t = 10 s
+    skewed = CmdMsg(Header("agent-2", 1, 500, time.time() - 2.0), 2, [0.1, 0.2], "nominal", [1.0] * nb, 0, 0, 0)
+    fine = CmdMsg(Header("agent-2", 1, 501, time.time()), 2, [0.1, 0.2], "nominal", [1.0] * nb, 0, 0, 0)
+    w.handle("cmd", node.keys.agent_cmd(2), encode(skewed))
+    w.handle("cmd", node.keys.agent_cmd(2), encode(fine))
+    assert dict(w.per_s["clock_skew"]) == {10: 1} and w.cmds[2].hdr.seq == 501  # counted, not dropped
