@@ -49,13 +49,14 @@ log = logging.getLogger("agent.node")
 
 
 def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bus | None = None,
-              on_node: Callable[[Node], None] | None = None, hosted: int = 1) -> int:
+              on_node: Callable[[Node], None] | None = None, hosted: int = 1, rejoin_t0: float | None = None) -> int:
     """Run follower ``agent_id`` until the run ends; returns the exit status.
 
     ``bus``: an open bus to use (a test's :class:`~corral.runtime.memory.MemoryBus`, or the session a
     process hosting several followers shares); by default a Zenoh session for ``conf.bus`` is opened
     and closed here.  ``on_node`` is called with the follower's node once it exists; ``hosted``: how
     many followers this process hosts (its report's process figures are the whole process's).
+    ``rejoin_t0``: join a realtime run already going (a restart, :class:`~agent.loop.AgentLoop`).
     """
     try:
         sc = load_node_scenario(conf)
@@ -68,7 +69,11 @@ def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bu
     proc = agent_proc(agent_id)
     with node_bus(conf, env, bus) as b, Node(proc, conf.run_id, b, report_dir=conf.report_dir,
                                              quiet=env.quiet is not False) as node:
-        loop = AgentLoop(node, sc, agent_id, conf.options)
+        try:
+            loop = AgentLoop(node, sc, agent_id, conf.options, rejoin_t0)
+        except ValueError as exc:  # an unreadable --netem-faults file
+            print(f"corral agent: {exc}", file=sys.stderr)
+            return 2
         loop.hosted = hosted
         if on_node is not None:
             on_node(node)
@@ -131,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="corral agent", description="Run follower agent node(s) on the Zenoh bus.")
     p.add_argument("--id", type=int, action="append", required=True,
                    help="follower id in the scenario (repeat to host several followers in this process)")
+    p.add_argument("--rejoin", type=float, default=None, metavar="T0_WALL",
+                   help="realtime: join the run already going that started at wall time T0_WALL (a restart; "
+                   "one follower)")
     add_node_arguments(p)
     return p
 
@@ -149,8 +157,12 @@ def main(argv: list[str] | None = None) -> int:
     install_signal_handlers()
     try:
         if len(ids) > 1:
+            if args.rejoin is not None:
+                print("corral agent: --rejoin restarts one follower (one --id)", file=sys.stderr)
+                return 2
             return profiled(proc, lambda: run_agents(node_conf_from_args(args, env), ids, env), env)
-        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), ids[0], env), env)
+        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), ids[0], env, rejoin_t0=args.rejoin),
+                        env)
     except Stop as stop:  # signal during setup
         log.info("%s", stop.reason)
         return stop.code

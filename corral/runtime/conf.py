@@ -59,6 +59,8 @@ class RunOptions:
     rt_priority : int
         Realtime: ask for ``SCHED_FIFO`` at this priority for every node (0: the normal policy;
         without the privilege a node warns and runs under the normal policy).
+    netem_faults : str
+        A JSON file of scheduled network faults (:mod:`netem.faults`; ``corral soak`` writes it), or "".
     """
 
     clock: str = "lockstep"
@@ -70,6 +72,7 @@ class RunOptions:
     jitter_ms: float = 0.0
     agent_phase: str = "spread"
     rt_priority: int = 0
+    netem_faults: str = ""
 
     def impairments(self) -> Impairments:
         return Impairments(loss=self.loss, duplicate=self.duplicate, reorder=self.reorder,
@@ -145,6 +148,8 @@ def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
                    help="realtime: followers step in their own slot of the period (spread) or all on the tick")
     p.add_argument("--rt-priority", type=_priority, default=0, metavar="N",
                    help="realtime: SCHED_FIFO priority N (1-99) for every node when allowed (default 0: normal policy)")
+    p.add_argument("--netem-faults", default="", metavar="FILE",
+                   help="scheduled network faults (JSON list of netem.faults.NetFault; written by corral soak)")
 
 
 def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions:
@@ -155,6 +160,7 @@ def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions
         wait_timeout_s=float(resolve(args.wait_timeout, env.wait_timeout_s, None, d.wait_timeout_s)),
         loss=float(args.loss), duplicate=float(args.duplicate), reorder=float(args.reorder),
         jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase, rt_priority=int(args.rt_priority),
+        netem_faults=args.netem_faults or "",
     )
 
 
@@ -199,6 +205,8 @@ def node_args(conf: NodeConf) -> list[str]:
         out += ["--agent-phase", o.agent_phase]
     if o.rt_priority:
         out += ["--rt-priority", str(o.rt_priority)]
+    if o.netem_faults:
+        out += ["--netem-faults", o.netem_faults]
     if not conf.validate:
         out.append("--prevalidated")
     if conf.report_dir:

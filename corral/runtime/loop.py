@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
+from collections import Counter
 from typing import Callable, NoReturn
 
 from wire.messages import CtlMsg
@@ -35,6 +36,9 @@ class NodeLoop:
         self.k = 0  # the tick this loop is at (reports, control messages)
         self._ru_start: resource.struct_rusage | None = None
         self.rt_priority = 0  # the SCHED_FIFO priority the loop got (0: the normal policy)
+        #: codec rejections per block of 10 ticks (when, not only how many: ``corral soak`` attributes them)
+        self.rejected_at: Counter[int] = Counter()
+        node.codec.on_reject = self._on_reject
 
     def enter_realtime(self, priority: int) -> None:
         """Before a realtime loop's first tick: the collector out of the loop (:func:`pause_gc`) and, if
@@ -42,6 +46,9 @@ class NodeLoop:
         pause_gc()
         policy = set_realtime_priority(priority)
         self.rt_priority = priority if policy.startswith("SCHED_FIFO") else 0
+
+    def _on_reject(self, _reason: str) -> None:
+        self.rejected_at[self.k - self.k % 10] += 1
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         """Dispatch one inbound sample (decoding happens here, on the loop thread)."""
