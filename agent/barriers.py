@@ -226,9 +226,11 @@ class PlanarECBF:
             ex, ey = q1 - px, q2 - py
             wx, wy = d1 - vx, d2 - vy
             dist = math.sqrt(ex * ex + ey * ey)
-            nx, ny = ex / dist, ey / dist
+            # at the centre the normal is undefined: NaN rows, as distance_terms (the QP drops them)
+            dn = dist if dist > 0.0 else math.nan
+            nx, ny = ex / dn, ey / dn
             nw = nx * wx + ny * wy
-            alpha = (wx * wx + wy * wy - nw * nw) / dist - (nx * ax + ny * ay)
+            alpha = (wx * wx + wy * wy - nw * nw) / dn - (nx * ax + ny * ay)
             hv = dist - r
             # psi = -h', f = -(alpha - n . Mbar^{-1} hbar), c = -n, g = c Mbar^{-1}
             out += (hv, nw, -nw, nx * acc1 + ny * acc2 - alpha, -nx, -ny,

@@ -6,6 +6,7 @@ part of the QP variants (nominal model, rows, the QP, the brake).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -17,7 +18,8 @@ from .qp import SafetyQP
 if TYPE_CHECKING:
     from .controller import FollowerSpec, ObstacleState
 
-__all__ = ["BarrierParams", "QPParams", "FilterOutput", "SafetyFilter", "BarrierRows", "QPFilter", "clip_box"]
+__all__ = ["BarrierParams", "QPParams", "FilterOutput", "SafetyFilter", "BarrierRows", "QPFilter", "clip_box",
+           "clip_or_brake"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,19 @@ def clip_box(tau: np.ndarray, tau_max: float) -> np.ndarray:
     return np.minimum(np.maximum(tau, -tau_max), tau_max)
 
 
+def clip_or_brake(tau: np.ndarray, dq: np.ndarray, K: float, tau_max: float, mode: str) -> tuple[np.ndarray, str]:
+    """``tau`` saturated, or -- when it is not finite -- the brake ``-K dq`` saturated (mode ``brake``).
+
+    The filters without a QP (``none``, ``apf``) take the QP's last resort (agent.qp) for a
+    non-finite torque, so a NaN never reaches the actuator and the step counts as a fallback;
+    a non-finite ``dq`` brakes with 0 in its place.
+    """
+    # one cheap test on the hot path; the exact one only when the sum of squares is not finite
+    if math.isfinite(float(tau @ tau)) or np.isfinite(tau).all():
+        return clip_box(tau, tau_max), mode
+    return clip_box(np.nan_to_num(-K * np.asarray(dq, dtype=float), nan=0.0), tau_max), "brake"
+
+
 class QPFilter:
     """Shared part of the QP variants: nominal model, barrier rows, the QP, the brake."""
 
@@ -107,6 +122,17 @@ class QPFilter:
         minv, h = self.model.minv_h(q, dq, self.theta_nom)
         s, bt = self.rows.terms(q, dq, ob, minv, h)
         return minv, h, s, bt
+
+    def non_finite_state(self, q: np.ndarray, dq: np.ndarray, ob: ObstacleState) -> FilterOutput | None:
+        """The brake (a counted fallback, as the QP's last resort) when q or dq is not finite, else None.
+
+        A non-finite state has no barrier rows to evaluate (``cos(inf)`` raises) and would
+        feed NaN into the observer; the QP checks the torque and bounds itself (agent.qp).
+        """
+        if math.isfinite(float(q @ q + dq @ dq)) or (np.isfinite(q).all() and np.isfinite(dq).all()):
+            return None
+        s = safety_terms(q, dq, ob.p, ob.v, ob.a, self.spec.geometry)[0]
+        return FilterOutput(clip_box(np.nan_to_num(-self.K * dq, nan=0.0), self.spec.gains.tau_max), "brake", 0, s)
 
     def state(self) -> list[np.ndarray]:
         return []

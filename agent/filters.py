@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from .barriers import safety_terms
-from .filter_base import BarrierParams, FilterOutput, QPFilter, QPParams, SafetyFilter, clip_box
+from .filter_base import BarrierParams, FilterOutput, QPFilter, QPParams, SafetyFilter, clip_or_brake
 from .obcbf import DerivedMargins, ObCbfFilter, ObCbfParams
 from .uncertainty import GPResidual, parameter_grid, robust_rows
 
@@ -107,18 +107,19 @@ def params_from_safety(s: object) -> FilterParams:
 
 # -- the variants -----------------------------------------------------------------------------
 class NoFilter:
-    """``none``: the nominal torque, saturated at the actuator limit."""
+    """``none``: the nominal torque, saturated at the actuator limit (a non-finite one brakes)."""
 
     name = "none"
     qp = None
 
     def __init__(self, spec: FollowerSpec, params: NoneParams) -> None:
-        self.geom, self.tau_max = spec.geometry, spec.gains.tau_max
+        self.geom, self.tau_max, self.K = spec.geometry, spec.gains.tau_max, spec.gains.K
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
         s = safety_terms(q, dq, ob.p, ob.v, ob.a, self.geom)[0]
-        return FilterOutput(clip_box(tau_bar, self.tau_max), "none", 0, s)
+        tau, mode = clip_or_brake(tau_bar, dq, self.K, self.tau_max, "none")
+        return FilterOutput(tau, mode, 0, s)
 
     def state(self) -> list[np.ndarray]:
         return []
@@ -129,7 +130,7 @@ class ApfFilter:
 
     U = eta/2 (1/rho - 1/rho0)^2 for clearance rho < rho0 (rho0 = apf_range),
     rho = |q - p| - r for obstacles and the distance to the half-plane for
-    constraints; the force -dU/dq is added to the nominal law.
+    constraints; the force -dU/dq is added to the nominal law.  A non-finite sum brakes.
     """
 
     name = "apf"
@@ -137,11 +138,13 @@ class ApfFilter:
 
     def __init__(self, spec: FollowerSpec, params: ApfParams) -> None:
         self.p, self.geom, self.tau_max, self.d = params, spec.geometry, spec.gains.tau_max, spec.model.dof
+        self.K = spec.gains.K
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
         s = safety_terms(q, dq, ob.p, ob.v, ob.a, self.geom)[0]
-        return FilterOutput(clip_box(tau_bar + self._force(q, ob), self.tau_max), "apf", 0, s)
+        tau, mode = clip_or_brake(tau_bar + self._force(q, ob), dq, self.K, self.tau_max, "apf")
+        return FilterOutput(tau, mode, 0, s)
 
     def _force(self, q: np.ndarray, ob: ObstacleState) -> np.ndarray:
         geom, gain, rho0 = self.geom, self.p.gain, self.p.range
@@ -172,6 +175,8 @@ class NCbfFilter(QPFilter):
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
+        if (bad := self.non_finite_state(q, dq, ob)) is not None:
+            return bad
         _, _, s, bt = self.nominal(q, dq, ob)
         assert self.qp is not None
         res = self.qp.solve(tau_bar, bt.g, bt.u - bt.f, -self.K * dq, lo=self.lo, hi=self.hi)
@@ -189,6 +194,8 @@ class RCbfFilter(QPFilter):
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
+        if (bad := self.non_finite_state(q, dq, ob)) is not None:
+            return bad
         minv, h, s, bt = self.nominal(q, dq, ob)
         G_rob, h_rob = robust_rows(self.model, q, dq, bt.c, bt.f, bt.u, minv, h, self.grid)
         assert self.qp is not None
@@ -208,6 +215,8 @@ class GpCbfFilter(QPFilter):
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray) -> FilterOutput:
+        if (bad := self.non_finite_state(q, dq, ob)) is not None:
+            return bad
         minv, h, s, bt = self.nominal(q, dq, ob)
         self.gp.observe(q, dq, self.dt, self.model, self.theta_nom)
         mean, std, jac = self.gp.predict(np.concatenate([q, dq, tau_prev]), q.size)

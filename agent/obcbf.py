@@ -161,6 +161,8 @@ class ObCbfFilter(QPFilter):
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
+        if (bad := self.non_finite_state(q, dq, ob)) is not None:
+            return bad
         if self.pairs is not None:
             return self._apply_rows(t, q, dq, tau_bar, *self._with_pairs(q, dq, ob, pairs), tau_prev)
         p_eff = None

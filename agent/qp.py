@@ -18,6 +18,11 @@ satisfies the constraints) counts as a failure.  Fallback chain:
 4. if that also fails: ``brake`` torque supplied by the caller, clipped to the
    box -- counted in ``fallbacks``.
 
+A non-finite nominal torque or bound (``tau_bar``, ``lo``, ``hi``, and ``tau_ref`` with
+input sensitivity) goes straight to step 4 (status ``non_finite``): there is no
+minimiser to look for, and a NaN bound would let anything through the feasibility test.
+Non-finite barrier rows drop out of the QP (below); a non-finite brake counts as zero.
+
 Barrier rows are scaled to unit norm before solving (same feasible set, better
 conditioning: the log barrier's rows span many orders of magnitude).
 
@@ -64,6 +69,7 @@ one (weight ``min_weight`` with priorities, 1 without).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,15 +158,16 @@ class SafetyQP:
         self._ub = self.tau_max * np.ones(d)
         nz = d if sensitivity else 0
         self.nx = d + nz
-        rows = max(nb, 1) + 2 * nz
+        nb1 = max(nb, 1)  # PIQP wants a row; without barriers one zero row (0 <= 1) stands in
+        rows = nb1 + 2 * nz
         # hard problem: x = (tau, z)
         self._G = np.zeros((rows, self.nx), order="F")
         self._h = np.ones(rows)
         if nz:
-            self._G[nb:nb + d, :d] = np.eye(d)
-            self._G[nb:nb + d, d:] = -np.eye(d)
-            self._G[nb + d:, :d] = -np.eye(d)
-            self._G[nb + d:, d:] = -np.eye(d)
+            self._G[nb1:nb1 + d, :d] = np.eye(d)
+            self._G[nb1:nb1 + d, d:] = -np.eye(d)
+            self._G[nb1 + d:, :d] = -np.eye(d)
+            self._G[nb1 + d:, d:] = -np.eye(d)
         P = np.diag(np.concatenate([2.0 * np.ones(d), 2.0 * _Z_REG * np.ones(nz)]))
         self._c = np.zeros(self.nx)
         xl = np.concatenate([self._lb, np.zeros(nz)])
@@ -242,12 +249,17 @@ class SafetyQP:
         d, nb = self.dof, self.n_rows
         lo = self._lb if lo is None else lo
         hi = self._ub if hi is None else hi
-        tau_c = np.minimum(np.maximum(tau_bar, lo), hi)
-        if nb == 0:
-            return QPResult(tau_c, "nominal", "solved", 0)
         use_w = self.sensitivity and W is not None and tau_ref is not None
         if not use_w:
             W = tau_ref = None
+        # one cheap test on the hot path: a sum of squares is finite unless an entry is not (or it
+        # overflows, |x| > 1e154: then the exact test decides)
+        sq = float(tau_bar @ tau_bar + lo @ lo + hi @ hi) + (0.0 if tau_ref is None else float(tau_ref @ tau_ref))
+        if not math.isfinite(sq) and not all(np.isfinite(v).all() for v in (tau_bar, lo, hi, tau_ref) if v is not None):
+            return self._brake(brake, lo, hi, "non_finite", 0)
+        tau_c = np.minimum(np.maximum(tau_bar, lo), hi)
+        if nb == 0:
+            return QPResult(tau_c, "nominal", "solved", 0)
         # the isotropic cost makes the clipped nominal torque the QP's minimiser whenever it
         # satisfies the barrier rows (exact, no solver call): "nominal" = no barrier row binds
         if float((self._lhs(tau_c, G, W, tau_ref) - h).max()) <= 0.0:
@@ -346,5 +358,16 @@ class SafetyQP:
             tau = np.minimum(np.maximum(xs[:d], lo), hi)
             viol = np.maximum(self._lhs(tau, Gt, Wn, tau_ref) - hn, 0.0)
             return QPResult(tau, "slack", name, elapsed, float(viol.max()), int((viol > 1e-6).sum()))
-        return QPResult(np.minimum(np.maximum(np.nan_to_num(brake), lo), hi), "brake",
-                        f"{name}/{STATUS_NAMES.get(status2, 'unknown')}", elapsed)
+        return self._brake(brake, lo, hi, f"{name}/{STATUS_NAMES.get(status2, 'unknown')}", elapsed)
+
+    def _brake(self, brake: np.ndarray, lo: np.ndarray, hi: np.ndarray, status: str, elapsed: int) -> QPResult:
+        """The last resort: ``brake`` (NaN entries as 0) clipped to the bounds within the box.
+
+        A non-finite bound entry reads as the box's edge, so the torque is finite and within
+        the actuator box whatever ``lo`` and ``hi`` hold.
+        """
+        tm = self.tau_max
+        lo_s = np.clip(np.where(np.isfinite(lo), lo, -tm), -tm, tm)
+        hi_s = np.clip(np.where(np.isfinite(hi), hi, tm), -tm, tm)
+        b = np.nan_to_num(np.asarray(brake, dtype=float), nan=0.0)
+        return QPResult(np.minimum(np.maximum(b, lo_s), hi_s), "brake", status, elapsed)

@@ -8,7 +8,7 @@ import piqp
 import pytest
 from scipy import sparse
 
-from agent.qp import STATUS_NAMES, SafetyQP
+from agent.qp import SafetyQP
 
 
 def clarabel_qp(tau_bar: np.ndarray, G: np.ndarray, h: np.ndarray, tau_max: float) -> np.ndarray | None:
@@ -221,8 +221,31 @@ class _FakeSolver:
         return self.status
 
 
+#: PIQP's status codes as its documentation lists them (its status-code table: value, meaning) and
+#: the name corral reports for each in ``QPResult.status``; written out here, not read from
+#: agent.qp, so that swapping two names in the module fails the test
+PIQP_DOCUMENTED = {
+    1: "solved",              # PIQP_SOLVED: solved up to the given tolerance
+    -1: "max_iter",           # PIQP_MAX_ITER_REACHED: iteration limit reached
+    -2: "primal_infeasible",  # PIQP_PRIMAL_INFEASIBLE
+    -3: "dual_infeasible",    # PIQP_DUAL_INFEASIBLE
+    -8: "numerics",           # PIQP_NUMERICS: numerical error while solving
+    -9: "unsolved",           # PIQP_UNSOLVED: solve was never called
+    -10: "invalid_settings",  # PIQP_INVALID_SETTINGS
+}
 STATUSES = [piqp.PIQP_SOLVED, piqp.PIQP_MAX_ITER_REACHED, piqp.PIQP_PRIMAL_INFEASIBLE, piqp.PIQP_DUAL_INFEASIBLE,
             piqp.PIQP_NUMERICS, piqp.PIQP_UNSOLVED, piqp.PIQP_INVALID_SETTINGS, "not-a-status"]
+
+
+def expected_name(status: object) -> str:
+    return PIQP_DOCUMENTED.get(int(status), "unknown") if isinstance(status, piqp.Status) else "unknown"
+
+
+def test_the_bindings_have_the_documented_codes() -> None:
+    """The Python enum carries PIQP's documented values (what the names above are keyed on)."""
+    documented = {"PIQP_SOLVED": 1, "PIQP_MAX_ITER_REACHED": -1, "PIQP_PRIMAL_INFEASIBLE": -2,
+                  "PIQP_DUAL_INFEASIBLE": -3, "PIQP_NUMERICS": -8, "PIQP_UNSOLVED": -9, "PIQP_INVALID_SETTINGS": -10}
+    assert {n: int(getattr(piqp, n)) for n in documented} == documented
 
 
 @pytest.mark.parametrize("hard", STATUSES)
@@ -235,13 +258,13 @@ def test_every_status_path(hard: object, soft: object) -> None:
     qp.soft = _FakeSolver(soft, np.array([0.5, 0.0, 0.0]))
     res = qp.solve(tau_bar, G, h, brake)
     assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= 10.0)
-    name = STATUS_NAMES.get(hard, "unknown")  # type: ignore[call-overload]
+    name = expected_name(hard)
     if hard == piqp.PIQP_SOLVED:
         assert res.mode == "qp" and res.status == "solved"
     elif soft == piqp.PIQP_SOLVED:
         assert res.mode == "slack" and res.status == name
     else:
-        assert res.mode == "brake" and res.status == f"{name}/{STATUS_NAMES.get(soft, 'unknown')}"  # type: ignore[call-overload]
+        assert res.mode == "brake" and res.status == f"{name}/{expected_name(soft)}"
         np.testing.assert_array_equal(res.tau, [-3.0, 10.0])
 
 
