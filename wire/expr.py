@@ -50,19 +50,21 @@ class Expr:
         self._jet_vec = compile_jet_vec(ast)
 
     def __call__(self, t: float) -> float:
-        """Value at time ``t``; :class:`ExprError` if it leaves float64 (overflow, division by zero)."""
+        """Value at time ``t``; :class:`ExprError` if it is not a float64 number there (overflow,
+        division by zero, ``sqrt`` of a negative number, a negative number to a fractional power)."""
         try:
-            return self._value(float(t))
-        except (OverflowError, ZeroDivisionError) as exc:
-            raise ExprError(f"{self.text!r} cannot be evaluated at t = {float(t):g}: {exc}") from None
+            # float(): a negative base to a fractional power is a Python complex, refused here
+            return float(self._value(float(t)))
+        except (OverflowError, ZeroDivisionError, ValueError, TypeError) as exc:
+            raise ExprError(f"{self.text!r} cannot be evaluated at t = {float(t):g}: {_why(exc)}") from None
 
     def jet(self, t: float) -> Jet:
         """Value, first and second time derivative at ``t``; :class:`ExprError` as for a value."""
         try:
             v = self._jet(float(t))
-        except (OverflowError, ZeroDivisionError) as exc:
-            raise ExprError(f"{self.text!r} cannot be evaluated at t = {float(t):g}: {exc}") from None
-        return (float(v[0]), float(v[1]), float(v[2]))
+            return (float(v[0]), float(v[1]), float(v[2]))
+        except (OverflowError, ZeroDivisionError, ValueError, TypeError) as exc:
+            raise ExprError(f"{self.text!r} cannot be evaluated at t = {float(t):g}: {_why(exc)}") from None
 
     def jet_array(self, ts: np.ndarray) -> np.ndarray:
         """Jets at every time of ``ts``: array (3, len(ts)) of value, d/dt, d2/dt2."""
@@ -77,6 +79,11 @@ class Expr:
 
     def __repr__(self) -> str:
         return f"Expr({self.text!r})"
+
+
+def _why(exc: Exception) -> str:
+    """One line for an evaluation error (math's "domain error", float() of a complex number)."""
+    return "not a real number" if isinstance(exc, TypeError) else str(exc)
 
 
 def parse(text: str) -> Expr:

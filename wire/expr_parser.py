@@ -31,6 +31,10 @@ FUNCTIONS = {"sin": 1, "cos": 1, "exp": 1, "sqrt": 1, "abs": 1, "min": -1, "max"
 CONSTANTS = {"pi": math.pi}
 #: longest accepted source text (a scenario quantity, not a program)
 MAX_LENGTH = 2000
+#: deepest accepted nesting of the text (parentheses, calls, signs, powers) and of its AST (a
+#: chain ``t+t+...`` is a deep tree): the parser, the compilers and the evaluators recurse once
+#: or more per level, and 2000 characters could otherwise reach Python's recursion limit
+MAX_DEPTH = 100
 
 _TOKEN = re.compile(
     r"\s*(?:(?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)|(?P<name>[A-Za-z_]\w*)"
@@ -91,6 +95,7 @@ class _Parser:
     def __init__(self, text: str) -> None:
         self.tokens = _tokenize(text)
         self.i = 0
+        self.level = 0  # nesting of unary(), through which every recursion of the grammar passes
 
     def peek(self) -> tuple[str, str, int] | None:
         return self.tokens[self.i] if self.i < len(self.tokens) else None
@@ -120,11 +125,17 @@ class _Parser:
 
     def unary(self) -> Node:
         tok = self.peek()
-        if tok is not None and tok[1] in ("-", "+"):
-            self.take()
-            arg = self.unary()
-            return Neg(arg) if tok[1] == "-" else arg
-        return self.power()
+        self.level += 1
+        if self.level > MAX_DEPTH:
+            raise ExprError(f"nested deeper than {MAX_DEPTH} levels" + (f" at column {tok[2]}" if tok else ""))
+        try:
+            if tok is not None and tok[1] in ("-", "+"):
+                self.take()
+                arg = self.unary()
+                return Neg(arg) if tok[1] == "-" else arg
+            return self.power()
+        finally:
+            self.level -= 1
 
     def power(self) -> Node:
         base = self.atom()
@@ -182,4 +193,21 @@ def parse_ast(text: str) -> Node:
         tok = parser.peek()
         assert tok is not None
         raise ExprError(f"unexpected {tok[1]!r} at column {tok[2]}")
+    if _depth(ast) > MAX_DEPTH:
+        raise ExprError(f"nested deeper than {MAX_DEPTH} levels (a chain of operators counts one level per operator)")
     return ast
+
+
+def _depth(ast: Node) -> int:
+    """Depth of the tree, without recursion (the tree may be deeper than the recursion limit)."""
+    deepest, stack = 0, [(ast, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if isinstance(node, Neg):
+            stack.append((node.arg, d + 1))
+        elif isinstance(node, Bin):
+            stack += [(node.left, d + 1), (node.right, d + 1)]
+        elif isinstance(node, Call):
+            stack += [(a, d + 1) for a in node.args]
+    return deepest

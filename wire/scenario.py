@@ -47,6 +47,12 @@ BarrierName = Literal["paper", "ecbf"]
 MarginsMode = Literal["derived", "fixed"]
 ModelKind = Literal["planar2", "pointmass"]
 
+#: longest run and most control ticks a scenario may ask for (116 days; 1e9 ticks)
+MAX_DURATION_S = 1e7
+MAX_TICKS = 1e9
+#: largest magnitude of a scenario number (gains, constants, radii, states): squares and cubes of
+#: it stay far inside float64 in the margins (1e308 used to overflow ``corral check``)
+MAX_MAGNITUDE = 1e12
 #: degrees of freedom and parameter count of each model kind
 MODEL_DOF = {"planar2": 2, "pointmass": 2}
 MODEL_NPARAM = {"planar2": 3, "pointmass": 3}
@@ -211,6 +217,8 @@ def _fail(source: str, key: str, reason: str) -> ScenarioError:
 def _finite(source: str, key: str, value: float, positive: bool = False, nonneg: bool = False) -> None:
     if not math.isfinite(value):
         raise _fail(source, key, f"must be finite, got {value}")
+    if abs(value) > MAX_MAGNITUDE:
+        raise _fail(source, key, f"must be at most {MAX_MAGNITUDE:g} in magnitude, got {value:g}")
     if positive and value <= 0:
         raise _fail(source, key, f"must be > 0, got {value}")
     if nonneg and value < 0:
@@ -242,6 +250,12 @@ def _validate(sc: Scenario, source: str) -> None:
         raise _fail(source, "run.plant_substeps", "must be >= 1")
     if r.control_period_s > r.duration_s:
         raise _fail(source, "run.control_period_s", "longer than run.duration_s")
+    # grids and tick counts are int(duration / step): bound them (1e308 s used to overflow the
+    # loader's own grids, OverflowError; 1e-300 s periods make a run that never ends)
+    if r.duration_s > MAX_DURATION_S:
+        raise _fail(source, "run.duration_s", f"{r.duration_s:g} s is longer than {MAX_DURATION_S:g} s")
+    if r.duration_s / r.control_period_s > MAX_TICKS:
+        raise _fail(source, "run.control_period_s", f"{r.duration_s / r.control_period_s:.3g} ticks, more than {MAX_TICKS:g}")
     npar = MODEL_NPARAM[sc.model.kind]
     d = sc.dof
     for key in ("true_params", "nominal_params"):
@@ -280,7 +294,7 @@ def _validate(sc: Scenario, source: str) -> None:
         _finite(source, f"safety.{key}", getattr(s, key), nonneg=True)
     if len(s.ecbf_alpha) != 2 or not all(math.isfinite(a) and a > 0 for a in s.ecbf_alpha):
         raise _fail(source, "safety.ecbf_alpha", "must be two positive numbers [alpha1, alpha0]")
-    if s.ecbf_alpha[0] ** 2 < 4.0 * s.ecbf_alpha[1]:
+    if s.ecbf_alpha[0] * s.ecbf_alpha[0] < 4.0 * s.ecbf_alpha[1]:  # not ** 2: that raises OverflowError at 1e308
         raise _fail(source, "safety.ecbf_alpha", f"{s.ecbf_alpha} has complex poles (needs alpha1^2 >= 4 alpha0): "
                     "h'' + alpha1 h' + alpha0 h >= 0 would let h overshoot below 0")
     for key in ("agent_radius", "speed_max"):
