@@ -125,3 +125,36 @@ def test_last_due_seq_is_the_newest_message_due_by_the_tick() -> None:
     for tick in range(40, 200, 13):
         want = max((s for s in range(10, tick) if ln.due_ticks(s) and min(ln.due_ticks(s)) <= tick), default=None)
         assert ln.last_due_seq(tick, 9) == want
+
+
+def test_reordering_is_its_own_two_draws() -> None:
+    """Held iff the purpose-3 draw is below ``reorder``; held 1 + floor(u4 * reorder_ticks) ticks,
+    u4 the purpose-4 draw: independent of the duplicate draw (purpose 5)."""
+    p, hold = 0.4, 4
+    ln = link(Impairments(reorder=p, reorder_ticks=hold, duplicate=0.5))
+    dup_holds = set()
+    for seq in range(3000):
+        base = due_tick(seq, 0.1, 0.02)
+        held = unit_hash(3, 2, 5, seq, 3) < p
+        want = base + (1 + int(unit_hash(3, 2, 5, seq, 4) * hold) if held else 0)
+        dues = ln.due_ticks(seq)
+        assert dues[0] == want, seq
+        if held and len(dues) == 2:
+            dup_holds.add(dues[0] - base)
+    assert dup_holds == set(range(1, hold + 1))  # duplicated messages are held by every amount too
+
+
+def test_a_draw_equal_to_the_probability_is_not_an_event() -> None:
+    """Drop iff u < loss (u uniform on [0, 1) gives P = loss exactly); same for reordering."""
+    seq = 17
+    u_loss, u_reorder = unit_hash(3, 2, 5, seq, 1), unit_hash(3, 2, 5, seq, 3)
+    assert link(Impairments(loss=u_loss)).due_ticks(seq) != []
+    assert link(Impairments(reorder=u_reorder)).due_ticks(seq) == [due_tick(seq, 0.1, 0.02)]
+
+
+def test_last_due_seq_without_a_due_message_is_none_and_a_one_tick_link_gives_the_last_tick() -> None:
+    slow = link(Impairments(), delay="10.0")  # 500 ticks: nothing sent after tick 0 is due by tick 100
+    assert slow.last_due_seq(100, 0) is None
+    fast = link(Impairments(), delay="0.0")  # every message is due one tick after it is sent
+    assert fast.last_due_seq(50, 3) == 49
+    assert fast.last_due_seq(50, 49) is None

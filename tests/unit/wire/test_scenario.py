@@ -123,3 +123,27 @@ def test_expressions_that_overflow_float64_are_one_line_errors(paper_text: str, 
     msg = str(exc.value)
     assert msg.startswith("x.toml: ") and key in msg and "\n" not in msg
     assert "cannot be evaluated" in msg or "not finite" in msg
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("duration_s = 900.0", 'duration_s = "long"', "bad.toml: run.duration_s: Expected `float`, got `str`"),
+    ("[run]", "[runn]", "bad.toml: runn: unknown key"),
+    ("q0 = [15.0, 60.0]", 'q0 = [15.0, "a"]', "bad.toml: follower[0].q0[1]: Expected `float`, got `str`"),
+])
+def test_the_error_is_exactly_file_key_reason(paper_text: str, old: str, new: str, message: str) -> None:
+    """The whole line, not a fragment: no stray dot before the key, no empty key field."""
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario(_mutate(paper_text, old, new), "bad.toml")
+    assert str(info.value) == message
+
+
+def test_errors_without_a_key_have_no_empty_key_field() -> None:
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario("= 1", "bad.toml")
+    assert str(info.value).startswith("bad.toml: not valid TOML: ")
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario(b"\xff\xfe", "bad.toml")
+    assert str(info.value) == "bad.toml: not UTF-8 text"
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario("", "bad.toml")  # the root table misses [run] first
+    assert str(info.value) == "bad.toml: run: missing required key"

@@ -112,3 +112,20 @@ def test_keys() -> None:
     for bad in ("", "a/b", "a*", "x" * 65):
         with pytest.raises(ValueError):
             check_run_id(bad)
+
+
+def test_the_first_rejection_of_each_reason_is_logged_once_naming_reason_and_key(caplog) -> None:
+    import logging
+
+    from wire.codec import header
+
+    c = Codec()
+    with caplog.at_level(logging.WARNING, logger="wire.codec"):
+        c.reject("shape", "corral/r/agent/1/state")
+        c.reject("shape", "corral/r/agent/2/state")  # counted, not logged again
+        c.reject("sender")
+    msgs = [r.getMessage() for r in caplog.records]
+    assert msgs == ["rejected a message (shape) on corral/r/agent/1/state; further ones are only counted",
+                    "rejected a message (sender) on ?; further ones are only counted"]
+    assert c.rejected == {"shape": 2, "sender": 1} and c.total_rejected == 3
+    assert header("agent-3", 9, 42, 1.5) == Header("agent-3", 9, 42, 1.5)
