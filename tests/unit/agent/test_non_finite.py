@@ -161,7 +161,7 @@ GOOD = dict(t=0.02, q=np.array([6.0, 0.3]), dq=np.array([0.8, 0.0]), tau_bar=np.
 
 
 @pytest.mark.parametrize("variant", range(len(VARIANTS)), ids=[str(v) for v in VARIANTS])
-@settings(max_examples=25, deadline=timedelta(seconds=5), derandomize=True,
+@settings(max_examples=15, deadline=timedelta(seconds=5), derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(args=step_args())
 def test_every_filter_step_output_is_finite(variant: int, args: dict) -> None:

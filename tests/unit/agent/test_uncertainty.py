@@ -5,6 +5,7 @@ model (not its fused minv_h_many), brute force over the torque box, the textbook
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from pathlib import Path
@@ -157,9 +158,15 @@ def test_robust_term_is_the_closed_form_of_lemma_3() -> None:
 CROSSING = Path(__file__).resolve().parents[2] / "data" / "crossing.toml"
 
 
-def test_hold_history_copies_the_last_known_state_over_the_skipped_ticks() -> None:
+@functools.cache
+def pair_spec():  # noqa: ANN201
     sc = load_scenario(CROSSING)
-    ctrl = FollowerController(follower_specs(sc, only=0)[0])
+    sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, agent_radius=0.2, speed_max=2.0))
+    return follower_specs(sc, only=0)[0]
+
+
+def test_hold_history_copies_the_last_known_state_over_the_skipped_ticks() -> None:
+    ctrl = FollowerController(pair_spec())
     ctrl.hist[:] = np.arange(ctrl.hist.size, dtype=float).reshape(ctrl.hist.shape)
     row5, row9 = ctrl.hist[5].copy(), ctrl.hist[9].copy()
     ctrl.hold_history(5, 9)
@@ -170,9 +177,7 @@ def test_hold_history_copies_the_last_known_state_over_the_skipped_ticks() -> No
 
 
 def test_pair_states_are_the_neighbours_newest_samples_aged_to_the_next_tick() -> None:
-    sc = load_scenario(CROSSING)
-    sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, agent_radius=0.2, speed_max=2.0))
-    spec = follower_specs(sc, only=0)[0]
+    spec = pair_spec()
     ctrl = FollowerController(spec)
     assert ctrl._pair_rows, "agent_radius > 0 makes follower 2 a pair row of follower 1"
     dt = spec.dt

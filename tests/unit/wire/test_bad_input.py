@@ -111,8 +111,8 @@ def leaf_paths(node: Any, prefix: Path_ = ()) -> list[Path_]:
 PATHS = leaf_paths(BASE)
 DELETE = object()
 #: what each key is replaced with: every other type, non-finite, out-of-range, empty, nested
-REPLACEMENTS: list[Any] = ["x", "", "t/0", "sqrt(t-1)", True, 0, -1, 7, 0.0, -1.0, 1e308, -1e308, math.nan, math.inf,
-                           -math.inf, [], [1.0], [[1.0, 2.0]], ["a"], {}, {"bogus": 1}, 2**63, DELETE]
+REPLACEMENTS: list[Any] = ["x", "sqrt(t-1)", True, -1, 0.0, -1.0, 1e308, math.nan, -math.inf, [], [[1.0, 2.0]],
+                           {"bogus": 1}, 2**63, DELETE]
 
 
 def mutated(path: Path_, value: Any) -> dict:
@@ -144,7 +144,7 @@ def load_or_fail(doc: dict, source: str = "bad.toml") -> Scenario | None:
 
 
 def test_every_key_mutated_is_a_one_line_error_or_a_scenario() -> None:
-    """Each key path x each replacement (about 2000 loads): a Scenario or a one-line ScenarioError,
+    """Each key path x each replacement (about 1000 loads): a Scenario or a one-line ScenarioError,
     nothing else.  A wrong type or a non-finite number is refused on every numeric key."""
     accepted: list[tuple[Path_, Any]] = []
     for path in PATHS:

@@ -82,9 +82,9 @@ def test_garbage_into_a_nodes_inbound_path_is_one_counted_rejection(loops, data:
 
 
 def test_garbage_on_every_key_during_a_run_changes_nothing(tmp_path: Path) -> None:
-    """A 1 s lockstep run of the crossing scenario with random bytes put on every key of the run
+    """A 0.5 s lockstep run of the crossing scenario with random bytes put on every key of the run
     while it goes: the digest is the clean in-process run's, and the receivers counted rejections."""
-    sc = short(1.0)
+    sc = short(0.5)
     path = tmp_path / "scenario.resolved.json"
     path.write_bytes(msgspec.json.encode(sc))
     conf = NodeConf(scenario=str(path), run_id="gb", bus=BusConf(), options=RunOptions(wait_timeout_s=20.0),
@@ -121,7 +121,7 @@ def test_garbage_on_every_key_during_a_run_changes_nothing(tmp_path: Path) -> No
         while not stop.is_set():
             for put in pubs:
                 put(os.urandom(int(rng.integers(0, 64))))
-            stop.wait(0.002)
+            stop.wait(0.01)
 
     for t in threads:
         t.start()

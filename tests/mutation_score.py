@@ -1,0 +1,54 @@
+"""Mutation score per module from mutmut's result files (``mutants/**/*.py.meta``).
+
+    .venv/bin/python tests/mutation_score.py [--equivalent docs/testing.md]
+
+Prints, per mutated module: killed, survived, timeout, no covering test, not run, and the score
+killed / (killed + survived + no test) over the mutants that were run.  Timeouts count as killed
+(the mutant changed the behaviour enough to hang a test), as mutmut does.  With ``--equivalent``,
+mutants named in that file (``module.function__mutmut_N``) are left out of the denominator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from collections import Counter
+from pathlib import Path
+
+#: mutmut 3's exit codes (mutmut.stats): 1/3 killed, 0 survived, 5/33 no test covers it, 24/36/152/255
+#: timeout, -9/-11 killed by a signal, 37 caught by the type checker, 34 skipped, None not run
+KILLED, NO_TESTS = {1, 3, 36, -24, 24, 152, 255, 37, -11, -9}, {5, 33}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mutants", default="mutants")
+    ap.add_argument("--equivalent", help="a file naming the equivalent mutants")
+    args = ap.parse_args()
+    equivalent = set()
+    if args.equivalent:
+        equivalent = set(re.findall(r"[\w.ǁ]+__mutmut_\d+", Path(args.equivalent).read_text()))
+    print(f"{'module':24} {'killed':>7} {'survived':>8} {'no test':>7} {'equiv':>5} {'not run':>7} {'score':>6}")
+    for meta in sorted(Path(args.mutants).rglob("*.py.meta")):
+        codes = json.loads(meta.read_text())["exit_code_by_key"]
+        c: Counter[str] = Counter()
+        for name, code in codes.items():
+            if name in equivalent:
+                c["equiv"] += 1
+            elif code is None or code == 34:
+                c["not run"] += 1
+            elif code in KILLED:
+                c["killed"] += 1
+            elif code in NO_TESTS:
+                c["no test"] += 1
+            else:
+                c["survived"] += 1
+        run = c["killed"] + c["survived"] + c["no test"]
+        score = f"{100.0 * c['killed'] / run:.0f} %" if run else "-"
+        module = str(meta.relative_to(args.mutants))[: -len(".py.meta")].replace("/", ".")
+        print(f"{module:24} {c['killed']:7} {c['survived']:8} {c['no test']:7} {c['equiv']:5} {c['not run']:7} {score:>6}")
+
+
+if __name__ == "__main__":
+    main()
