@@ -5,7 +5,8 @@
 Prints, per mutated module: killed, survived, timeout, no covering test, not run, and the score
 killed / (killed + survived + no test) over the mutants that were run.  Timeouts count as killed
 (the mutant changed the behaviour enough to hang a test), as mutmut does.  With ``--equivalent``,
-mutants named in that file (``module.function__mutmut_N``) are left out of the denominator.
+mutants named in that file's "Equivalent mutants" list (``module.function__mutmut_N``) are left out
+of the denominator.
 """
 
 from __future__ import annotations
@@ -28,7 +29,11 @@ def main() -> None:
     args = ap.parse_args()
     equivalent = set()
     if args.equivalent:
-        equivalent = set(re.findall(r"[\w.ǁ]+__mutmut_\d+", Path(args.equivalent).read_text()))
+        text = Path(args.equivalent).read_text()
+        # only the list under "Equivalent mutants", up to the next paragraph that says otherwise
+        start = text.find("Equivalent mutants")
+        end = text.find("Not equivalent", start)
+        equivalent = set(re.findall(r"[\w.ǁ]+__mutmut_\d+", text[start:end if end > 0 else None]))
     print(f"{'module':24} {'killed':>7} {'survived':>8} {'no test':>7} {'equiv':>5} {'not run':>7} {'score':>6}")
     for meta in sorted(Path(args.mutants).rglob("*.py.meta")):
         codes = json.loads(meta.read_text())["exit_code_by_key"]

@@ -151,8 +151,8 @@ def test_gp_needs_two_points_and_keeps_the_newest_window() -> None:
 # -- N(t) and the controller's history ------------------------------------------------------------
 
 def test_robust_term_is_the_closed_form_of_lemma_3() -> None:
-    for t, eps0, l, k1 in [(0.0, 10.0, 2.0, 5.0), (0.3, 10.0, 2.0, 5.0), (4.0, 3.0, 0.5, 0.7)]:
-        assert robust_term(t, eps0, l, k1) == pytest.approx(eps0 * math.exp(-k1 * t) + l / k1, rel=1e-15)
+    for t, eps0, ld, k1 in [(0.0, 10.0, 2.0, 5.0), (0.3, 10.0, 2.0, 5.0), (4.0, 3.0, 0.5, 0.7)]:
+        assert robust_term(t, eps0, ld, k1) == pytest.approx(eps0 * math.exp(-k1 * t) + ld / k1, rel=1e-15)
 
 
 CROSSING = Path(__file__).resolve().parents[2] / "data" / "crossing.toml"

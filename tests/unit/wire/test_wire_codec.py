@@ -129,3 +129,28 @@ def test_the_first_rejection_of_each_reason_is_logged_once_naming_reason_and_key
                     "rejected a message (sender) on ?; further ones are only counted"]
     assert c.rejected == {"shape": 2, "sender": 1} and c.total_rejected == 3
     assert header("agent-3", 9, 42, 1.5) == Header("agent-3", 9, 42, 1.5)
+
+
+def test_every_rejection_names_its_key_and_the_limit_is_inclusive(caplog) -> None:
+    import logging
+
+    good = encode(StateMsg(Header("agent-1", 1, 1, 0.0), 1, [1.0, 2.0], [0.0, 0.0], [0.0, 0.0]))
+    cases = {
+        "oversize": (Codec(max_bytes=len(good) - 1), good, None),
+        "malformed": (Codec(), b"\xc1", None),
+        "schema": (Codec(), msgspec.msgpack.encode({"kind": "state"}), None),
+        "kind": (Codec(), good, TickMsg),
+        "nonfinite": (Codec(), encode(CmdMsg(Header("agent-1", 1, 1, 0.0), 1, [1.0, 2.0], "qp", [math.nan], 0, 0, 0)), None),
+    }
+    for reason, (c, data, expect) in cases.items():
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="wire.codec"):
+            assert c.decode(data, expect, f"corral/r/{reason}") is None
+        assert c.rejected == {reason: 1}
+        assert [r.getMessage() for r in caplog.records] == [
+            f"rejected a message ({reason}) on corral/r/{reason}; further ones are only counted"]
+    c = Codec(max_bytes=len(good))  # a payload of exactly the limit is not above it
+    assert c.decode(good) is not None and c.decode(good) is not None and c.accepted == 2
+    nan_stats = encode(ReportMsg(Header("agent-1", 1, 1, 0.0), "agent-1", "agent", "ok", stats={"x": math.nan}))
+    c = Codec()
+    assert c.decode(nan_stats) is None and c.rejected == {"nonfinite": 1}
