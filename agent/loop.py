@@ -159,8 +159,10 @@ class AgentLoop(NodeLoop):
         # subscription (no wake-up when it arrives); stepping on arrival needs the wake-up
         spread = self.conf.clock == "realtime" and self.conf.agent_phase == "spread"
         inb.subscribe(keys.tick, "tick", wake=not spread)
-        for nid in sorted(self.inbox.neighbours):  # normally there before they are needed: no wake-up each
-            inb.subscribe(self.state_keys[nid], "state", wake=False)
+        # normally there before they are needed: no wake-up each; in lockstep a follower waits for them on
+        # every tick, so they are held by a callback that wakes it at once when it does (not polled)
+        for nid in sorted(self.inbox.neighbours):
+            inb.subscribe(self.state_keys[nid], "state", wake=False, polled=self.conf.clock != "lockstep")
         inb.liveliness(keys.all_alive, "alive")
 
     def handle(self, tag: str, key: str, data: bytes) -> None:

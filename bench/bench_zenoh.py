@@ -115,7 +115,19 @@ def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: d
                       bus=spec.bus, secure=spec.secure, agents_per_process=spec.per_process)
     summary = launch(sc, conf, str(path), out / name, quiet=True)
     if summary is None:
-        raise SystemExit(f"{name}: the run failed; see {out / name / 'logs'}")
+        summary_path = out / name / "summary.json"  # a failed run still writes its summary
+        if not summary_path.is_file():
+            row["failed"] = f"no summary; see {out / name / 'logs'}"
+            return row
+        summary = json.loads(summary_path.read_text())
+    return fill_row(row, summary, clock, n, inproc_s if clock == "lockstep" else 0.0,
+                    ref if clock == "lockstep" else None)
+
+
+def fill_row(row: dict, summary: dict, clock: str, n: int, inproc_s: float, ref: dict | None) -> dict:
+    """The row's figures from a run's ``summary.json`` (``failed`` holds the reason of a failed run)."""
+    if summary.get("status") not in (None, "ok"):
+        row["failed"] = str(summary.get("failure") or summary.get("status"))
     procs = summary["processes"]
     world = procs["world"]
     followers = [p for k, p in procs.items() if k.startswith("agent-")]
@@ -128,7 +140,7 @@ def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: d
                                             for p, k in zip(followers, share)]))
     row["violations"] = summary["violations"]
     row["watchdog"] = world["counters"].get("watchdog_ticks", 0)
-    if clock == "lockstep":
+    if clock == "lockstep" and ref is not None:
         row["ratio_loop"] = world["stats"]["loop_wall_s"] / inproc_s
         row["ratio_wall"] = summary["wall_s"] / inproc_s
         row["inproc_s"], row["zenoh_loop_s"] = inproc_s, world["stats"]["loop_wall_s"]
@@ -136,7 +148,9 @@ def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: d
     else:
         steps = sum(p["counters"].get("ticks", 0) for p in followers)
         misses = sum(p["counters"].get("deadline_misses", 0) for p in followers)
-        row["misses_pct"] = 100.0 * misses / max(steps, 1)
+        # of the follower-ticks scheduled (a follower that falls behind skips ticks: each skipped one is a miss)
+        row["misses_pct"] = 100.0 * misses / max(n * len(followers), 1)
+        row["steps"] = steps
         p50 = [p["stats"].get("jitter_p50_us", 0.0) / 1e3 for p in followers]
         p99 = [p["stats"].get("jitter_p99_us", 0.0) / 1e3 for p in followers]
         mx = [p["stats"].get("jitter_max_us", 0.0) / 1e3 for p in followers]
@@ -150,12 +164,15 @@ def table(rows: list[dict], duration_s: float) -> Table:
                 "misses %", "jitter p50 / p99 / max ms", "watchdog", "violations", "digest =="):
         t.add_column(col, justify="right")
     for r in rows:
+        if "world_cpu_ms" not in r:
+            t.add_row(r["row"], str(r.get("followers", "-")), f"failed: {r.get('failed', '?')}", *["-"] * 8)
+            continue
         lock = "ratio_loop" in r
         t.add_row(r["row"], str(r["followers"]), f"{r['ratio_loop']:.2f} ({r['ratio_wall']:.2f})" if lock else "-",
                   f"{r['world_cpu_ms']:.2f}", f"{r['agent_cpu_ms']:.3f}", f"{r['agent_wakeups']:.1f}",
                   "-" if lock else f"{r['misses_pct']:.3f}",
                   "-" if lock else " / ".join(f"{x:.2f}" for x in r["jitter_ms"]), str(r["watchdog"]),
-                  str(r["violations"]), str(r.get("digest_equal", "-")))
+                  str(r["violations"]), str(r.get("digest_equal", "-")) + (" (failed)" if "failed" in r else ""))
     return t
 
 

@@ -55,17 +55,31 @@ class Inbound:
         self.want_quiet = False
         self._subs: list[Any] = []
 
-    def subscribe(self, key: str, tag: str, wake: bool = True) -> None:
+    def subscribe(self, key: str, tag: str, wake: bool = True, polled: bool = True) -> None:
         """Queue every sample on ``key`` (may contain wildcards) under ``tag``.
 
-        ``wake=False``: a quiet subscription -- the samples wait in a ring on the bus side
-        (:meth:`Bus.subscribe_polled`, ``RING`` deep) and are read by the next :meth:`get`,
-        without a callback or a thread wake-up per sample (each costs two context switches
-        and a GIL hand-over).  For inputs that are read at known times: neighbour states,
-        the world's commands in real time, the measurement in a follower's slot.
+        ``wake=False``: a quiet subscription, returned by the next :meth:`get` without waking
+        the loop.  ``polled=True``: the samples wait in a ring on the bus side
+        (:meth:`Bus.subscribe_polled`, ``RING`` deep), without a callback or a thread wake-up
+        per sample (each costs two context switches and a GIL hand-over) -- for inputs read at
+        known times: neighbour states in real time, the world's commands in real time, the
+        measurement in a follower's slot.  ``polled=False``: a callback holds each sample and
+        wakes the loop only while it waits for quiet samples (:attr:`want_quiet`) -- for inputs
+        a loop usually has, but must not wait a polling slice for when it does not (neighbour
+        states in lockstep: on the critical path of every tick).
         """
         if not wake and self.quiet_enabled:
-            self._polled.append((tag, self.bus.subscribe_polled(key, RING)))
+            if polled:
+                self._polled.append((tag, self.bus.subscribe_polled(key, RING)))
+                return
+            held, put_wake = self._quiet, self.q.put
+
+            def on_held(k: str, data: bytes) -> None:
+                held.append((tag, k, data))
+                if self.want_quiet:
+                    put_wake(None)  # wake the waiting loop
+
+            self._subs.append(self.bus.subscribe(key, on_held))
             return
         put = self.q.put
 
@@ -106,9 +120,10 @@ class Inbound:
             return self._quiet.popleft()
         if timeout_s is not None and timeout_s <= 0:
             try:
-                return self.q.get_nowait()
+                item = self.q.get_nowait()
             except queue.Empty:
                 return None
+            return self._quiet.popleft() if item is None and self._quiet else item
         if self.want_quiet and self._polled:
             deadline = None if timeout_s is None else time.monotonic() + timeout_s
             slice_s = self.poll_s
@@ -118,15 +133,23 @@ class Inbound:
                 if left <= 0:
                     return None
                 try:
-                    return self.q.get(timeout=left)
+                    item = self.q.get(timeout=left)
                 except queue.Empty:
                     self.poll()
                     if self._quiet:
                         return self._quiet.popleft()
+                    continue
+                if item is not None:
+                    return item
+                if self._quiet:  # a held sample's wake-up marker
+                    return self._quiet.popleft()
         try:
-            return self.q.get(timeout=timeout_s)
+            item = self.q.get(timeout=timeout_s)
         except queue.Empty:
             return None
+        if item is None:  # a held sample's wake-up marker
+            return self._quiet.popleft() if self._quiet else None
+        return item
 
     def close(self) -> None:
         """Undeclare every subscription (the bus's own close would too; this keeps a node's close complete)."""

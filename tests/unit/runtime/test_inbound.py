@@ -82,3 +82,19 @@ def test_a_full_ring_is_counted(monkeypatch) -> None:
         put(bytes([i]))
     inb.poll()
     assert inb.ring_full == 1
+
+
+def test_held_samples_wake_only_a_waiting_loop() -> None:
+    """``polled=False``: a callback holds each sample; the loop is woken only while it waits for them."""
+    hub = MemoryHub()
+    inb = Inbound(hub.bus("me"))
+    inb.subscribe("r/s", "state", wake=False, polled=False)
+    put = hub.bus("a").publisher("r/s")
+    put(b"1")
+    assert inb.q.qsize() == 0 and inb.get(0) == ("state", "r/s", b"1")
+    inb.want_quiet = True
+    threading.Timer(0.05, put, args=(b"2",)).start()
+    t0 = time.monotonic()
+    assert inb.get(5.0) == ("state", "r/s", b"2")
+    assert time.monotonic() - t0 < 1.0  # woken by the sample, not by a timeout
+    inb.want_quiet = False
