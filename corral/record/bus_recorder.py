@@ -9,11 +9,12 @@ msgpack value as well (a msgspec struct has the same shape in both: a map with t
 A reader turns the bytes into messages with :mod:`wire.codec` after the run
 (:mod:`corral.record.bus_reader`).
 
-The Zenoh callback only queues the raw payload.  The writer thread reads the
-header only (:class:`WirePeek`: the kind, the header, ``t_s`` of a tick and
-``what`` of a ctl message; msgspec skips the vectors without building them),
-for the log time -- the simulation time of the message (``TickMsg.t_s``, else
-``hdr.seq * dt``) -- and the publish time, the sender's wall clock ``hdr.t_send``.
+The subscription is a ring the main loop drains every :data:`POLL_S` into one batch of raw
+payloads for the writer thread.  The writer thread reads the header only
+(:mod:`corral.record.stamper`: the kind, the header, ``t_s`` of a tick and ``what`` of a ctl
+message; msgspec skips the vectors without building them), for the log time -- the
+simulation time of the message (``TickMsg.t_s``, else ``hdr.seq * dt``) -- and the publish
+time, the sender's wall clock ``hdr.t_send``.
 A payload that is not msgpack, not a message, or of a kind not carried on its key
 (the handshake's probes on the command keys) is counted and not written; full
 validation is the reader's (:class:`wire.codec.Codec`).
@@ -39,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
 import threading
@@ -51,27 +51,17 @@ from typing import Any, Sequence
 import msgspec
 import zenoh
 
-from wire.keys import key_matches
-from wire.messages import Header
 from wire.scenario import Scenario
 
 from .bus_reader import WIRE_SCHEMA_PREFIX, frames_from_bus, wire_type_for_key
 from .mcap_recorder import McapRecorder, Msg, json_schema
 from .segments import CappedFile, note_event, segment_path
+from .stamper import DEFAULT_DECIMATE, RECORD_MAX_BYTES, WirePeek, WireStamper, parse_decimate
 
 __all__ = ["BusRecorder", "WireStamper", "WirePeek", "wire_type_for_key", "frames_from_bus", "recorder_command",
            "parse_decimate", "main", "WIRE_SCHEMA_PREFIX", "DEFAULT_DECIMATE", "RECORD_MAX_BYTES", "BUS_QUEUE_SIZE"]
 
 log = logging.getLogger("corral.record.bus")
-
-#: The recorder's default decimation: the agents' and leaders' state messages at every
-#: 10th tick (the replay cadence; the world's tick carries the followers' true q, dq at
-#: every recorded tick), commands and world ticks at every 2nd.  Estimated 900 s paper
-#: run over Zenoh: ~49 MB instead of ~117 MB for every message (docs/observability.md).
-DEFAULT_DECIMATE: tuple[str, ...] = ("agent/*/state=10", "leader/*/state=10", "agent/*/cmd=2", "world/tick=2")
-
-#: size limit of one recorded payload (end-of-run reports of long runs carry every delay sample)
-RECORD_MAX_BYTES = 256 << 20
 
 #: queue items (one per received message) the writer thread may fall behind by: ~20 s of a
 #: paper run (~3 k messages/s) -- a 900 s run on the loaded 2-core box dropped 4 382
@@ -81,123 +71,6 @@ BUS_QUEUE_SIZE = 1 << 16
 RING = 1 << 16
 #: how often the recorder's main loop hands what arrived to the writer thread, seconds
 POLL_S = 0.02
-
-
-class WirePeek(msgspec.Struct):
-    """What the recorder reads of a wire message: the tag, the header, and the two fields
-    it needs (every other field is skipped by the decoder, not built)."""
-
-    kind: str
-    hdr: Header
-    t_s: float = 0.0
-    what: str = ""
-
-
-def parse_decimate(rules: Sequence[str]) -> list[tuple[str, int]]:
-    """``["agent/*/state=10", ...]`` -> ``[("agent/*/state", 10), ...]`` (ValueError on bad input).
-
-    Each item may hold several comma-separated rules; ``none`` (alone) means no decimation.
-    """
-    out: list[tuple[str, int]] = []
-    items = [r.strip() for rule in rules for r in rule.split(",") if r.strip()]
-    if items == ["none"]:
-        return out
-    for item in items:
-        expr, sep, n = item.rpartition("=")
-        if not sep or not expr or not n.strip().isdigit() or int(n) < 1:
-            raise ValueError(f"--decimate {item!r}: expected KEY=N with a key expression and an integer N >= 1")
-        out.append((expr.strip().strip("/"), int(n)))
-    return out
-
-
-class WireStamper:
-    """The recorder's work on one payload, without I/O: which channel, whether to keep it, its times.
-
-    Parameters
-    ----------
-    run_id : str
-    dt : float
-        Control period (log time of tick-stamped messages = seq * dt).
-    decimate : sequence of (key expression, N)
-        Keep only every N-th tick (``hdr.seq % N == 0``) on the matching keys (relative
-        to ``corral/<run>/``; the first matching rule wins).
-
-    Attributes
-    ----------
-    codec : wire.codec.Codec
-        Its counters (``rejected_*``, ``accepted``); the stamper only reads headers.
-    decimated : dict
-        Messages skipped per rule (``"KEY=N"``).
-    other_kind : int
-        Messages of a kind not carried on their key (the handshake's probes).
-    stop_seen : threading.Event
-        Set by a ``ctl`` stop or abort.
-    """
-
-    def __init__(self, run_id: str, dt: float, decimate: Sequence[tuple[str, int]] = ()) -> None:
-        from wire.codec import Codec
-
-        self.run_id = run_id
-        self.dt = float(dt)
-        self.prefix = f"corral/{run_id}/"
-        self.codec = Codec(max_bytes=RECORD_MAX_BYTES)
-        self._peek = msgspec.msgpack.Decoder(WirePeek)
-        self.decimate = [(str(e), int(n)) for e, n in decimate]
-        self.decimated = {f"{e}={n}": 0 for e, n in self.decimate}
-        self.other_kind = 0
-        self.stop_seen = threading.Event()
-
-    def route(self, key: str) -> tuple[type, str, int, str] | None:
-        """(wire type, its kind tag, decimation N, rule) of ``key``; None: not recorded."""
-        typ = wire_type_for_key(key)
-        if typ is None:
-            return None
-        rel = key[len(self.prefix):] if key.startswith(self.prefix) else key
-        for expr, every in self.decimate:
-            if key_matches(expr, rel):
-                return typ, typ.__struct_config__.tag, every, f"{expr}={every}"
-        return typ, typ.__struct_config__.tag, 1, ""
-
-    def stamp(self, key: str, route: tuple[type, str, int, str], data: bytes) -> list[Msg]:
-        """``[(key, data, log_ns, publish_ns)]`` with ``data`` unchanged, or ``[]`` (rejected, other kind,
-        decimated: counted).  Reads the header only."""
-        codec = self.codec
-        if len(data) > codec.max_bytes:
-            codec.reject("oversize", key)
-            return []
-        try:
-            head = self._peek.decode(data)
-        except msgspec.ValidationError:
-            codec.reject("schema", key)
-            return []
-        except msgspec.DecodeError:
-            codec.reject("malformed", key)
-            return []
-        _typ, kind, n, rule = route
-        if head.kind != kind:  # e.g. the handshake's ctl probes on the cmd keys: not part of the record
-            self.other_kind += 1
-            return []
-        hdr = head.hdr
-        if not (math.isfinite(hdr.t_send) and math.isfinite(head.t_s)):
-            codec.reject("nonfinite", key)
-            return []
-        codec.accepted += 1
-        if kind == "ctl" and head.what in ("stop", "abort"):
-            self.stop_seen.set()
-        if n > 1 and hdr.seq % n:
-            self.decimated[rule] += 1
-            return []
-        log_ns = int(round((head.t_s if kind == "tick" else hdr.seq * self.dt) * 1e9))
-        return [(key, data, max(log_ns, 0), max(int(hdr.t_send * 1e9), 0))]
-
-    def metadata(self) -> dict[str, str]:
-        """The ``corral.bus`` metadata record: format, decimation and what it skipped, the counters."""
-        out = {"run": self.run_id, "dt": repr(self.dt), "message_encoding": "msgpack",
-               "decimate": ",".join(f"{e}={n}" for e, n in self.decimate) or "none"}
-        out.update({f"decimated[{rule}]": str(k) for rule, k in self.decimated.items()})
-        out.update({k: str(v) for k, v in self.codec.counts().items()})
-        out["skipped_other_kind"] = str(self.other_kind)
-        return out
 
 
 class BusRecorder:
