@@ -30,6 +30,7 @@ from __future__ import annotations
 import gc
 import logging
 import time
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,8 +75,9 @@ class _Counts:
     stale: int = 0
     stale_meas: int = 0
     waits_s: float = 0.0
-    step_ns: list[int] = field(default_factory=list)
-    jitter_ns: list[int] = field(default_factory=list)
+    # typed arrays (8 bytes a sample, not a Python int each): bounded growth over a long soak
+    step_ns: array = field(default_factory=lambda: array("q"))
+    jitter_ns: array = field(default_factory=lambda: array("q"))
 
 
 def _sent_by_owner(msg: StateMsg | CtlMsg, key: str, state_keys: dict[int, str], leaders: frozenset[int]) -> bool:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import gc
 import logging
 import time
+from array import array
 
 import numpy as np
 
@@ -55,7 +56,7 @@ class LeaderLoop(NodeLoop):
         self.out_degree = {i: sum(1 for dc in sc.delay_class for src, _ in dc.edges if src == i) for i in ids}
         self.seq = -1
         self.deadline_misses = 0
-        self.jitter_ns: list[int] = []
+        self.jitter_ns = array("q")  # 8 bytes a tick over a long soak
         inb = node.inbound
         inb.subscribe(node.keys.ctl("world"), "ctl")
         inb.subscribe(node.keys.ctl("launcher"), "ctl")

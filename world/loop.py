@@ -27,6 +27,7 @@ from __future__ import annotations
 import gc
 import logging
 import time
+from array import array
 from collections import Counter
 from pathlib import Path
 from typing import Callable
@@ -100,8 +101,8 @@ class WorldLoop(NodeLoop):
         self.tau_held = np.zeros((self.m, self.d))
         self.stale_cmds = 0
         self.deadline_misses = 0
-        self.jitter_ns: list[int] = []
-        self.tick_ns: list[int] = []
+        self.jitter_ns = array("q")  # typed arrays: 8 bytes a tick over a long soak
+        self.tick_ns = array("q")
         self.loop_t0 = 0.0
         self.incarnation: dict[int, int] = {}  # newest incarnation of each follower's controller
         # per simulated second: stale commands, brake ticks, the world's own deadline misses (corral soak)

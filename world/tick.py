@@ -25,6 +25,8 @@ from netem.topology import build_links, class_schedules
 from wire.derived import barrier_names
 from wire.scenario import Scenario
 
+_NS_MAX = 2**62  # larger than any step time (146 years), inside int64
+
 __all__ = ["TickCore", "KEYS", "ACTIVE_MODES", "true_s"]
 
 #: the keys of every recorded frame and of ``timeseries.npz``, in this order
@@ -106,9 +108,11 @@ class TickCore:
     def timing(self, step_ns: int, qp_ns: int, stale: int) -> None:
         """One follower's step timing and stale inputs (the world counts only commands for their own tick)."""
         m = self.metrics
-        m.step_ns.append(step_ns)
+        # the values come off the wire in a real run: clamped into the typed arrays' range (an absurd
+        # figure from a broken sender must not end the world)
+        m.step_ns.append(min(max(int(step_ns), 0), _NS_MAX))
         if qp_ns:
-            m.qp_ns.append(qp_ns)
+            m.qp_ns.append(min(max(int(qp_ns), 0), _NS_MAX))
         m.stale += stale
 
     def series(self) -> dict[str, np.ndarray]:

@@ -9,6 +9,7 @@ reports).
 from __future__ import annotations
 
 import hashlib
+from array import array
 from collections import Counter
 
 import numpy as np
@@ -58,14 +59,15 @@ class Metrics:
         self.err_sum = 0.0
         self.err_max = 0.0
         self.err_final = 0.0
-        self.err_free: list[float] = []
+        # compact typed arrays, not lists: a long soak appends one sample per follower and tick
+        self.err_free = array("d")
         self.last_active = np.full(m, -np.inf)
         self.modes: Counter[str] = Counter()
         self.active_steps = 0
         self.filter_steps = 0
         self.tau_max = 0.0
-        self.step_ns: list[int] = []
-        self.qp_ns: list[int] = []
+        self.step_ns = array("q")
+        self.qp_ns = array("q")
         self.stale = 0
         self.ticks = 0
         self.min_pair_distance = np.inf
