@@ -59,6 +59,7 @@ def test_sixty_second_soak_with_every_nemesis(tmp_path: Path, capsys) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.hours  # an hour of wall time: run by hand (`-m hours`), not in CI's slow stage
 def test_one_hour_soak(tmp_path: Path, capsys) -> None:
     _, doc = soak(tmp_path / "soak", "1h", capsys)
     check(doc, tmp_path / "soak")
