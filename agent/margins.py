@@ -32,7 +32,7 @@ from .models import ELModel, make_model
 
 __all__ = [
     "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel", "delay_bound",
-    "RowMargins", "row_margins", "standoff", "end_of_period_bound",
+    "RowMargins", "row_margins", "speed_table", "standoff", "end_of_period_bound",
     "state_rate", "sampling_margin", "Passage", "ScenarioCheck",
 ]
 
@@ -263,7 +263,7 @@ class RowMargins:
     dtau: float  # reference torque change per period
 
 
-def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds) -> RowMargins:
+def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds, speed: float | None = None) -> RowMargins:
     """N and J per barrier row for a follower moving with the leaders (docs/safety.md).
 
     Reference motion: speed ``v`` = the leaders' largest speed, torque change per period
@@ -274,9 +274,12 @@ def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds) -> RowMargins:
     of Delta at fixed torque plus the ZOH residual: ``N = T L + T J / 2``.
     """
     T = sc.run.control_period_s
-    v = leader_speed(sc)
+    v_ref = leader_speed(sc)
+    # the torque change and the acceleration are those of the reference motion; a follower
+    # faster than the leaders (``speed``) changes the kinematic and velocity terms only
+    v = v_ref if speed is None else max(float(speed), v_ref)
     a_lead = leader_accel(sc)
-    dtau = sc.control.K * sc.control.sigma * v * T
+    dtau = sc.control.K * sc.control.sigma * v_ref * T
     acc = a_lead + mb.minv_max * dtau
     tau = acc / max(mb.minv_min, 1e-12) + mb.C2 * v * v + mb.G0
     no, nc = len(sc.obstacle), len(sc.constraint)
@@ -290,6 +293,23 @@ def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds) -> RowMargins:
     turn = np.where(np.isfinite(radii), rel / np.where(np.isfinite(radii), radii, 1.0), 0.0)
     N = T * state_rate(mb, speed_T, tau, acc, turn) + 0.5 * T * J
     return RowMargins(N=N, J=J, speed=v, accel=acc, tau_norm=tau, dtau=dtau)
+
+
+def speed_table(mb: ModelBounds, sc: Scenario, mo: MotionBounds, v_top: float = 50.0, ratio: float = 1.1
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(speeds, N, J): the row margins at follower speeds from the reference speed up to ``v_top``.
+
+    The speeds are the reference speed and a geometric ladder (factor ``ratio``) above it;
+    a follower at speed |dq| uses the first row whose speed is >= |dq| (so its margins are
+    those of a speed at least its own, up to the top, where the ladder ends).
+    """
+    v_ref = leader_speed(sc)
+    v0 = max(v_ref, 0.05)
+    n = int(math.ceil(math.log(max(v_top / v0, 1.0)) / math.log(ratio))) + 1
+    speeds = np.concatenate([[v_ref], v0 * ratio ** np.arange(n)])
+    speeds = speeds[np.concatenate([[True], speeds[1:] > v_ref])]
+    rows = [row_margins(mb, sc, mo, float(v)) for v in speeds]
+    return speeds, np.stack([r.N for r in rows]), np.stack([r.J for r in rows])
 
 
 def end_of_period_bound(hd: np.ndarray, h: np.ndarray, alpha1: float, alpha0: float, T: float, J: np.ndarray

@@ -22,17 +22,19 @@ Margin: the paper's N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55) with ``[safety] margi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .backup import BackupParams, BackupSet
 from .barriers import BarrierTerms, Geometry
-from .qp import SafetyQP
+from .deadlock import DeadlockEscape
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
 from .margins import ModelBounds, RowMargins, end_of_period_bound
-from .deadlock import DeadlockEscape
 from .pairs import PairStates, neighbour_discs
+from .qp import SafetyQP
 from .squeeze import stadium_points
 from .uncertainty import DisturbanceObserver, input_sensitivity, parameter_grid
 
@@ -45,6 +47,7 @@ __all__ = ["DerivedMargins", "PairParams", "ObCbfParams", "ObCbfFilter", "vertex
 #: not cover its interior (M^{-1} is not affine in theta; tests/test_filters.py found 0.07 of violation
 #: with 2), 3 per axis did not show any in the same test
 GRID_POINTS = 3
+
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,18 @@ class DerivedMargins:
     pairs: PairParams | None = None
     #: deadlock detection and detour (agent.deadlock)
     deadlock: bool = False
+    #: backup-set rows against closing pockets (agent.backup), None = off
+    backup: BackupParams | None = None
+    #: (no, no) the width the inflated sets need between two obstacles (squeezes between obstacles)
+    squeeze_needed_ob: np.ndarray | None = None
+    #: per time step of ``squeeze_step_s``: can a strip be active then (agent.squeeze.squeeze_times)
+    squeeze_mask: np.ndarray | None = None
+    squeeze_step_s: float = 0.1
+    #: margins at the follower's own speed: speeds (k,) ascending and N, J per speed (k, nb); the row
+    #: of the first speed >= |dq| is used (agent.margins.speed_table); None = the reference motion's
+    speeds: np.ndarray | None = None
+    N_table: np.ndarray | None = None
+    J_table: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -119,6 +134,8 @@ class ObCbfFilter(QPFilter):
         if self.derived is not None:
             rm = self.derived.rows
             self.N, self.J = rm.N, rm.J
+            self.speeds = self.derived.speeds
+            self.N_tab, self.J_tab = self.derived.N_table, self.derived.J_table
             self.a1, self.a0 = params.barrier.alpha1, params.barrier.alpha0
             self.W = self.derived.bounds.W
         sweep = None if self.derived is None else self.derived.sweep_s
@@ -130,8 +147,11 @@ class ObCbfFilter(QPFilter):
             g = spec.geometry
             norms = np.sqrt((g.con_a ** 2).sum(axis=1))
             self.walls = [(float(a[0] / n), float(a[1] / n), float(b / n)) for a, b, n in zip(g.con_a, g.con_b, norms)]
-            if not self.walls or spec.model.dof != 2:
+            self.needed_ob = self.derived.squeeze_needed_ob  # type: ignore[union-attr]
+            if (not self.walls and (self.needed_ob is None or g.n_obstacles < 2)) or spec.model.dof != 2:
                 self.sweep = None
+            self.mask = self.derived.squeeze_mask  # type: ignore[union-attr]
+            self.mask_step = self.derived.squeeze_step_s  # type: ignore[union-attr]
         self.escape = None
         if self.derived is not None and self.derived.deadlock and spec.model.dof == 2 and spec.geometry.n_obstacles:
             self.escape = DeadlockEscape(spec.dt, self.derived.rows.speed, spec.geometry.n_obstacles)
@@ -140,6 +160,23 @@ class ObCbfFilter(QPFilter):
             self._setup_pairs(spec, params)
         else:
             self.pairs = None
+        self.backup = None
+        bp = None if self.derived is None else self.derived.backup
+        if bp is not None and spec.model.dof == 2 and spec.geometry.n_obstacles and bool(np.any(bp.moving)):
+            g = spec.geometry
+            norms = np.sqrt((g.con_a ** 2).sum(axis=1))
+            walls = [(float(a[0] / n), float(a[1] / n), float(b / n)) for a, b, n in zip(g.con_a, g.con_b, norms)]
+            self.backup = BackupSet(bp, g.radii, walls)
+        # extra rows (strips in the single-follower path, backup rows): one larger QP, set up once
+        self.n_extra = (self.nb if self.sweep is not None and self.pairs is None else 0) + \
+            (bp.max_rows if self.backup is not None and bp is not None else 0)
+        self.track_err = self.n_extra > 0
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (dq, Mbar^{-1}, hbar) last step
+        if self.n_extra:
+            nb_main = self.nb_ext if self.pairs is not None else self.nb
+            self.qp_x = SafetyQP(spec.model.dof, (nb_main + self.n_extra) * len(self.vertices), spec.gains.tau_max,
+                                 params.qp.slack_penalty)
+            self._pad_c = np.zeros((self.n_extra, spec.model.dof))
 
     def _setup_pairs(self, spec: FollowerSpec, params: ObCbfParams) -> None:
         """Rows for the neighbours as discs of radius 2 r: geometry [obstacles, pairs, half-planes]."""
@@ -155,6 +192,11 @@ class ObCbfFilter(QPFilter):
         src = slice(0, no) if no else slice(0, self.nb)
         self.N = np.concatenate([self.N[:no], np.full(npair, float(self.N[src].max())), self.N[no:]])
         self.J = np.concatenate([self.J[:no], np.full(npair, float(self.J[src].max())), self.J[no:]])
+        if self.N_tab is not None and self.J_tab is not None:
+            def ext(tab: np.ndarray) -> np.ndarray:
+                return np.concatenate([tab[:, :no], np.repeat(tab[:, src].max(axis=1, keepdims=True), npair, axis=1),
+                                       tab[:, no:]], axis=1)
+            self.N_tab, self.J_tab = ext(self.N_tab), ext(self.J_tab)
         self.keep = np.r_[0:no, no + npair:no + npair + g.con_b.size]  # the rows whose s_k are reported
         self.observer = DisturbanceObserver(ext.n_barriers, params.k1, params.eps0, params.l_delta)
         self.no_real = no
@@ -163,21 +205,16 @@ class ObCbfFilter(QPFilter):
               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
         if self.pairs is not None:
             return self._apply_rows(t, q, dq, tau_bar, *self._with_pairs(q, dq, ob, pairs), tau_prev)
-        p_eff = None
-        if self.sweep is not None:
-            # moving obstacles about to close a gap: rows on the closing strip (agent.squeeze); the
-            # reported s_k stay the discs' own
+        strips = None
+        if self.sweep is not None and self._may_squeeze(t):
+            # moving obstacles about to close a gap: extra rows on the closing strips (agent.squeeze),
+            # next to the discs' own rows
             p_eff, v_eff, active = stadium_points(q, dq, ob.p, ob.v, self.radii_all, self.sweep, self.moving, self.walls,
-                                                  self.derived.squeeze_needed, self.derived.obstacle_speed)
-            if not active.any():
-                p_eff = None
-        if p_eff is not None:
-            minv, _, s, bt = self.nominal(q, dq, type(ob)(p_eff, v_eff, ob.a))
-            e = q[None, :] - ob.p
-            s = s.copy()
-            s[: self.radii_all.size] = np.einsum("ij,ij->i", e, e) - self.radii_all ** 2
-        else:
-            minv, _, s, bt = self.nominal(q, dq, ob)
+                                                  self.derived.squeeze_needed, self.derived.obstacle_speed,
+                                                  self.needed_ob)
+            if active.any():
+                strips = (type(ob)(p_eff, v_eff, ob.a), active)
+        minv, hbar, s, bt = self.nominal(q, dq, ob)
         delta_hat, n_t = self.observer.estimate(bt.psi, t)
         assert self.qp is not None
         brake = -self.K * dq
@@ -190,18 +227,63 @@ class ObCbfFilter(QPFilter):
                 res = self.qp.solve(tau_bar, bt.g, h_rows, brake, lo=self.lo, hi=self.hi)
             self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
             return FilterOutput(res.tau, res.mode, res.solve_ns, s)
-        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, ob.p)
+        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, hbar, bt, delta_hat, s, ob, strips)
+
+    def _may_squeeze(self, t: float) -> bool:
+        """False when the scenario's paths rule out every strip at t (agent.squeeze.squeeze_times)."""
+        m = self.mask
+        if m is None:
+            return True
+        k = int(t / self.mask_step)
+        return k + 1 >= m.size or bool(m[k]) or bool(m[k + 1])
+
+    def _accel_error(self, dq: np.ndarray, minv: np.ndarray, hbar: np.ndarray, tau_prev: np.ndarray) -> np.ndarray:
+        """The measured acceleration error over the last period at the torque then held (deadbeat):
+        ``(dq - dq_prev) / T - Mbar^{-1} (tau_prev - hbar)`` at the last step's state (0 at the first)."""
+        prev, self._prev = self._prev, (dq, minv, hbar)
+        if prev is None:
+            return np.zeros_like(dq)
+        dq0, minv0, h0 = prev
+        return (dq - dq0) / self.dt - minv0 @ (tau_prev - h0)
+
+    def _backup_rows(self, q: np.ndarray, dq: np.ndarray, minv: np.ndarray, hbar: np.ndarray, err: np.ndarray,
+                     h: np.ndarray, ob: ObstacleState) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(c, g, rhs) of this step's backup rows (agent.backup), None when none applies."""
+        assert self.backup is not None
+        if not self.backup.gate(h, float(np.sqrt(dq @ dq))):
+            return None
+        rows = self.backup.rows(q, dq, ob.p, ob.v, ob.a)
+        if rows is None:
+            return None
+        c, u = rows
+        # the rows in the torque: c . (Mbar^{-1} (tau - hbar) + err) <= u - |c| N
+        norms = np.sqrt(np.einsum("ij,ij->i", c, c))
+        rhs = u + c @ (minv @ hbar) - c @ err - norms * self.backup.p.accel_margin
+        return c, c @ minv, rhs
 
     def _solve_derived(self, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, tau_prev: np.ndarray, minv: np.ndarray,
-                       bt: BarrierTerms, delta_hat: np.ndarray, s: np.ndarray, ob_p: np.ndarray) -> FilterOutput:
-        """The derived rows: min(u, u_T) - N, one per barrier and box vertex; fast path without vertices."""
+                       hbar: np.ndarray, bt: BarrierTerms, delta_hat: np.ndarray, s: np.ndarray, ob: ObstacleState,
+                       strips: tuple[ObstacleState, np.ndarray] | None = None) -> FilterOutput:
+        """The derived rows: min(u, u_T) - N, one per barrier and box vertex; fast path without vertices.
+
+        ``strips`` (the strip obstacles and which are active) and the backup rows are extra rows
+        next to the barriers' own rows (the discs stay: a follower inside a strip when it
+        appears is still kept off the disc); their model error is the measured acceleration
+        error on their normal (the observer tracks the own rows only).
+        """
         assert self.qp is not None
         brake = -self.K * dq
         tau_nom = tau_bar
+        ob_p = ob.p
         if self.escape is not None and self.escape.active:
             tau_bar = tau_bar + self.escape.bias(q, ob_p, minv, tau_bar)
-        u_T = end_of_period_bound(bt.sd, bt.s, self.a1, self.a0, self.dt, self.J)
-        bound = np.minimum(bt.u, u_T) - self.N
+        N, J = self.N, self.J
+        if self.N_tab is not None:
+            # the margins at this follower's speed (rounded up to the table's next speed)
+            k = min(int(np.searchsorted(self.speeds, math.sqrt(float(dq @ dq)))), self.speeds.size - 1)  # type: ignore[union-attr]
+            N, J = self.N_tab[k], self.J_tab[k]  # type: ignore[index]
+        u_T = end_of_period_bound(bt.sd, bt.s, self.a1, self.a0, self.dt, J)
+        bound = np.minimum(bt.u, u_T) - N
         self.last_margin = bt.u - bound
         rhs = bound - bt.f - delta_hat
         # fast path: |c E_v (tau - tau_prev)| <= W |tau - tau_prev|_inf for every vertex, so a clipped
@@ -209,14 +291,43 @@ class ObCbfFilter(QPFilter):
         tau_c = np.minimum(np.maximum(tau_bar, self.lo), self.hi)
         spare = self.W * float(np.abs(tau_c - tau_prev).max())
         excess = bt.g @ tau_c - rhs
-        if float(excess.max()) + spare <= 0.0:
+        extra: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        if self.track_err:
+            err = self._accel_error(dq, minv, hbar, tau_prev)
+            if strips is not None:
+                sob, active = strips
+                idx = np.nonzero(active)[0]
+                _, bs = self.rows.terms(q, dq, sob, minv, hbar)
+                a1s, a0s = self.a1, self.a0
+                hs, hds = bs.s[idx], bs.sd[idx]
+                uTs = end_of_period_bound(hds, hs, a1s, a0s, self.dt, J[idx])
+                cs = bs.c[idx]
+                extra.append((cs, bs.g[idx], np.minimum(a1s * hds + a0s * hs, uTs) - N[idx] - bs.f[idx] - cs @ err))
+            if self.backup is not None:
+                back = self._backup_rows(q, dq, minv, hbar, err, bt.s, ob)
+                if back is not None:
+                    extra.append(back)
+        ok = float(excess.max()) + spare <= 0.0
+        for c_x, g_x, r_x in extra:
+            if ok:
+                ok = float((g_x @ tau_c - r_x + spare * np.sqrt(np.einsum("ij,ij->i", c_x, c_x))).max()) <= 0.0
+        if ok:
             self.observer.update(bt.f, bt.g, tau_c, delta_hat, self.dt)
             if self.escape is not None:
                 self.escape.observe(q, dq, ob_p, minv, tau_nom, tau_c, -1)
             return FilterOutput(tau_c, "nominal", 0, s)
         minv_v, _ = self.model.minv_h_many(q, dq, self.vertices)
-        G_v, h_v = vertex_rows(bt.c, bt.g, minv, minv_v, rhs, tau_prev)
-        res = self.qp.solve(tau_bar, G_v, h_v, brake, lo=self.lo, hi=self.hi)
+        if not extra:
+            G_v, h_v = vertex_rows(bt.c, bt.g, minv, minv_v, rhs, tau_prev)
+            res = self.qp.solve(tau_bar, G_v, h_v, brake, lo=self.lo, hi=self.hi)
+        else:
+            m = self.n_extra - sum(x[0].shape[0] for x in extra)
+            pad = self._pad_c[:m]
+            C = np.concatenate([bt.c] + [x[0] for x in extra] + [pad])
+            G = np.concatenate([bt.g] + [x[1] for x in extra] + [pad])
+            R = np.concatenate([rhs] + [x[2] for x in extra] + [np.ones(m)])
+            G_v, h_v = vertex_rows(C, G, minv, minv_v, R, tau_prev)
+            res = self.qp_x.solve(tau_bar, G_v, h_v, brake, lo=self.lo, hi=self.hi)
         self.observer.update(bt.f, bt.g, res.tau, delta_hat, self.dt)
         if self.escape is not None:
             no = self.escape.no
@@ -231,7 +342,8 @@ class ObCbfFilter(QPFilter):
         p, v = ob.p, ob.v
         if self.sweep is not None:
             p, v, _ = stadium_points(q, dq, ob.p, ob.v, self.radii_all, self.sweep, self.moving, self.walls,
-                                     self.derived.squeeze_needed, self.derived.obstacle_speed)  # type: ignore[union-attr]
+                                     self.derived.squeeze_needed, self.derived.obstacle_speed,  # type: ignore[union-attr]
+                                     self.needed_ob)
         pp, pv = neighbour_discs(q, pairs, self.pairs.speed_max, len(self.pairs.neighbours), q.size)
         ext = type(ob)(np.concatenate([p, pp]), np.concatenate([v, pv]), np.concatenate([ob.a, np.zeros_like(pp)]))
         s_true = None
@@ -242,12 +354,13 @@ class ObCbfFilter(QPFilter):
 
     def _apply_rows(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ext: ObstacleState,
                     s_obs: np.ndarray | None, tau_prev: np.ndarray) -> FilterOutput:
-        minv, _, s_ext, bt = self.nominal(q, dq, ext)
+        minv, hbar, s_ext, bt = self.nominal(q, dq, ext)
         s = s_ext[self.keep].copy()
         if s_obs is not None:
             s[: self.no_real] = s_obs
         delta_hat, _ = self.observer.estimate(bt.psi, t)
-        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, ext.p[: self.no_real])
+        real = type(ext)(ext.p[: self.no_real], ext.v[: self.no_real], ext.a[: self.no_real])
+        return self._solve_derived(q, dq, tau_bar, tau_prev, minv, hbar, bt, delta_hat, s, real)
 
     def state(self) -> list[np.ndarray]:
         return [self.observer.eta]

@@ -8,18 +8,29 @@ gains and the safe-set geometry.  The true parameters stay with the world.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from wire.scenario import Scenario
 
+from .backup import BACKUP_SHARE, BackupParams, backup_horizon
 from .barriers import geometry_of
 from .controller import FollowerSpec, Gains
 from .filters import params_from_safety
-from .margins import model_bounds, obstacle_motion, row_margins, standoff
-from .obcbf import DerivedMargins, ObCbfParams, PairParams
-from .squeeze import squeeze_horizon
+from .margins import (
+    ModelBounds,
+    MotionBounds,
+    RowMargins,
+    model_bounds,
+    obstacle_motion,
+    row_margins,
+    speed_table,
+    standoff,
+)
 from .models import make_model
+from .obcbf import DerivedMargins, ObCbfParams, PairParams
+from .squeeze import squeeze_horizon, squeeze_times
 
 __all__ = ["nominal_parameters", "follower_specs"]
 
@@ -40,6 +51,45 @@ def _bounds(sc: Scenario, theta0: np.ndarray) -> np.ndarray:
     return np.stack([theta0 - 10.0 * np.abs(theta0) - 1.0, theta0 + 10.0 * np.abs(theta0) + 1.0], axis=1)
 
 
+#: grid step of the squeeze mask (agent.squeeze.squeeze_times)
+MASK_STEP_S = 0.1
+
+
+def _paths(sc: Scenario) -> np.ndarray:
+    """(no, n, 2) obstacle centres on the mask's grid over the run."""
+    from wire.expr import Expr
+
+    ts = MASK_STEP_S * np.arange(int(sc.run.duration_s / MASK_STEP_S) + 2)
+    return np.stack([np.stack([Expr(e).jet_array(ts)[0] for e in ob.position], axis=1) for ob in sc.obstacle])
+
+
+def _walls(sc: Scenario) -> list[tuple[float, float, float]]:
+    out = []
+    for c in sc.constraint:
+        n = math.hypot(*c.a)
+        out.append((c.a[0] / n, c.a[1] / n, c.b / n))
+    return out
+
+
+def _backup_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionBounds) -> BackupParams | None:
+    """The backup rows' constants (agent.backup): acceleration, horizon, gain, the obstacles' bounds."""
+    moving = motion.speed > 0.0
+    if not moving.any():
+        return None
+    T = sc.run.control_period_s
+    a1, a0 = sc.safety.ecbf_alpha
+    so = standoff(rm, T, a1, a0)
+    no = len(sc.obstacle)
+    accel = BACKUP_SHARE * mb.minv_min * sc.control.tau_max
+    radii = np.array([ob.radius for ob in sc.obstacle])
+    dist = float(radii[moving].max()) + float(so.max())
+    # the slower pole of the ECBF (real poles): the rows decay like the ECBF's clearance does
+    gamma = 0.5 * (a1 - math.sqrt(max(a1 * a1 - 4.0 * a0, 0.0)))
+    return BackupParams(accel=accel, horizon_s=backup_horizon(dist, accel), gamma=gamma, jerk=motion.jerk,
+                        ob_speed=motion.speed, ob_accel=motion.accel, moving=moving,
+                        accel_margin=float(rm.N[:no].max()))
+
+
 def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
     """Every follower's spec, in scenario order; ``only``: just the follower at that index (a
     process that hosts one follower does not derive the others' margins)."""
@@ -56,6 +106,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
             inn[dst].append(src)
     derive = isinstance(safety, ObCbfParams) and s.margins == "derived" and s.barrier == "ecbf"
     motion = obstacle_motion(sc) if derive else None
+    paths = _paths(sc) if derive and s.squeeze and sc.obstacle and sc.dof == 2 else None
     if derive and sc.safety.k1 is None:
         safety = dataclasses.replace(safety, k1=1.0 / sc.run.control_period_s)  # deadbeat observer
     specs = []
@@ -68,21 +119,32 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
             mb = model_bounds(model, _bounds(sc, theta0), theta0[None, :])
             assert motion is not None
             rm = row_margins(mb, sc, motion)
-            sweep = needed = None
+            # margins at the follower's own speed only where the model error has no velocity-dependent
+            # part (Coriolis, dE/dq): with it the margins grow like |dq|^3 and feed the speed (docs/safety.md)
+            at_speed = s.speed_margins and mb.B2 == 0.0 and mb.dB3 == 0.0 and mb.dE2 == 0.0
+            speeds, N_tab, J_tab = speed_table(mb, sc, motion) if at_speed else (None, None, None)
+            sweep = needed = needed_ob = mask = None
             if s.squeeze and sc.obstacle:
                 so = standoff(rm, sc.run.control_period_s, *s.ecbf_alpha)
                 sweep = np.array([squeeze_horizon(ob.radius, float(so[k]), mb.minv_min * c.tau_max)
                                   if motion.speed[k] > 0 else 0.0 for k, ob in enumerate(sc.obstacle)])
                 no = len(sc.obstacle)
                 needed = so[:no, None] + so[None, no:]
+                needed_ob = so[:no, None] + so[None, :no]
+                if paths is not None:
+                    mask = squeeze_times(paths, np.array([ob.radius for ob in sc.obstacle]), _walls(sc), sweep,
+                                         motion.speed > 0, motion.speed, needed, needed_ob, MASK_STEP_S)
             pairs = None
             if s.agent_radius > 0:
                 vmax = s.speed_max if s.speed_max > 0 else 4.0 * rm.speed
                 followers = set(sc.follower_ids)
                 nbrs = tuple(n for n in sorted(inn[fo.id]) if n in followers)
                 pairs = PairParams(distance=2.0 * s.agent_radius, speed_max=vmax, neighbours=nbrs)
-            safety = dataclasses.replace(safety, derived=DerivedMargins(mb, rm, sweep, needed, motion.speed, pairs,
-                                                                        deadlock=s.deadlock))
+            backup = _backup_params(sc, mb, rm, motion) if s.backup and sc.obstacle and sc.dof == 2 else None
+            safety = dataclasses.replace(safety, derived=DerivedMargins(
+                mb, rm, sweep, needed, motion.speed, pairs, deadlock=s.deadlock, backup=backup,
+                squeeze_needed_ob=needed_ob, squeeze_mask=mask, squeeze_step_s=MASK_STEP_S,
+                speeds=speeds, N_table=N_tab, J_table=J_tab))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

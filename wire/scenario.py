@@ -124,6 +124,10 @@ class Safety(_Base):
     deadlock: bool = True
     #: moving obstacles' rows on the capsule they sweep over a short horizon (agent/squeeze.py)
     squeeze: bool = True
+    #: backup-set rows: keep an escape open from pockets that moving obstacles close (agent/backup.py)
+    backup: bool = False
+    #: derived margins at the follower's own speed (a table over speeds), not only at the leaders' speed
+    speed_margins: bool = True
 
 
 class Leader(_Base):
