@@ -9,6 +9,8 @@ two danger sets is narrower than the two standoffs together.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from wire.expr import Expr
@@ -16,6 +18,10 @@ from wire.scenario import Scenario
 
 from .margins import Passage, ScenarioCheck, delay_bound, model_bounds, obstacle_motion, row_margins, standoff
 from .models import make_model
+from .reach import reachable_closure
+
+#: time step of the reachability over-approximation (agent.reach)
+REACH_STEP_S = 0.25
 
 __all__ = ["check_scenario", "reference_margins"]
 
@@ -144,6 +150,21 @@ def _feasibility(sc: Scenario, margins: dict[str, float], raw: dict, standoff: n
         i = int(np.argmax(mo.accel))
         return True, (f"{sc.obstacle[i].name or f'ob{sc.obstacle[i].id}'} accelerates at {mo.accel[i]:.3g} "
                       f">= the smallest follower authority {a_f:.3g} (tau_max / largest inertia of the box)")
+    # 3. a follower whose reachable free space closes (agent.reach: a bound on its speed from rest)
+    if sc.dof == 2 and no:
+        mb = raw["mb"]
+        accel_bound = (math.sqrt(2.0) * sc.control.tau_max + mb.G0) * mb.minv_max
+        ts = np.arange(0.0, sc.run.duration_s + 1e-9, REACH_STEP_S)
+        paths = _obstacle_paths(sc, ts)
+        radii = np.array([ob.radius for ob in sc.obstacle])
+        con_a = np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, 2)
+        con_b = np.array([c.b for c in sc.constraint], dtype=float)
+        for fo in sc.follower:
+            hit = reachable_closure(np.asarray(fo.q0, float), paths, ts, radii, mo.speed, con_a, con_b, accel_bound)
+            if hit is not None:
+                t, (x, y) = hit
+                return True, (f"follower {fo.id} cannot stay outside the danger sets after t = {t:.1f} s: its reachable "
+                              f"free space (|dq| <= {accel_bound:.3g} t from rest) closes near ({x:.1f}, {y:.1f})")
     # 4. a start inside the inflated set is allowed but noted
     for fo in sc.follower:
         q0 = np.asarray(fo.q0, float)

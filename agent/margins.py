@@ -39,6 +39,8 @@ __all__ = [
 _Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only)
 _PARAM_POINTS = 5  # grid points per parameter axis of the box
 _DIRS = 72  # unit directions for sups over |n| = 1 and |u| = 1
+#: the speed ladder of the margins ends where a row's margin exceeds this share of a1 |dq|
+DAMPING_SHARE = 0.1
 
 
 # -- the model error's ingredients over the box ---------------------------------------
@@ -301,7 +303,8 @@ def speed_table(mb: ModelBounds, sc: Scenario, mo: MotionBounds, v_top: float = 
 
     The speeds are the reference speed and a geometric ladder (factor ``ratio``) above it;
     a follower at speed |dq| uses the first row whose speed is >= |dq| (so its margins are
-    those of a speed at least its own, up to the top, where the ladder ends).
+    those of a speed at least its own, up to the top, where the ladder ends: the first speed
+    at which a row's margin exceeds ``DAMPING_SHARE a1 v``; above it the top row is used).
     """
     v_ref = leader_speed(sc)
     v0 = max(v_ref, 0.05)
@@ -309,7 +312,19 @@ def speed_table(mb: ModelBounds, sc: Scenario, mo: MotionBounds, v_top: float = 
     speeds = np.concatenate([[v_ref], v0 * ratio ** np.arange(n)])
     speeds = speeds[np.concatenate([[True], speeds[1:] > v_ref])]
     rows = [row_margins(mb, sc, mo, float(v)) for v in speeds]
-    return speeds, np.stack([r.N for r in rows]), np.stack([r.J for r in rows])
+    N, J = np.stack([r.N for r in rows]), np.stack([r.J for r in rows])
+    # the ladder ends where the margin stops being small against the ECBF's damping a1 v: beyond it a
+    # margin that grows with the speed would push the follower (and its speed) further -- the speed
+    # feeds itself (docs/safety.md, "Margins at the follower's speed")
+    T = sc.run.control_period_s
+    a1, a0 = sc.safety.ecbf_alpha
+    c_h = 1.0 + a1 * T + 0.5 * a0 * T * T
+    c_j = T + 0.5 * a1 * T * T + a0 * T ** 3 / 6.0
+    m = (N * c_h + J * c_j).max(axis=1) if N.shape[1] else np.zeros(speeds.size)
+    ok = m <= DAMPING_SHARE * a1 * speeds
+    ok[0] = True
+    top = int(np.argmin(ok)) if not ok.all() else speeds.size
+    return speeds[:top], N[:top], J[:top]
 
 
 def end_of_period_bound(hd: np.ndarray, h: np.ndarray, alpha1: float, alpha0: float, T: float, J: np.ndarray

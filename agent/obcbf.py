@@ -136,6 +136,11 @@ class ObCbfFilter(QPFilter):
             self.N, self.J = rm.N, rm.J
             self.speeds = self.derived.speeds
             self.N_tab, self.J_tab = self.derived.N_table, self.derived.J_table
+            self.ref_accel = rm.accel
+            nc = spec.geometry.con_b.size
+            ob_speed = self.derived.obstacle_speed
+            self.ob_speed = np.concatenate([ob_speed if ob_speed is not None else np.zeros(spec.geometry.n_obstacles),
+                                            np.zeros(nc)])
             self.a1, self.a0 = params.barrier.alpha1, params.barrier.alpha0
             self.W = self.derived.bounds.W
         sweep = None if self.derived is None else self.derived.sweep_s
@@ -229,6 +234,30 @@ class ObCbfFilter(QPFilter):
             return FilterOutput(res.tau, res.mode, res.solve_ns, s)
         return self._solve_derived(q, dq, tau_bar, tau_prev, minv, hbar, bt, delta_hat, s, ob, strips)
 
+    def _margins_at_speed(self, dq: np.ndarray, bt: BarrierTerms, ob: ObstacleState) -> tuple[np.ndarray, np.ndarray]:
+        """N and J per row from the speed table (agent.margins.speed_table), at each row's own speed.
+
+        The curvature terms of an obstacle row come from the normal turning, at the *tangential*
+        relative speed w_t: |h'''| <= 3 rho_t (|w| rho_t + A + a_ob) + j_ob with rho_t = w_t / dist
+        (the table has rho = rel / r and |w| = rel, rel = v + v_ob + T A): the row's entry is the
+        first speed v with rel >= sqrt((|w| + T A)(w_t + T A)).  A follower moving straight away
+        from an obstacle does not raise that obstacle's margins (which would push it further).
+        """
+        assert self.speeds is not None and self.N_tab is not None and self.J_tab is not None
+        no = self.radii_all.size if self.sweep is not None else self.spec.geometry.n_obstacles
+        speed = math.sqrt(float(dq @ dq))
+        look = np.full(self.N_tab.shape[1], speed)
+        if no:
+            w = dq[None, :] - ob.v[:no]
+            ww = np.einsum("ij,ij->i", w, w)
+            hd = bt.sd[:no]
+            ta = self.dt * self.ref_accel
+            wt = np.sqrt(np.maximum(ww - hd * hd, 0.0))
+            look[:no] = np.sqrt((np.sqrt(ww) + ta) * (wt + ta)) - self.ob_speed[:no] - ta
+        idx = np.minimum(np.searchsorted(self.speeds, look), self.speeds.size - 1)
+        cols = np.arange(idx.size)
+        return self.N_tab[idx, cols], self.J_tab[idx, cols]
+
     def _may_squeeze(self, t: float) -> bool:
         """False when the scenario's paths rule out every strip at t (agent.squeeze.squeeze_times)."""
         m = self.mask
@@ -279,9 +308,7 @@ class ObCbfFilter(QPFilter):
             tau_bar = tau_bar + self.escape.bias(q, ob_p, minv, tau_bar)
         N, J = self.N, self.J
         if self.N_tab is not None:
-            # the margins at this follower's speed (rounded up to the table's next speed)
-            k = min(int(np.searchsorted(self.speeds, math.sqrt(float(dq @ dq)))), self.speeds.size - 1)  # type: ignore[union-attr]
-            N, J = self.N_tab[k], self.J_tab[k]  # type: ignore[index]
+            N, J = self._margins_at_speed(dq, bt, ob)
         u_T = end_of_period_bound(bt.sd, bt.s, self.a1, self.a0, self.dt, J)
         bound = np.minimum(bt.u, u_T) - N
         self.last_margin = bt.u - bound

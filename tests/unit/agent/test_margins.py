@@ -143,3 +143,36 @@ def test_end_of_period_row_keeps_the_ecbf_condition_under_the_held_torque() -> N
                 worst_sample = min(worst_sample, cond)
     assert worst_derived >= -1e-12
     assert worst_sample < -1e-3
+
+
+def test_speed_table_bounds_the_jerk_of_a_fast_pass_by_an_obstacle() -> None:
+    """Point mass passing a disc at 1.5 units/s (5x the leaders' speed): the third derivative of the
+    clearance along the exact trajectory, by finite differences, stays below the table's J for a speed
+    at least the follower's, while the reference-motion J does not cover it."""
+    from agent.margins import leader_speed, row_margins, speed_table
+    from agent.setup import _bounds, nominal_parameters
+    from corral.generate import generate_toml
+
+    sc = loads_scenario(generate_toml(15))
+    assert sc.model.kind == "pointmass"
+    theta = nominal_parameters(sc)[0]
+    mb = model_bounds(make_model("pointmass"), _bounds(sc, theta), theta[None])
+    mo = obstacle_motion(sc)
+    k = int(np.argmin(mo.speed))  # a static obstacle
+    assert mo.speed[k] == 0.0
+    r = sc.obstacle[k].radius
+    speeds, _, J = speed_table(mb, sc, mo)
+    ref = row_margins(mb, sc, mo)
+    v = 1.5
+    assert v > 4 * leader_speed(sc)
+    i = int(np.searchsorted(speeds, v))
+    assert speeds[i] >= v and J[i, k] > ref.J[k]
+    # a tangential pass at clearance 0.05 with the reference acceleration across the path
+    dt = 1e-3
+    t = np.arange(-0.5, 0.5, dt)
+    acc = ref.accel
+    p = np.stack([v * t, (r + 0.05) + 0.5 * acc * t * t], axis=1)
+    h = np.linalg.norm(p, axis=1) - r
+    jerk = np.abs(np.diff(h, 3)) / dt ** 3
+    assert jerk.max() <= J[i, k]
+    assert jerk.max() > ref.J[k]
