@@ -21,7 +21,7 @@ from .models import make_model
 from .reach import reachable_closure
 
 #: time step of the reachability over-approximation (agent.reach)
-REACH_STEP_S = 0.25
+REACH_STEP_S = 1.0
 
 __all__ = ["check_scenario", "reference_margins"]
 

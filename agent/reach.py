@@ -13,7 +13,9 @@ danger set, on a grid, over the run:
   intersected with the cells that may be free somewhere during [t, t + dt] (a cell
   counts as free if any point of it is outside every disc at t, padded by how far the
   obstacle moves in dt, and inside every half-plane);
-* the dilation may jump over thin obstacles: R is a superset of the truly reachable set.
+* the dilation may jump over thin obstacles, and grows R by at least one cell per step
+  (a point on a cell's border is in the next cell too): R is a superset of the truly
+  reachable set.
 
 If R becomes empty, no controller can keep that follower safe: the scenario is
 impossible, with the time and the place where its free space closed.  If R reaches the
@@ -41,7 +43,7 @@ class Closure:
 
 
 def reachable_closure(q0: np.ndarray, paths: np.ndarray, ts: np.ndarray, radii: np.ndarray, speed: np.ndarray,
-                      con_a: np.ndarray, con_b: np.ndarray, accel_bound: float, cell: float = 0.25,
+                      con_a: np.ndarray, con_b: np.ndarray, accel_bound: float, cell: float = 0.1,
                       extent: float = 30.0) -> tuple[float, tuple[float, float]] | None:
     """(t, place) at which the reachable free cells of a follower starting at rest at ``q0`` vanish, or None.
 
@@ -70,7 +72,8 @@ def reachable_closure(q0: np.ndarray, paths: np.ndarray, ts: np.ndarray, radii: 
             grow = float(speed[o]) * dt
             cx, cy = paths[o, k]
             free &= np.hypot(X - cx, Y - cy) - radii[o] > -(pad + grow)
-        # displacement over [t_{k-1}, t_k] at most the speed bound at t_k times dt
+        # displacement over [t_{k-1}, t_k] at most the speed bound at t_k times dt; + 1 cell: a point on a
+        # cell's border is in its neighbour too (so R also grows by one cell per step: still a superset)
         steps = int(math.ceil(accel_bound * float(ts[k]) * dt / cell)) + 1
         if steps >= n:
             return None  # the bound covers the whole grid in one step: no claim
