@@ -143,6 +143,7 @@ class ObCbfFilter(QPFilter):
                                             np.zeros(nc)])
             self.a1, self.a0 = params.barrier.alpha1, params.barrier.alpha0
             self.W = self.derived.bounds.W
+            self._fold_end_of_period()
         sweep = None if self.derived is None else self.derived.sweep_s
         self.sweep = sweep if sweep is not None and np.any(sweep > 0) else None
         if self.sweep is not None:
@@ -197,6 +198,7 @@ class ObCbfFilter(QPFilter):
         src = slice(0, no) if no else slice(0, self.nb)
         self.N = np.concatenate([self.N[:no], np.full(npair, float(self.N[src].max())), self.N[no:]])
         self.J = np.concatenate([self.J[:no], np.full(npair, float(self.J[src].max())), self.J[no:]])
+        self._fold_end_of_period()
         if self.N_tab is not None and self.J_tab is not None:
             def ext(tab: np.ndarray) -> np.ndarray:
                 return np.concatenate([tab[:, :no], np.repeat(tab[:, src].max(axis=1, keepdims=True), npair, axis=1),
@@ -258,6 +260,13 @@ class ObCbfFilter(QPFilter):
         cols = np.arange(idx.size)
         return self.N_tab[idx, cols], self.J_tab[idx, cols]
 
+    def _fold_end_of_period(self) -> None:
+        """Constants of agent.margins.end_of_period_bound for the fixed J: u_T = kd h' + kh h - kJ."""
+        T, a1, a0 = self.dt, self.a1, self.a0
+        c_h = 1.0 + a1 * T + 0.5 * a0 * T * T
+        c_j = T + 0.5 * a1 * T * T + a0 * T ** 3 / 6.0
+        self._kd, self._kh, self._kJ = (a1 + a0 * T) / c_h, a0 / c_h, self.J * (c_j / c_h)
+
     def _may_squeeze(self, t: float) -> bool:
         """False when the scenario's paths rule out every strip at t (agent.squeeze.squeeze_times)."""
         m = self.mask
@@ -266,10 +275,10 @@ class ObCbfFilter(QPFilter):
         k = int(t / self.mask_step)
         return k + 1 >= m.size or bool(m[k]) or bool(m[k + 1])
 
-    def _accel_error(self, dq: np.ndarray, minv: np.ndarray, hbar: np.ndarray, tau_prev: np.ndarray) -> np.ndarray:
+    def _accel_error(self, dq: np.ndarray, tau_prev: np.ndarray) -> np.ndarray:
         """The measured acceleration error over the last period at the torque then held (deadbeat):
         ``(dq - dq_prev) / T - Mbar^{-1} (tau_prev - hbar)`` at the last step's state (0 at the first)."""
-        prev, self._prev = self._prev, (dq, minv, hbar)
+        prev = self._prev
         if prev is None:
             return np.zeros_like(dq)
         dq0, minv0, h0 = prev
@@ -309,7 +318,10 @@ class ObCbfFilter(QPFilter):
         N, J = self.N, self.J
         if self.N_tab is not None:
             N, J = self._margins_at_speed(dq, bt, ob)
-        u_T = end_of_period_bound(bt.sd, bt.s, self.a1, self.a0, self.dt, J)
+        if J is self.J:
+            u_T = self._kd * bt.sd + self._kh * bt.s - self._kJ  # end_of_period_bound with J fixed, folded
+        else:
+            u_T = end_of_period_bound(bt.sd, bt.s, self.a1, self.a0, self.dt, J)
         bound = np.minimum(bt.u, u_T) - N
         self.last_margin = bt.u - bound
         rhs = bound - bt.f - delta_hat
@@ -319,8 +331,8 @@ class ObCbfFilter(QPFilter):
         spare = self.W * float(np.abs(tau_c - tau_prev).max())
         excess = bt.g @ tau_c - rhs
         extra: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        if self.track_err:
-            err = self._accel_error(dq, minv, hbar, tau_prev)
+        if self.track_err and (strips is not None or self.backup is not None):
+            err = self._accel_error(dq, tau_prev)
             if strips is not None:
                 sob, active = strips
                 idx = np.nonzero(active)[0]
@@ -334,6 +346,8 @@ class ObCbfFilter(QPFilter):
                 back = self._backup_rows(q, dq, minv, hbar, err, bt.s, ob)
                 if back is not None:
                     extra.append(back)
+        if self.track_err:
+            self._prev = (dq, minv, hbar)  # for the next step's acceleration error
         ok = float(excess.max()) + spare <= 0.0
         for c_x, g_x, r_x in extra:
             if ok:
