@@ -163,8 +163,9 @@ def _feasibility(sc: Scenario, margins: dict[str, float], raw: dict, standoff: n
             hit = reachable_closure(np.asarray(fo.q0, float), paths, ts, radii, mo.speed, con_a, con_b, accel_bound)
             if hit is not None:
                 t, (x, y) = hit
-                return True, (f"follower {fo.id} cannot stay outside the danger sets after t = {t:.1f} s: its reachable "
-                              f"free space (|dq| <= {accel_bound:.3g} t from rest) closes near ({x:.1f}, {y:.1f})")
+                return True, (f"follower {fo.id} cannot stay outside the danger sets after t = {t:.1f} s: "
+                              f"its reachable free space (|dq| <= {accel_bound:.3g} t from rest) closes "
+                              f"near ({x:.1f}, {y:.1f})")
     # 4. a start inside the inflated set is allowed but noted
     for fo in sc.follower:
         q0 = np.asarray(fo.q0, float)

@@ -33,10 +33,12 @@ def test_a_closing_ring_around_a_slow_follower_is_impossible() -> None:
 
 def test_a_ring_with_an_exit_or_a_fast_follower_is_not_called_impossible() -> None:
     ts, paths, radii, speed = _ring(gap=True)
-    assert reachable_closure(np.zeros(2), paths, ts, radii, speed, np.zeros((0, 2)), np.zeros(0), accel_bound=2.0) is None
+    none = (np.zeros((0, 2)), np.zeros(0))
+    assert reachable_closure(np.zeros(2), paths, ts, radii, speed, *none, accel_bound=2.0) is None
     ts, paths, radii, speed = _ring(gap=False)
     # enough authority to leave between the discs before they overlap
-    assert reachable_closure(np.zeros(2), paths, ts, radii, speed, np.zeros((0, 2)), np.zeros(0), accel_bound=2.0) is None
+    none = (np.zeros((0, 2)), np.zeros(0))
+    assert reachable_closure(np.zeros(2), paths, ts, radii, speed, *none, accel_bound=2.0) is None
 
 
 @pytest.mark.parametrize("b", [0.5, 5.0])
