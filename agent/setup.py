@@ -130,7 +130,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
                                   if motion.speed[k] > 0 else 0.0 for k, ob in enumerate(sc.obstacle)])
                 no = len(sc.obstacle)
                 needed = so[:no, None] + so[None, no:]
-                needed_ob = so[:no, None] + so[None, :no]
+                needed_ob = so[:no, None] + so[None, :no] if s.squeeze_obstacles else None
                 if paths is not None:
                     mask = squeeze_times(paths, np.array([ob.radius for ob in sc.obstacle]), _walls(sc), sweep,
                                          motion.speed > 0, motion.speed, needed, needed_ob, MASK_STEP_S)

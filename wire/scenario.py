@@ -124,6 +124,9 @@ class Safety(_Base):
     deadlock: bool = True
     #: moving obstacles' rows on the capsule they sweep over a short horizon (agent/squeeze.py)
     squeeze: bool = True
+    #: strips also between a moving obstacle and another obstacle (pockets; agent/squeeze.py): opt-in,
+    #: the 50-scenario campaign violated more with them on (docs/campaign.md)
+    squeeze_obstacles: bool = False
     #: backup-set rows: keep an escape open from pockets that moving obstacles close (agent/backup.py)
     backup: bool = False
     #: derived margins at the follower's own speed (a table over speeds), not only at the leaders' speed

@@ -110,9 +110,10 @@ def test_the_squeeze_mask_covers_every_active_strip() -> None:
 
 @pytest.mark.slow
 def test_pocket_scenario_is_safe_only_with_the_obstacle_strips() -> None:
-    """Closed loop (90 s, 2 followers): without strips the lid crushes them against the rock."""
+    """Closed loop (90 s, 2 followers): without the obstacle strips the lid crushes them against the rock."""
     sc = load_scenario("scenarios/pocket.toml")
-    off = run_inproc(msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, squeeze=False))).summary
+    assert sc.safety.squeeze_obstacles
+    off = run_inproc(msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, squeeze_obstacles=False))).summary
     on = run_inproc(sc).summary
     assert off["violations"] > 0
     assert on["violations"] == 0 and on["min_s"]["overall"] > 0.0
