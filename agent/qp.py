@@ -315,7 +315,9 @@ class SafetyQP:
             tau_c = np.minimum(np.maximum(tau_bar, lo), hi)
             urg = -np.nan_to_num(self._lhs(tau_c, Gt, Wn, tau_ref) - hn, nan=-np.inf)
         urg = np.where(can_violate, urg, np.inf)
-        order = np.argsort(urg, kind="stable")
+        # violable rows first, then by urgency: a violable row of infinite (or NaN) priority ties
+        # with the rows that cannot be violated and must not lose its slack to one of them
+        order = np.lexsort((urg, ~can_violate))
         n_can = int(can_violate.sum())
         own = order[: min(ns, n_can)]
         w = (self.weights(urg[own]) if ranked else np.ones(own.size)) if own.size else np.zeros(0)
