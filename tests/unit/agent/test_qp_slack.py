@@ -141,6 +141,9 @@ def test_random_sensitivity_slack_qps_agree_with_cvxpy() -> None:
             groups = [[int(k)] for k in own] + ([[int(k) for k in tail]] if tail.size else [])
             expect = ref_slack(tau_bar, G, h, 1e4, groups, [1.0] * len(groups), W, ref)
             np.testing.assert_allclose(res.tau, expect, atol=2e-4 * (1.0 + np.abs(expect).max()))
+            # the reported largest relaxation: of the unit rows, with the W term, at the returned torque
+            lhs = (G @ res.tau + W @ np.abs(res.tau - ref) - h) / n
+            assert res.slack == pytest.approx(max(float(lhs.max()), 0.0), abs=1e-9)
             checked += 1
     assert checked >= 15
 
@@ -172,11 +175,12 @@ G2 = np.array([[1.0, 0.0], [-1.0, 0.0]])
 H2 = np.array([-5.0, -1.0])
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_non_finite_brake_entries_count_as_zero_in_the_passivity_row(bad: float) -> None:
+@pytest.mark.parametrize("brake", [[np.nan, -10.0], [np.inf, -10.0], [-np.inf, -10.0], [0.0, -1e13], [0.0, -1e-3]])
+def test_the_passivity_row_uses_the_brakes_finite_direction(brake: list) -> None:
+    """Non-finite brake entries count as zero; only the direction matters, at any magnitude."""
     qp = SafetyQP(2, 2, TM, 1e6)
     tau_bar = np.array([0.0, 30.0])
-    res = qp.solve(tau_bar, G2, H2, brake=np.array([bad, -10.0]))
+    res = qp.solve(tau_bar, G2, H2, brake=np.array(brake))
     expect = ref_slack(tau_bar, G2, H2, 1e6, [[0], [1]], [1.0, 1.0], brake=np.array([0.0, -10.0]))
     assert res.mode == "slack"
     np.testing.assert_allclose(res.tau, expect, atol=1e-5)
@@ -211,3 +215,81 @@ def test_the_brake_stays_in_the_actuator_box_whatever_the_bounds(lo: float, hi: 
                    lo=np.full(2, lo), hi=np.full(2, hi))
     assert res.mode == "brake" and res.status == "non_finite"
     np.testing.assert_array_equal(res.tau, expect)
+
+
+@pytest.mark.parametrize("x1", [-50.0, 50.0])
+def test_a_solved_answer_outside_the_bounds_is_not_trusted(x1: float) -> None:
+    """PIQP says SOLVED but hands back a torque beyond the box (stood in for here): the answer is
+    not clipped and passed on as the QP's, the slack QP decides instead."""
+
+    class OutOfBox:
+        result = piqp.DenseSolver().result
+
+        def __init__(self) -> None:
+            self.result = type("R", (), {"x": np.array([x1, 0.0]), "info": type("I", (), {"run_time": 0.0})()})()
+
+        def update(self, **_: object) -> None:
+            pass
+
+        def solve(self) -> object:
+            return piqp.PIQP_SOLVED
+
+    qp = SafetyQP(2, 1, TM, 1e6)
+    qp.hard = OutOfBox()
+    G, h = np.array([[0.0, 1.0]]), np.array([1.0])  # tau2 <= 1: the fake answer satisfies the row
+    res = qp.solve(np.array([0.0, 5.0]), G, h, np.zeros(2))
+    assert res.mode == "slack"
+    np.testing.assert_allclose(res.tau, [0.0, 1.0], atol=1e-5)  # the true minimiser: project onto the row
+
+
+def test_the_slack_qp_keeps_this_steps_bounds() -> None:
+    """lo, hi narrower than the box (a slew window) bind the slack QP too, also at its lower edge."""
+    qp = SafetyQP(2, 2, TM, 1e6)
+    lo, hi = np.array([-1.5, -3.0]), np.array([4.0, 3.0])
+    res = qp.solve(np.array([0.0, 30.0]), G2, H2, np.zeros(2), lo=lo, hi=hi)
+    assert res.mode == "slack"
+    np.testing.assert_allclose(res.tau, [-1.5, 3.0], atol=1e-5)  # tau1 would be -2 without the window
+    assert res.relaxed == 2 and res.slack == pytest.approx(3.5, abs=1e-6)
+
+
+def test_a_hard_answer_on_the_lower_edge_of_the_box_is_the_qps() -> None:
+    """Mirror of test_box_is_part_of_the_qp: tau1 + tau2 >= -12 with tau_bar = (-100, -40) has its
+    minimiser at (-10, -2), on the box's lower edge; the hard QP's answer is accepted as it is."""
+    qp = SafetyQP(2, 1, TM, 1e6)
+    res = qp.solve(np.array([-100.0, -40.0]), np.array([[-1.0, -1.0]]), np.array([12.0]), np.zeros(2))
+    assert res.mode == "qp"
+    np.testing.assert_allclose(res.tau, [-10.0, -2.0], atol=1e-6)
+
+
+def test_minus_infinity_is_the_most_urgent_priority() -> None:
+    qp = SafetyQP(2, 3, TM, 1e6)
+    res = qp.solve(np.zeros(2), G3, H3, np.zeros(2), priority=np.array([0.0, 1.0, -np.inf]))
+    assert res.mode == "slack" and res.relaxed == 1
+    assert res.tau[0] == pytest.approx(1.0, abs=1e-5)  # row 2 (tau1 >= 1) holds, row 1 gives way
+
+
+def test_small_relaxations_are_counted() -> None:
+    """tau1 <= -0.1 against tau1 >= 0.1: both rows relaxed by 0.1."""
+    qp = SafetyQP(2, 2, TM, 1e6)
+    res = qp.solve(np.array([0.0, 3.0]), G2, np.array([-0.1, -0.1]), np.zeros(2))
+    assert res.mode == "slack" and res.relaxed == 2
+    np.testing.assert_allclose(res.tau, [0.0, 3.0], atol=1e-6)
+    assert res.slack == pytest.approx(0.1, abs=1e-6)
+
+
+def test_the_brake_after_two_failed_solves_reports_both_run_times() -> None:
+    class Failed:
+        def __init__(self, run_time: float) -> None:
+            self.result = type("R", (), {"x": np.zeros(3), "info": type("I", (), {"run_time": run_time})()})()
+
+        def update(self, **_: object) -> None:
+            pass
+
+        def solve(self) -> object:
+            return piqp.PIQP_NUMERICS
+
+    qp = SafetyQP(2, 1, TM, 1e6)
+    qp.hard, qp.soft = Failed(2e-6), Failed(3e-6)
+    res = qp.solve(np.array([5.0, 0.0]), np.array([[1.0, 0.0]]), np.array([1.0]), np.array([1.0, 2.0]))
+    assert res.mode == "brake" and res.status == "numerics/numerics"
+    assert res.solve_ns == 5000
