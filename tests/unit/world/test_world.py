@@ -95,3 +95,68 @@ def test_actuators_saturate_and_a_non_finite_command_is_braked_not_integrated() 
     # the brake -K dq slowed follower 1 down (and it moved: it was integrated, with the brake)
     assert np.linalg.norm(w.dq[1]) < np.linalg.norm([2.0, -1.0]) and not np.array_equal(w.q[1], q_before[1])
     assert w.fault_summary(sc.follower_ids) == {"ticks": 1, "followers": [sc.follower_ids[1]]}
+
+
+# -- state, faults and time (written for mutants of world.core) ---------------------------------------
+
+def test_initial_state_and_parameters_come_from_the_scenario() -> None:
+    """q0 per follower, dq0 = 0 when the scenario gives none, the true parameters for every follower."""
+    sc = load_scenario(PAPER)
+    w = World(sc)
+    n = len(sc.follower)
+    np.testing.assert_array_equal(w.q, [f.q0 for f in sc.follower])
+    np.testing.assert_array_equal(w.dq, np.zeros((n, 2)))
+    np.testing.assert_array_equal(w.theta, np.tile([1.3, 0.06, 0.3], (n, 1)))
+    assert w.q.dtype == w.dq.dtype == w.theta.dtype == np.float64
+    assert (w.dt, w.substeps, w.tau_max, w.K) == (0.02, 2, 60.0, 10.0)
+    assert w.k == 0 and w.t == 0.0 and w.fault_ticks == 0 and not w.faulted.any()
+    follower = msgspec.structs.replace(sc.follower[0], dq0=[1.5, -2.0])
+    w = World(msgspec.structs.replace(sc, follower=[follower, *sc.follower[1:]]))
+    np.testing.assert_array_equal(w.dq[0], [1.5, -2.0])
+    np.testing.assert_array_equal(w.dq[1:], 0.0)
+
+
+def test_time_counts_control_periods() -> None:
+    w = _world(2, dt=0.05)
+    for _ in range(7):
+        w.advance(np.zeros_like(w.q))
+    assert w.k == 7 and w.t == 7 * 0.05
+
+
+def test_a_non_finite_torque_gets_exactly_the_clipped_brake() -> None:
+    """Follower 0 commands NaN: it is integrated with clip(-K dq, +-tau_max) (K = 10, dq = (9, -0.5):
+    the brake is (-60, 5) after the clip), the same as commanding that torque."""
+    sc = load_scenario(PAPER)
+    a, b = World(sc), World(sc)
+    for w in (a, b):
+        w.dq[0] = [9.0, -0.5]
+    tau = np.zeros_like(a.q)
+    tau[0] = [np.nan, 1.0]
+    a.advance(tau)
+    tau[0] = [-60.0, 5.0]
+    b.advance(tau)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.dq, b.dq)
+    assert a.faulted[0] and a.fault_ticks == 1 and b.fault_ticks == 0
+
+
+def test_a_state_leaving_float64_keeps_the_previous_state_and_faults_accumulate() -> None:
+    """dq = 1e160 makes C dq overflow within a step: that follower keeps its state, the others move;
+    faults are counted per follower-tick and the faulted set only grows."""
+    sc = load_scenario(PAPER)
+    w = World(sc)
+    w.dq[2] = [1e160, 1e160]
+    q2, dq2 = w.q[2].copy(), w.dq[2].copy()
+    tau = np.full_like(w.q, 5.0)
+    w.advance(tau)
+    np.testing.assert_array_equal(w.q[2], q2)
+    np.testing.assert_array_equal(w.dq[2], dq2)
+    assert not np.array_equal(w.q[0], sc.follower[0].q0)  # the others were integrated
+    assert w.faulted.tolist() == [i == 2 for i in range(len(sc.follower))] and w.fault_ticks == 1
+    tau[4] = [np.nan, 0.0]  # (an infinite torque is no fault: the actuator saturates it)
+    w.advance(tau)  # follower 2 again (still overflowing) and follower 4 (non-finite torque)
+    assert w.fault_ticks == 3
+    assert w.faulted.tolist() == [i in (2, 4) for i in range(len(sc.follower))]
+    assert w.fault_summary(sc.follower_ids) == {"ticks": 3, "followers": [sc.follower_ids[2], sc.follower_ids[4]]}
+    w.advance(np.zeros_like(w.q))  # follower 2 only
+    assert w.fault_ticks == 4 and w.faulted[4]  # a follower once faulted stays in the set
