@@ -147,3 +147,164 @@ def test_errors_without_a_key_have_no_empty_key_field() -> None:
     with pytest.raises(ScenarioError) as info:
         loads_scenario("", "bad.toml")  # the root table misses [run] first
     assert str(info.value) == "bad.toml: run: missing required key"
+
+
+# -- every rule at its edge: accepted on it, one line naming the key just beyond it --------------------
+# (written for mutants of wire.scenario; a small scenario keeps each load cheap)
+
+SMALL = """
+{top}
+[run]
+duration_s = 10.0
+control_period_s = 0.02
+{run}
+[model]
+kind = "pointmass"
+true_params = [1.0, 0.0, 0.0]
+nominal_params = [1.0, 0.0, 0.0]
+{model}
+[control]
+sigma = 1.0
+lambda = 1.0
+K = 1.0
+Xi = 1.0
+{control}
+[safety]
+{safety}
+[[leader]]
+id = 1
+position = ["t", "0"]
+[[follower]]
+id = 2
+q0 = [0.0, 0.0]
+{follower}
+[[follower]]
+id = 3
+q0 = [2.0, 0.0]
+[[delay_class]]
+edges = [[1, 2], [1, 3]]
+delay_s = "0.1"
+{delay}
+{tail}
+"""
+
+
+def small(sub: tuple[str, str] | None = None, **parts: str) -> str:
+    """SMALL with lines added to its tables and, with ``sub``, one line replaced."""
+    keys = ("top", "run", "model", "control", "safety", "follower", "delay", "tail")
+    text = SMALL.format(**{k: parts.get(k, "") for k in keys})
+    if sub is not None:
+        assert sub[0] in text
+        text = text.replace(sub[0], sub[1], 1)
+    return text
+
+
+EDGES_OK = [
+    dict(run="plant_substeps = 1"),
+    dict(run="", top="", tail=""),
+    dict(model="nominal_noise = 0.0"),
+    dict(model="param_bounds = [[0.5, 2.0], [0.0, 0.0], [-1.0, 1.0]]"),  # lo == hi is a box
+    dict(control="tau_max = 1e12"),
+    dict(safety="k1 = 100.0"),  # k1 dt = 2: the edge of the discrete observer's stability
+    dict(safety="ecbf_alpha = [2.0, 1.0]"),  # alpha1^2 = 4 alpha0: a double real pole
+    dict(safety="gp_window = 2\nl_delta = 0.0\neps0 = 0.0\ngp_beta = 0.0\ngp_noise = 0.0"),
+    dict(safety="agent_radius = 1.0"),  # followers exactly 2 r apart
+    dict(follower="dq0 = [1.0, -1.0]"),
+    dict(delay='noise_s = 0.0\nnoise_rate = 0.0'),
+    dict(sub=('delay_s = "0.1"', 'delay_s = "0.5 + 0.9*t"')),  # |dT/dt| = 0.9 < 1
+    dict(sub=("edges = [[1, 2], [1, 3]]", "edges = [[1, 2], [2, 3]]")),  # follower 3 reached through 2
+    dict(tail='[[obstacle]]\nid = 9\nposition = ["5", "5"]\nradius = 1e-3\n[[constraint]]\na = [0.0, 1.0]\nb = -1e12'),
+]
+
+
+@pytest.mark.parametrize("parts", EDGES_OK)
+def test_scenarios_on_the_edge_of_each_rule_load(parts: dict) -> None:
+    sc = loads_scenario(small(**parts), "x.toml")
+    assert sc.dof == 2 and sc.leader_ids == [1] and sc.follower_ids == [2, 3]
+
+
+EDGES_BAD = [
+    (dict(run="plant_substeps = 0"), "run.plant_substeps: must be >= 1"),
+    (dict(sub=("duration_s = 10.0", "duration_s = 0.01")), "run.control_period_s: longer than run.duration_s"),
+    (dict(sub=("duration_s = 10.0", "duration_s = 1.5e7")), "run.duration_s: 1.5e+07 s is longer than 1e+07 s"),
+    (dict(sub=("duration_s = 10.0", "duration_s = -1.0")), "run.duration_s: must be > 0, got -1.0"),
+    (dict(sub=("control_period_s = 0.02", "control_period_s = 5e-9")),
+     "run.control_period_s: 2e+09 ticks, more than 1e+09"),
+    (dict(sub=("K = 1.0", "K = 0.0")), "control.K: must be > 0, got 0.0"),
+    (dict(sub=("lambda = 1.0", "lambda = -2.0")), "control.lambda: must be > 0, got -2.0"),
+    (dict(control="tau_max = 1.1e12"), "control.tau_max: must be at most 1e+12 in magnitude, got 1.1e+12"),
+    (dict(sub=("Xi = 1.0", "Xi = nan")), "control.Xi: must be finite, got nan"),
+    (dict(sub=("Xi = 1.0", "Xi = -inf")), "control.Xi: must be finite, got -inf"),
+    (dict(model="nominal_noise = -0.1"), "model.nominal_noise: must be >= 0, got -0.1"),
+    (dict(model="param_bounds = [[0.5, 2.0], [0.0, 0.0]]"), "model.param_bounds: needs 3 [lo, hi] pairs"),
+    (dict(model="param_bounds = [[2.0, 0.5], [0.0, 0.0], [-1.0, 1.0]]"),
+     "model.param_bounds[0]: must be [lo, hi] with lo <= hi"),
+    (dict(model="param_bounds = [[0.5, 2.0], [0.0, 0.0, 1.0], [-1.0, 1.0]]"),
+     "model.param_bounds[1]: must be [lo, hi] with lo <= hi"),
+    (dict(model="param_bounds = [[0.5, 2.0], [0.0, inf], [-1.0, 1.0]]"),
+     "model.param_bounds[1]: must be [lo, hi] with lo <= hi"),
+    (dict(model="param_bounds = [[0.0, 2.0], [0.0, 0.0], [-1.0, 1.0]]"),
+     "model.param_bounds: the box contains [0.0, 0.0, -1.0], whose inertia is not positive definite (Property 2)"),
+    (dict(model="param_bounds = [[1.5, 2.0], [0.0, 0.0], [-1.0, 1.0]]"),
+     "model.param_bounds: does not contain model.true_params [1.0, 0.0, 0.0]"),
+    (dict(safety="k1 = 101.0"),
+     "safety.k1: k1 * control_period_s = 2.02 > 2: the discretised observer (53) diverges"),
+    (dict(safety="k1 = 0.0"), "safety.k1: must be > 0, got 0.0"),
+    (dict(safety="ecbf_alpha = [2.0, 1.01]"),
+     "safety.ecbf_alpha: [2.0, 1.01] has complex poles (needs alpha1^2 >= 4 alpha0): "
+     "h'' + alpha1 h' + alpha0 h >= 0 would let h overshoot below 0"),
+    (dict(safety="ecbf_alpha = [2.0]"), "safety.ecbf_alpha: must be two positive numbers [alpha1, alpha0]"),
+    (dict(safety="ecbf_alpha = [2.0, 0.0]"), "safety.ecbf_alpha: must be two positive numbers [alpha1, alpha0]"),
+    (dict(safety="ecbf_alpha = [nan, 1.0]"), "safety.ecbf_alpha: must be two positive numbers [alpha1, alpha0]"),
+    (dict(safety="gp_window = 1"), "safety.gp_window: must be >= 2"),
+    (dict(safety="l_delta = -1.0"), "safety.l_delta: must be >= 0, got -1.0"),
+    (dict(safety="gp_noise = -1.0"), "safety.gp_noise: must be >= 0, got -1.0"),
+    (dict(safety="speed_max = -1.0"), "safety.speed_max: must be >= 0, got -1.0"),
+    (dict(safety="gp_lengthscale = 0.0"), "safety.gp_lengthscale: must be > 0, got 0.0"),
+    (dict(safety="agent_radius = 1.01"),
+     "follower[1].q0: 2 from follower 2 (follower[0]), closer than 2 * safety.agent_radius = 2.02"),
+    (dict(follower="dq0 = [1.0]"), "follower[0].dq0: needs 2 numbers, got 1"),
+    (dict(follower="dq0 = [1.0, inf]"), "follower[0].dq0[1]: must be finite, got inf"),
+    (dict(sub=("q0 = [0.0, 0.0]", "q0 = [0.0, -1e13]")),
+     "follower[0].q0[1]: must be at most 1e+12 in magnitude, got -1e+13"),
+    (dict(sub=('delay_s = "0.1"', 'delay_s = "0.5 + t"')),
+     "delay_class[0].delay_s: |dT/dt| reaches 1 >= 1, which breaks Assumption 2 (messages would overtake each other)"),
+    (dict(sub=("edges = [[1, 2], [1, 3]]", "edges = [[1, 2], [2, 3], [3, 2], [2, 2]]")), "delay_class[0].edges[3]: self-loop"),
+    (dict(sub=("edges = [[1, 2], [1, 3]]", "edges = [[1, 2]]")),
+     "follower[1]: follower 3 has no path from any leader (Assumption 1)"),
+    (dict(delay="noise_s = -0.1"), "delay_class[0].noise_s: must be >= 0, got -0.1"),
+    (dict(delay="noise_rate = -0.1"), "delay_class[0].noise_rate: must be >= 0, got -0.1"),
+    (dict(tail='[[delay_class]]\nedges = []\ndelay_s = "0.1"'),
+     "delay_class[1].edges: a delay class needs at least one edge"),
+    (dict(tail='[[delay_class]]\nedges = [[1, 2, 3]]\ndelay_s = "0.1"'), "delay_class[1].edges[0]: an edge is [from, to]"),
+    (dict(tail='[[delay_class]]\nedges = [[2, 3], [1, 2]]\ndelay_s = "0.1"'),
+     "delay_class[1].edges[1]: edge 1->2 already in delay_class[0]"),
+    (dict(tail='[[delay_class]]\nedges = [[2, 3]]\ndelay_s = "0.1 +"'), "delay_class[1].delay_s: bad expression '0.1 +'"),
+    (dict(tail='[[obstacle]]\nid = 9\nposition = ["5"]\nradius = 1.0'), "obstacle[0].position: needs 2 expressions, got 1"),
+    (dict(tail='[[obstacle]]\nid = 9\nposition = ["5", "5"]\nradius = 0.0'), "obstacle[0].radius: must be > 0, got 0.0"),
+    (dict(tail='[[obstacle]]\nid = 9\nposition = ["5", "q"]\nradius = 1.0'),
+     "obstacle[0].position[1]: bad expression 'q'"),
+    (dict(tail='[[constraint]]\na = [0.0, 0.0]\nb = 1.0'), "constraint[0].a: must be finite and not all zero"),
+    (dict(tail='[[constraint]]\na = [0.0, nan]\nb = 1.0'), "constraint[0].a: must be finite and not all zero"),
+    (dict(tail='[[constraint]]\na = [1.0]\nb = 1.0'), "constraint[0].a: needs 2 numbers, got 1"),
+    (dict(tail='[[constraint]]\na = [1.0, 0.0]\nb = inf'), "constraint[0].b: must be finite, got inf"),
+    (dict(tail='[[leader]]\nid = 1\nposition = ["0", "0"]'), "leader[1].id: duplicate agent id 1"),
+    (dict(tail='[[leader]]\nid = 4\nposition = ["0"]'), "leader[1].position: needs 2 expressions, got 1"),
+    (dict(tail='[[follower]]\nid = 1\nq0 = [9.0, 9.0]'), "follower[2].id: duplicate agent id 1"),
+    (dict(tail='[[follower]]\nid = 7\nq0 = [9.0, 9.0, 1.0]'), "follower[2].q0: needs 2 numbers, got 3"),
+    (dict(sub=("true_params = [1.0, 0.0, 0.0]", "true_params = [1.0, 0.0]")),
+     "model.true_params: pointmass needs 3 parameters, got 2"),
+    (dict(sub=("nominal_params = [1.0, 0.0, 0.0]", "nominal_params = [1.0, 0.0, nan]")),
+     "model.nominal_params[2]: must be finite, got nan"),
+    (dict(top="leader = []", sub=("[[leader]]\nid = 1\nposition = [\"t\", \"0\"]", "")),
+     "leader: at least one leader is required"),
+]
+
+
+@pytest.mark.parametrize(("parts", "reason"), EDGES_BAD)
+def test_beyond_the_edge_of_each_rule_is_one_line_naming_the_key(parts: dict, reason: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario(small(**parts), "x.toml")
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith("x.toml: " + reason), msg
