@@ -102,3 +102,21 @@ def test_geometry_of_the_paper_scenario() -> None:
     assert geom.radii.dtype == geom.con_a.dtype == geom.con_b.dtype == np.float64
     none = Geometry(radii=np.zeros(0), con_a=np.zeros((0, 2)), con_b=np.zeros(0))
     assert none.n_obstacles == 0 and none.n_barriers == 0
+
+
+def test_planar_ecbf_needs_two_dimensions_and_works_without_constraints() -> None:
+    from agent.barriers import PlanarECBF, distance_terms
+
+    with pytest.raises(ValueError, match="^PlanarECBF needs d = 2$"):
+        PlanarECBF(Geometry(radii=np.zeros(0), con_a=np.ones((1, 3)), con_b=np.ones(1)))
+    geom = Geometry(radii=np.array([1.0, 2.0]), con_a=np.zeros((0, 2)), con_b=np.zeros(0))
+    fast = PlanarECBF(geom)
+    assert (fast.n_obstacles, fast.n_barriers) == (2, 2)
+    q, dq = np.array([0.5, -1.0]), np.array([0.3, 0.2])
+    p, v, a = np.array([[4.0, 0.0], [0.0, 5.0]]), np.zeros((2, 2)), np.zeros((2, 2))
+    minv, hh = Planar2().minv_h(q, dq, THETA)
+    s, bt = fast.terms(q, dq, p, v, a, minv, hh, 2.0, 1.0)
+    h, hd, al, be = distance_terms(q, dq, p, v, a, geom)
+    np.testing.assert_allclose(bt.s, h, rtol=1e-12)
+    np.testing.assert_allclose(bt.u, 2.0 * hd + 1.0 * h, rtol=1e-12)
+    np.testing.assert_allclose(s, np.sum((q - p) ** 2, axis=1) - geom.radii**2, rtol=1e-12)
