@@ -124,16 +124,16 @@ def test_time_counts_control_periods() -> None:
 
 
 def test_a_non_finite_torque_gets_exactly_the_clipped_brake() -> None:
-    """Follower 0 commands NaN: it is integrated with clip(-K dq, +-tau_max) (K = 10, dq = (9, -0.5):
-    the brake is (-60, 5) after the clip), the same as commanding that torque."""
+    """Follower 0 commands NaN: it is integrated with clip(-K dq, +-tau_max) (K = 10, dq = (9, -7):
+    -K dq = (-90, 70), the brake (-60, 60) after the clip), the same as commanding that torque."""
     sc = load_scenario(PAPER)
     a, b = World(sc), World(sc)
     for w in (a, b):
-        w.dq[0] = [9.0, -0.5]
+        w.dq[0] = [9.0, -7.0]
     tau = np.zeros_like(a.q)
     tau[0] = [np.nan, 1.0]
     a.advance(tau)
-    tau[0] = [-60.0, 5.0]
+    tau[0] = [-60.0, 60.0]
     b.advance(tau)
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.dq, b.dq)
