@@ -160,3 +160,15 @@ def test_a_state_leaving_float64_keeps_the_previous_state_and_faults_accumulate(
     assert w.fault_summary(sc.follower_ids) == {"ticks": 3, "followers": [sc.follower_ids[2], sc.follower_ids[4]]}
     w.advance(np.zeros_like(w.q))  # follower 2 only
     assert w.fault_ticks == 4 and w.faulted[4]  # a follower once faulted stays in the set
+
+
+def test_a_non_finite_position_alone_is_a_fault() -> None:
+    """Planar2's dynamics read only q2, so a NaN q1 leaves dq finite: the state is still not
+    finite, the follower is flagged and keeps its state (dq is not integrated on either)."""
+    sc = load_scenario(PAPER)
+    w = World(sc)
+    w.q[2] = [np.nan, 0.3]
+    w.dq[2] = [0.5, 0.5]
+    w.advance(np.full_like(w.q, 5.0))
+    assert w.faulted.tolist() == [i == 2 for i in range(len(sc.follower))] and w.fault_ticks == 1
+    np.testing.assert_array_equal(w.dq[2], [0.5, 0.5])
