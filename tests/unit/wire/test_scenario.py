@@ -308,3 +308,18 @@ def test_beyond_the_edge_of_each_rule_is_one_line_naming_the_key(parts: dict, re
     msg = str(info.value)
     assert "\n" not in msg
     assert msg.startswith("x.toml: " + reason), msg
+
+
+def test_load_scenario_names_the_file(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.toml"
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(missing)
+    assert str(info.value) == f"{missing}: cannot read: No such file or directory"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(small(sub=("K = 1.0", "K = 0.0")))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(bad)
+    assert str(info.value) == f"{bad}: control.K: must be > 0, got 0.0"
+    good = tmp_path / "good.toml"
+    good.write_text(small())
+    assert load_scenario(str(good)).follower_ids == [2, 3]
