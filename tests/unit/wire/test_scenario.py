@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import re
 import subprocess
 import sys
@@ -323,3 +324,40 @@ def test_load_scenario_names_the_file(tmp_path: Path) -> None:
     good = tmp_path / "good.toml"
     good.write_text(small())
     assert load_scenario(str(good)).follower_ids == [2, 3]
+
+
+def test_the_parameter_box_check_is_the_smallest_det_m_over_the_box() -> None:
+    """Property 2 over the box: the loader accepts planar2 bounds iff det M(q, theta) > 0 for every
+    corner theta and every q2 (det M, here from the matrix on a grid of q2, is smallest at
+    cos^2 q2 = 1); boxes chosen so that the smallest det is at least 1e-3 away from 0."""
+    import numpy as np
+
+    from agent.models import Planar2
+
+    arm, rng = Planar2(), np.random.default_rng(12)
+    q2 = np.linspace(0.0, np.pi, 181)  # includes cos q2 = +-1
+    seen = {True: 0, False: 0}
+    while min(seen.values()) < 4:
+        lo = np.array([rng.uniform(0.5, 1.5), rng.uniform(0.0, 0.6), rng.uniform(-0.1, 0.8)])
+        hi = lo + rng.uniform(0.0, 0.3, size=3)
+        corners = [np.array(c) for c in itertools.product(*zip(lo, hi))]
+        dets = [np.linalg.det(arm.M(np.array([0.0, t]), th)) for th in corners for t in q2]
+        # a3 <= 0 makes M22 = a3 not positive: no inertia, whatever the determinant says
+        ok = min(dets) > 0 and lo[2] > 0
+        if abs(min(dets)) < 1e-3:
+            continue
+        mid = (lo + hi) / 2
+        params = ", ".join(repr(float(v)) for v in mid)
+        bounds = ", ".join(f"[{float(a)!r}, {float(b)!r}]" for a, b in zip(lo, hi))
+        text = small(model=f"param_bounds = [{bounds}]")
+        text = text.replace('kind = "pointmass"', 'kind = "planar2"')
+        text = text.replace("true_params = [1.0, 0.0, 0.0]", f"true_params = [{params}]")
+        text = text.replace("nominal_params = [1.0, 0.0, 0.0]", f"nominal_params = [{params}]")
+        try:
+            loads_scenario(text, "x.toml")
+            accepted = True
+        except ScenarioError as exc:
+            assert "not positive definite (Property 2)" in str(exc), str(exc)
+            accepted = False
+        assert accepted == ok, (lo, hi, min(dets))
+        seen[ok] += 1
