@@ -361,3 +361,13 @@ def test_the_parameter_box_check_is_the_smallest_det_m_over_the_box() -> None:
             accepted = False
         assert accepted == ok, (lo, hi, min(dets))
         seen[ok] += 1
+
+
+def test_a_negative_definite_inertia_box_is_refused() -> None:
+    """a1, a3 < 0 with a2 = 0: det M = a1 a3 > 0, yet M is negative definite (M22 = a3 < 0)."""
+    text = small(model="param_bounds = [[-1.2, -1.0], [0.0, 0.0], [-0.5, -0.4]]")
+    text = text.replace('kind = "pointmass"', 'kind = "planar2"')
+    text = text.replace("true_params = [1.0, 0.0, 0.0]", "true_params = [-1.1, 0.0, -0.45]")
+    text = text.replace("nominal_params = [1.0, 0.0, 0.0]", "nominal_params = [-1.1, 0.0, -0.45]")
+    with pytest.raises(ScenarioError, match=r"^x\.toml: model\.param_bounds: the box contains .* \(Property 2\)$"):
+        loads_scenario(text, "x.toml")
