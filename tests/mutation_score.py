@@ -5,8 +5,8 @@
 Prints, per mutated module: killed, survived, timeout, no covering test, not run, and the score
 killed / (killed + survived + no test) over the mutants that were run.  Timeouts count as killed
 (the mutant changed the behaviour enough to hang a test), as mutmut does.  With ``--equivalent``,
-mutants named in that file's "Equivalent mutants" list (``module.function__mutmut_N``) are left out
-of the denominator.
+mutants named in that file's "Equivalent mutants" list (``module.function__mutmut_N``, or a bare
+``__mutmut_N`` after such a name for the same function) are left out of the denominator.
 """
 
 from __future__ import annotations
@@ -33,7 +33,11 @@ def main() -> None:
         # only the list under "Equivalent mutants", up to the next paragraph that says otherwise
         start = text.find("Equivalent mutants")
         end = text.find("Not equivalent", start)
-        equivalent = set(re.findall(r"[\w.ǁ]+__mutmut_\d+", text[start:end if end > 0 else None]))
+        # a bare `__mutmut_N` after a full name is another mutant of the same function
+        prefix = ""
+        for m in re.finditer(r"([\w.ǁ]*)__mutmut_(\d+)", text[start:end if end > 0 else None]):
+            prefix = m.group(1) or prefix
+            equivalent.add(f"{prefix}__mutmut_{m.group(2)}")
     print(f"{'module':24} {'killed':>7} {'survived':>8} {'no test':>7} {'equiv':>5} {'not run':>7} {'score':>6}")
     for meta in sorted(Path(args.mutants).rglob("*.py.meta")):
         codes = json.loads(meta.read_text())["exit_code_by_key"]
