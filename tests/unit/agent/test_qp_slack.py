@@ -63,12 +63,12 @@ def test_weights_are_the_documented_formula_and_non_finite_is_least_urgent() -> 
 
 
 def test_weights_of_extreme_priorities_warn_nothing() -> None:
-    """Priorities spanning the float range (a clearance of 1e300 next to -1e300) overflow the
+    """Priorities spanning the float range (1.5e308 next to -1.5e308) overflow the
     difference; that must not show up as a RuntimeWarning in the control loop's log."""
     qp = SafetyQP(2, 1, TM, 1e6)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        w = qp.weights(np.array([-1e300, 1e300, 0.0]))
+        w = qp.weights(np.array([-1.5e308, 1.5e308, 0.0]))  # the difference overflows
     np.testing.assert_array_equal(w, [1.0, 1e-3, 1e-3])
 
 
