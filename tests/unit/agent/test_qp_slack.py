@@ -293,3 +293,15 @@ def test_the_brake_after_two_failed_solves_reports_both_run_times() -> None:
     res = qp.solve(np.array([5.0, 0.0]), np.array([[1.0, 0.0]]), np.array([1.0]), np.array([1.0, 2.0]))
     assert res.mode == "brake" and res.status == "numerics/numerics"
     assert res.solve_ns == 5000
+
+
+def test_rows_are_judged_violable_one_by_one_in_a_one_sided_window() -> None:
+    """With lo, hi = (1, 4) on tau1, the row -tau1 <= -5 is largest (-1) at tau1 = 1, yet above its
+    bound: violable.  Ten such rows and tau1 <= 0.5: every row gets a slack; the answer is the
+    window's edge tau1 = 4 (10 (2 (5 - t) + 1) = 2 (t - 0.5) + 1 has t = 5 beyond it)."""
+    G = np.vstack([np.tile([[-1.0, 0.0]], (10, 1)), [[1.0, 0.0]]])
+    h = np.concatenate([np.full(10, -5.0), [0.5]])
+    qp = SafetyQP(2, 11, TM, 1e6)
+    res = qp.solve(np.array([0.0, 2.0]), G, h, np.zeros(2), lo=np.array([1.0, -TM]), hi=np.array([4.0, TM]))
+    assert res.mode == "slack" and res.relaxed == 11
+    np.testing.assert_allclose(res.tau, [4.0, 2.0], atol=1e-5)
