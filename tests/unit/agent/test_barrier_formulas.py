@@ -116,7 +116,7 @@ def test_planar_ecbf_needs_two_dimensions_and_works_without_constraints() -> Non
     p, v, a = np.array([[4.0, 0.0], [0.0, 5.0]]), np.zeros((2, 2)), np.zeros((2, 2))
     minv, hh = Planar2().minv_h(q, dq, THETA)
     s, bt = fast.terms(q, dq, p, v, a, minv, hh, 2.0, 1.0)
-    h, hd, al, be = distance_terms(q, dq, p, v, a, geom)
+    h, hd, _al, _be = distance_terms(q, dq, p, v, a, geom)
     np.testing.assert_allclose(bt.s, h, rtol=1e-12)
     np.testing.assert_allclose(bt.u, 2.0 * hd + 1.0 * h, rtol=1e-12)
     np.testing.assert_allclose(s, np.sum((q - p) ** 2, axis=1) - geom.radii**2, rtol=1e-12)
