@@ -111,6 +111,8 @@ class Injector:
             self._next_rss = now + RSS_EVERY_S
         if not self.st.started or not self.st.t0_wall:
             return
+        if self._rogue is None and any(f.kind == "garbage" for f in self.faults[self._next:]):
+            self._prepare_rogue()  # in the warm-up, not in the window: opening a session can take a second
         k, t_mono = self._last_progress
         if self.st.progress[0] != k:
             self.progress_gap_s = max(self.progress_gap_s, now - t_mono)
@@ -216,10 +218,23 @@ class Injector:
             act.note = f"garbage stopped: {exc}"
             log.warning("soak: %s", act.note)
 
+    def _prepare_rogue(self) -> None:
+        """Open the rogue session and declare its publishers on every key of the run, before any garbage
+        window: under load a session's opening and the routing of new publishers take longer than a
+        short window, and garbage that never arrives in its window is a fault nobody could detect."""
+        self._rogue, self._own_rogue = _rogue_bus(self.out, self.node)
+        keys = self.node.keys
+        names = [keys.tick, keys.ctl("world"), keys.ctl("launcher")]
+        names += [k for fid in self.sc.follower_ids for k in (keys.agent_state(fid), keys.agent_cmd(fid))]
+        names += [keys.leader_state(lid) for lid in self.sc.leader_ids]
+        for key in names:
+            self._pubs[key] = self._rogue.publisher(key)
+
     def _garbage(self, act: Applied, oversize: bool = False) -> None:
         """One round of garbage on every key of the run, from a rogue session."""
         if self._rogue is None:
-            self._rogue, self._own_rogue = _rogue_bus(self.out, self.node)
+            self._prepare_rogue()
+        assert self._rogue is not None
         keys = self.node.keys
         ids, leaders = self.sc.follower_ids, self.sc.leader_ids
         nan = math.nan
