@@ -200,10 +200,10 @@ class ObCbfFilter(QPFilter):
         self.J = np.concatenate([self.J[:no], np.full(npair, float(self.J[src].max())), self.J[no:]])
         self._fold_end_of_period()
         if self.N_tab is not None and self.J_tab is not None:
-            def ext(tab: np.ndarray) -> np.ndarray:
+            def widen(tab: np.ndarray) -> np.ndarray:  # (not named ext: that is the geometry above)
                 return np.concatenate([tab[:, :no], np.repeat(tab[:, src].max(axis=1, keepdims=True), npair, axis=1),
                                        tab[:, no:]], axis=1)
-            self.N_tab, self.J_tab = ext(self.N_tab), ext(self.J_tab)
+            self.N_tab, self.J_tab = widen(self.N_tab), widen(self.J_tab)
         self.keep = np.r_[0:no, no + npair:no + npair + g.con_b.size]  # the rows whose s_k are reported
         self.observer = DisturbanceObserver(ext.n_barriers, params.k1, params.eps0, params.l_delta)
         self.no_real = no
