@@ -117,7 +117,7 @@ def test_secure_routers_over_two_namespaces_match_inproc(tmp_path: Path, run_id:
     _assert_nothing_left(run_id)
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(240)
 def test_ctrl_c_stops_every_node_and_deletes_the_namespaces(tmp_path: Path, run_id: str) -> None:
     _need_root()
     demo = subprocess.Popen([sys.executable, str(DEMO), "--duration", "300", "--run-id", run_id, "--out", str(tmp_path),
@@ -133,7 +133,7 @@ def test_ctrl_c_stops_every_node_and_deletes_the_namespaces(tmp_path: Path, run_
         assert len(_namespaces(f"corral-{run_id}-")) == 2
         assert len(_procs(run_id, exclude=(demo.pid,))) == 12  # world, leaders, 10 agents
         demo.send_signal(signal.SIGINT)  # what Ctrl-C in the terminal does
-        _, err = demo.communicate(timeout=60)
+        _, err = demo.communicate(timeout=100)  # ~20 s normally; a loaded machine once took over 60 s
     finally:
         if demo.poll() is None:  # an assertion failed above: let the demo clean up, SIGKILL only as a last resort
             demo.terminate()

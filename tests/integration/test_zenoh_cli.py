@@ -38,7 +38,7 @@ def _run_procs(marker: str) -> list[psutil.Process]:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(180)
 def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     out = tmp_path / "run"
     launcher = subprocess.Popen(CLI + ["run", str(PAPER), "--transport", "zenoh", "--duration", "120", "--out", str(out),
@@ -49,7 +49,7 @@ def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     children = [p for p in psutil.Process(launcher.pid).children(recursive=True)]
     assert len(children) == 14  # router, world, leaders, 10 agents, bus recorder
     launcher.send_signal(signal.SIGINT)  # what Ctrl-C in the terminal does to the launcher
-    _, err = launcher.communicate(timeout=60)
+    _, err = launcher.communicate(timeout=100)  # ~15 s normally; a loaded machine once took over 60 s
     assert launcher.returncode == 1
     assert b"interrupted (Ctrl-C)" in err
     gone, alive = psutil.wait_procs(children, timeout=5)
