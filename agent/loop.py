@@ -30,13 +30,13 @@ from __future__ import annotations
 import gc
 import logging
 import time
-from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from corral.runtime.clock import TickClock, collect_in_slack
 from corral.runtime.conf import RunOptions
+from corral.runtime.histogram import TimingSamples
 from corral.runtime.loop import NodeLoop
 from corral.runtime.metrics import percentiles
 from corral.runtime.node import Node, Stop
@@ -75,9 +75,9 @@ class _Counts:
     stale: int = 0
     stale_meas: int = 0
     waits_s: float = 0.0
-    # typed arrays (8 bytes a sample, not a Python int each): bounded growth over a long soak
-    step_ns: array = field(default_factory=lambda: array("q"))
-    jitter_ns: array = field(default_factory=lambda: array("q"))
+    # bounded timing samples (exact, then a histogram): constant memory over a long soak
+    step_ns: TimingSamples = field(default_factory=TimingSamples)
+    jitter_ns: TimingSamples = field(default_factory=TimingSamples)
 
 
 def _sent_by_owner(msg: StateMsg | CtlMsg, key: str, state_keys: dict[int, str], leaders: frozenset[int]) -> bool:

@@ -15,13 +15,13 @@ from __future__ import annotations
 import gc
 import logging
 import time
-from array import array
 
 import numpy as np
 
 from corral.runtime.bus import Bus
 from corral.runtime.clock import TickClock, collect_in_slack
 from corral.runtime.conf import NodeConf, RunOptions
+from corral.runtime.histogram import TimingSamples
 from corral.runtime.loop import NodeLoop, outcome
 from corral.runtime.metrics import percentiles
 from corral.runtime.node import Node, Stop
@@ -56,7 +56,7 @@ class LeaderLoop(NodeLoop):
         self.out_degree = {i: sum(1 for dc in sc.delay_class for src, _ in dc.edges if src == i) for i in ids}
         self.seq = -1
         self.deadline_misses = 0
-        self.jitter_ns = array("q")  # 8 bytes a tick over a long soak
+        self.jitter_ns = TimingSamples()  # bounded over a long soak
         inb = node.inbound
         inb.subscribe(node.keys.ctl("world"), "ctl")
         inb.subscribe(node.keys.ctl("launcher"), "ctl")

@@ -27,7 +27,6 @@ from __future__ import annotations
 import gc
 import logging
 import time
-from array import array
 from collections import Counter
 from pathlib import Path
 from typing import Callable
@@ -37,6 +36,7 @@ import numpy as np
 from agent.barriers import safety_terms
 from corral.runtime.clock import TickClock, collect_in_slack
 from corral.runtime.conf import RunOptions
+from corral.runtime.histogram import TimingSamples
 from corral.runtime.loop import NodeLoop
 from corral.runtime.metrics import percentiles
 from corral.runtime.node import Node, Stop
@@ -46,6 +46,7 @@ from wire.keys import agent_proc
 from wire.messages import CmdMsg, CtlMsg, ReportMsg, TickMsg
 from wire.scenario import Scenario
 from world.core import World
+from world.hold import HoldGuard
 from world.supervision import Supervision
 from world.tick import RECORD_EVERY, TickCore, true_s
 
@@ -89,20 +90,24 @@ class WorldLoop(NodeLoop):
         self.n = n_ticks(sc)
         self.ids = sc.follower_ids
         self.index = {fid: i for i, fid in enumerate(self.ids)}
-        self.core = TickCore(sc, record_every, on_frame)
+        # a run can last hours (corral soak): the frames go to disk as they come, so memory stays bounded
+        self.core = TickCore(sc, record_every, on_frame, spool_dir=out / ".frames" if out is not None else None)
         self.names = self.core.names
         self.geom = self.core.geom
         self.metrics = self.core.metrics
         # the estimates the followers report with their commands; before the first one, the nominal model
         self.theta_hat = np.tile(np.asarray(sc.model.nominal_params, dtype=float), (len(self.ids), 1))
         self.sup = Supervision(node, sc, expect, expect_alive)
+        # a stale command near a barrier: brake at the first missed period, not after the watchdog's bound
+        self.hold = HoldGuard(sc, self.geom)
+        self.hold_brakes = 0
         self.cmds: dict[int, CmdMsg] = {}
         self.m, self.d = len(self.ids), sc.dof
         self.tau_held = np.zeros((self.m, self.d))
         self.stale_cmds = 0
         self.deadline_misses = 0
-        self.jitter_ns = array("q")  # typed arrays: 8 bytes a tick over a long soak
-        self.tick_ns = array("q")
+        self.jitter_ns = TimingSamples()  # bounded: exact, then a histogram, over a long soak
+        self.tick_ns = TimingSamples()
         self.loop_t0 = 0.0
         self.incarnation: dict[int, int] = {}  # newest incarnation of each follower's controller
         # per simulated second: stale commands, brake ticks, the world's own deadline misses (corral soak)
@@ -218,6 +223,15 @@ class WorldLoop(NodeLoop):
                     self.stale_cmds += 1
                 continue
             assert cmd is not None  # override() brakes a follower without any command
+            if not exact and cmd.hdr.seq != k and not self.hold.may_hold(w.q[i], w.dq[i], ob, np.asarray(cmd.tau)):
+                # stale, and a barrier within reach of the held torque: the brake, from this period on
+                self.hold_brakes += 1
+                self.stale_cmds += 1
+                self.per_s["brake"][int(k * self.dt)] += 1
+                self.per_s["stale"][int(k * self.dt)] += 1
+                taus[i] = self.sup.brake(w.dq[i])
+                modes.append("brake")
+                continue
             if cmd.hdr.seq != k:
                 self.stale_cmds += 1
                 self.per_s["stale"][int(k * self.dt)] += 1
@@ -314,7 +328,7 @@ class WorldLoop(NodeLoop):
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
                     "deadline_misses": self.deadline_misses, "brake_ticks": self.sup.brake_ticks,
-                    "watchdog_ticks": self.sup.watchdog_ticks, "ring_full": node.inbound.ring_full,
+                    "watchdog_ticks": self.sup.watchdog_ticks, "hold_brakes": self.hold_brakes, "ring_full": node.inbound.ring_full,
                     "rejected": node.codec.total_rejected, **node.codec.counts()}
         tick = percentiles(self.tick_ns)
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
@@ -330,3 +344,4 @@ class WorldLoop(NodeLoop):
             return
         self.out.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(self.out / "timeseries.npz", **series)
+        self.core.frames.remove()

@@ -26,6 +26,9 @@ must not hang.
 Command watchdog (realtime): a follower's last command is held for at most
 ``CMD_TIMEOUT_TICKS`` ticks; after that (a starved or stuck controller) the world
 applies the same brake until a fresh command arrives.  Counted as ``watchdog_ticks``.
+Near a barrier a stale command is not held at all: :class:`world.hold.HoldGuard` brakes
+from the first missed period when the held torque could reach the barrier within the
+watchdog's bound (counted as ``hold_brakes``).
 
 Rejoin (realtime): a lost follower whose controller comes back -- a restarted process
 (a larger incarnation) or the same one whose token reappeared -- gets its plant back

@@ -13,6 +13,7 @@ same ``timeseries.npz``, bit for bit.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -24,6 +25,7 @@ from netem.schedule import DelaySchedule
 from netem.topology import build_links, class_schedules
 from wire.derived import barrier_names
 from wire.scenario import Scenario
+from world.spool import FrameSpool
 
 _NS_MAX = 2**62  # larger than any step time (146 years), inside int64
 
@@ -58,11 +60,13 @@ class TickCore:
         Receives every recorded frame (one tick's value per key of :data:`KEYS`): the live sink.
     schedules : dict, optional
         Delay-class schedules T_a(t) for the recorded ``delay`` (default: built from ``sc``).
+    spool_dir : Path, optional
+        Spool the recorded frames to this directory (:mod:`world.spool`) instead of keeping them in memory.
     """
 
     def __init__(self, sc: Scenario, record_every: int = RECORD_EVERY,
                  on_frame: Callable[[dict], None] | None = None,
-                 schedules: dict[int, DelaySchedule] | None = None) -> None:
+                 schedules: dict[int, DelaySchedule] | None = None, spool_dir: Path | None = None) -> None:
         if record_every < 1:
             raise ValueError(f"record_every must be >= 1, got {record_every}")
         self.dt = sc.run.control_period_s
@@ -74,7 +78,8 @@ class TickCore:
         self._classes = sorted(self.schedules)
         self.record_every = record_every
         self.on_frame = on_frame
-        self.rec: dict[str, list] = {key: [] for key in KEYS}
+        # in memory, or spooled to disk in chunks (a long realtime run: memory bounded)
+        self.frames = FrameSpool(list(KEYS), spool_dir)
 
     def delays(self, t: float) -> list[float]:
         """T_a(t) of every delay class, in class order."""
@@ -99,8 +104,7 @@ class TickCore:
                 "mode": [mode in ACTIVE_MODES for mode in modes], "fallback": [mode == "brake" for mode in modes],
                 "theta_hat": np.array(theta_hat, dtype=float), "delay": self.delays(t),
             }
-            for key in KEYS:
-                self.rec[key].append(frame[key])
+            self.frames.append(frame)
             if self.on_frame is not None:
                 self.on_frame(frame)
         return err
@@ -117,6 +121,4 @@ class TickCore:
 
     def series(self) -> dict[str, np.ndarray]:
         """The recording so far, one array per key of :data:`KEYS` (empty dict before the first frame)."""
-        if not self.rec["t"]:
-            return {}
-        return {key: np.asarray(val) for key, val in self.rec.items()}
+        return self.frames.arrays()

@@ -9,10 +9,11 @@ reports).
 from __future__ import annotations
 
 import hashlib
-from array import array
 from collections import Counter
 
 import numpy as np
+
+from corral.runtime.histogram import TimingSamples
 
 __all__ = ["Metrics", "digest_of", "percentiles"]
 
@@ -22,8 +23,14 @@ FREE_AFTER_S = 10.0
 TRANSIENT_S = 60.0
 
 
-def percentiles(values_ns: list[int] | np.ndarray) -> dict[str, float]:
-    """p50/p99/min/max of nanosecond samples, in microseconds."""
+def percentiles(values_ns: list[int] | np.ndarray | TimingSamples) -> dict[str, float]:
+    """p50/p99/min/max of nanosecond samples, in microseconds (a folded :class:`TimingSamples`: within 0.5 %)."""
+    if isinstance(values_ns, TimingSamples):
+        if not len(values_ns):
+            return {"p50": 0.0, "p99": 0.0, "min": 0.0, "max": 0.0, "n": 0}
+        p50, p99 = values_ns.quantiles([0.5, 0.99]) / 1e3
+        lo, hi = values_ns.min_max()
+        return {"p50": float(p50), "p99": float(p99), "min": lo / 1e3, "max": hi / 1e3, "n": len(values_ns)}
     a = np.asarray(values_ns, dtype=float) / 1e3
     if a.size == 0:
         return {"p50": 0.0, "p99": 0.0, "min": 0.0, "max": 0.0, "n": 0}
@@ -59,15 +66,18 @@ class Metrics:
         self.err_sum = 0.0
         self.err_max = 0.0
         self.err_final = 0.0
-        # compact typed arrays, not lists: a long soak appends one sample per follower and tick
-        self.err_free = array("d")
+        # a long soak appends one sample per follower and tick: the free-error sum and count, and
+        # timing samples of bounded size (corral.runtime.histogram), never a growing list
+        self.err_free_sum = 0.0
+        self.err_free_max = -np.inf
+        self.err_free_n = 0
         self.last_active = np.full(m, -np.inf)
         self.modes: Counter[str] = Counter()
         self.active_steps = 0
         self.filter_steps = 0
         self.tau_max = 0.0
-        self.step_ns = array("q")
-        self.qp_ns = array("q")
+        self.step_ns = TimingSamples()
+        self.qp_ns = TimingSamples()
         self.stale = 0
         self.ticks = 0
         self.min_pair_distance = np.inf
@@ -102,7 +112,9 @@ class Metrics:
         self.filter_steps += len(modes)
         self.active_steps += sum(1 for mode in modes if mode in ("qp", "slack", "brake"))
         if t > TRANSIENT_S and np.all(t - self.last_active > FREE_AFTER_S):
-            self.err_free.append(worst)
+            self.err_free_sum += worst
+            self.err_free_max = max(self.err_free_max, worst)
+            self.err_free_n += 1
         self.tau_max = max(self.tau_max, float(np.abs(tau).max()))
 
     def summary(self) -> dict:
@@ -110,15 +122,14 @@ class Metrics:
             str(fid): {name: float(self.min_s[i, j]) for j, name in enumerate(self.names)}
             for i, fid in enumerate(self.ids)
         }
-        free = np.asarray(self.err_free)
         return {
             "containment_error": {
                 "final": self.err_final,
                 "mean": self.err_sum / max(self.ticks, 1),
                 "max": self.err_max,
-                "free_mean": float(free.mean()) if free.size else None,
-                "free_max": float(free.max()) if free.size else None,
-                "free_fraction": free.size / max(self.ticks, 1),
+                "free_mean": self.err_free_sum / self.err_free_n if self.err_free_n else None,
+                "free_max": float(self.err_free_max) if self.err_free_n else None,
+                "free_fraction": self.err_free_n / max(self.ticks, 1),
             },
             "min_s": {
                 "overall": float(self.min_s.min()) if self.min_s.size else None,

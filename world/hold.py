@@ -1,0 +1,100 @@
+"""Whether the world may go on holding a follower's stale command, or must brake now.
+
+In real time the world integrates each period with the latest command of every
+follower (zero-order hold).  A command is the safety filter's answer for *its* period:
+the QP's sampling margin covers one period under that torque, not more.  A follower
+whose commands arrive late (a starved machine, a paused process) used to be driven by
+its last torque for up to the watchdog's ``CMD_TIMEOUT_TICKS``, and a 1 h soak on an
+overloaded machine showed followers entering obstacles that way.
+
+:class:`HoldGuard` is the world's rule for a stale command (one period old or more),
+decided again at every tick: hold it for one more period only if braking from wherever
+that period can take the plant still stops it before every barrier; else brake now
+(``tau = clip(-K dq, +-tau_max)``, the supervision's safe behaviour).  By induction the
+brake, whenever it takes over, starts from a state it can stop from.  With clearance h
+(:func:`agent.barriers.distance_terms`: distance units, |grad h| = 1), approach speed
+v = max(0, -h') and the control period T::
+
+    reach = v T + a T^2 / 2 + max(v'^2 - v_s^2, 0) / (2 b) + min(v', v_s) / (K minv_min),   v' = |dq| + a T
+
+the distance covered during the held period at the worst acceleration
+``a = minv_max (|tau_held| + C2 |dq|^2 + G0) + a_obstacle``, then while the brake is
+saturated (above v_s = tau_max / K) at the worst deceleration
+``b = minv_min tau_max - minv_max (C2 |dq|^2 + G0)``, then in its linear part (speed
+decaying at the rate K minv_min at least; the velocity-quadratic and gravity drift is
+neglected there, where the speed is below v_s).  The sups and infs are those of
+:func:`agent.margins.model_bounds` over the scenario's parameter box; if b <= 0 the brake
+cannot be shown to stop the plant and a stale command is never held.  Far from every
+barrier the hold stays (a late command costs nothing there, up to the watchdog's bound);
+near one the world brakes at the first missed period.  Only the true state the world
+measures, the torque it applies and what the scenario states go in: no tuning.  It cannot
+help against an obstacle that runs into a braked plant (no fallback without a controller can).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.barriers import Geometry, distance_terms
+from agent.margins import model_bounds, obstacle_motion
+from agent.models import make_model
+from wire.scenario import Scenario
+
+__all__ = ["HoldGuard"]
+
+
+class HoldGuard:
+    """The world's stale-command rule (see the module docstring).
+
+    Parameters
+    ----------
+    sc : Scenario
+        The run's scenario: model and parameter box, ``tau_max``, obstacles' paths, control period.
+    geom : Geometry
+        The barriers (obstacles, then half-planes).
+    """
+
+    def __init__(self, sc: Scenario, geom: Geometry) -> None:
+        model = make_model(sc.model.kind)
+        truth = np.asarray(sc.model.true_params, dtype=float)
+        box = np.asarray(sc.model.param_bounds, dtype=float) if sc.model.param_bounds is not None \
+            else np.stack([truth, truth], axis=1)  # no box stated: the plant the world integrates
+        mb = model_bounds(model, box, truth[None, :])
+        self.minv_max, self.minv_min = mb.minv_max, mb.minv_min
+        self.C2, self.G0 = mb.C2, mb.G0
+        self.tau_max = float(sc.control.tau_max)
+        self.K = float(sc.control.K)
+        self.d = sc.dof
+        self.geom = geom
+        nc = geom.n_barriers - geom.radii.shape[0]
+        self.ob_accel = np.concatenate([obstacle_motion(sc).accel, np.zeros(nc)]) if sc.obstacle else np.zeros(nc)
+        self.period_s = sc.run.control_period_s
+
+    def reach(self, q: np.ndarray, dq: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray],
+              tau: np.ndarray) -> np.ndarray:
+        """Per barrier: how far the clearance can fall in one more period under the held torque ``tau``
+        and then under the brake (inf where the brake cannot be shown to stop the plant)."""
+        _, hd, _, _ = distance_terms(q, dq, *ob, self.geom)
+        v2 = float(dq @ dq)
+        drift = self.C2 * v2 + self.G0
+        tau_norm = float(np.linalg.norm(np.clip(tau, -self.tau_max, self.tau_max)))  # the actuators saturate
+        a = self.minv_max * (tau_norm + drift) + self.ob_accel
+        b = self.minv_min * self.tau_max - self.minv_max * drift
+        H = self.period_s
+        v = np.maximum(-hd, 0.0)
+        if b <= 0.0 or self.K <= 0.0:
+            return np.full_like(v, np.inf)
+        v1 = math.sqrt(v2) + a * H  # the speed when the brake takes over (its path bounds the normal motion)
+        v_s = self.tau_max / self.K  # below it the brake -K dq is not saturated
+        return (v * H + 0.5 * a * H * H + np.maximum(v1 * v1 - v_s * v_s, 0.0) / (2.0 * b)
+                + np.minimum(v1, v_s) / (self.K * self.minv_min))
+
+    def may_hold(self, q: np.ndarray, dq: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray],
+                 tau: np.ndarray) -> bool:
+        """Whether the stale torque ``tau`` may drive the plant at (q, dq) for one more period."""
+        if self.geom.n_barriers == 0:
+            return True
+        h = distance_terms(q, dq, *ob, self.geom)[0]
+        return bool(np.all(h > self.reach(q, dq, ob, tau)))
