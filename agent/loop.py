@@ -28,7 +28,9 @@ nearest own sample).  The loop jitter is the delay from ``t0 + k P`` to the step
 from __future__ import annotations
 
 import gc
+import json
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -55,6 +57,9 @@ from .setup import follower_specs
 __all__ = ["AgentLoop", "proc_ids"]
 
 log = logging.getLogger("agent.loop")
+
+#: a realtime follower writes what it has detected this often (simulated seconds): see AgentLoop.checkpoint
+CHECKPOINT_S = 5.0
 
 
 def proc_ids(proc: str, leader_ids: list[int]) -> list[int]:
@@ -132,6 +137,8 @@ class AgentLoop(NodeLoop):
         self.ctrl = FollowerController(spec)
         _warm_up(spec, sc)
         self.dt = sc.run.control_period_s
+        #: ticks between checkpoints of what this incarnation detected (5 simulated seconds)
+        self._checkpoint_every = max(1, round(CHECKPOINT_S / self.dt))
         self.n = n_ticks(sc)
         self.dof = sc.dof
         links = build_links(sc, conf.impairments())
@@ -342,9 +349,31 @@ class AgentLoop(NodeLoop):
                 if clock.late_s(k + 1) > 0:
                     self.c.deadline_misses += 1
                 last = k
+                if k % self._checkpoint_every == 0:
+                    self.checkpoint()
                 collect_in_slack(clock.deadline(k + 1) + phase)
         finally:
             gc.enable()
+
+    def checkpoint(self) -> None:
+        """What this incarnation has detected so far, to ``report_dir/<proc>.<incarnation>.detect.json``.
+
+        A SIGKILLed process never sends its report: without this, every fault only a killed
+        follower saw (corral soak's kill comes after the others) would count as undetected."""
+        rd = self.node.report_dir
+        if not rd:
+            return
+        path = os.path.join(rd, f"{agent_proc(self.id)}.{self.node.incarnation}.detect.json")
+        body = {"proc": agent_proc(self.id), "incarnation": self.node.incarnation, "tick": self.k,
+                "detections": self.inbox.line.detect.buckets(),
+                "rejected_at": sorted([k, n] for k, n in self.rejected_at.items())}
+        try:
+            os.makedirs(rd, exist_ok=True)
+            with open(path + ".tmp", "w") as fh:
+                json.dump(body, fh)
+            os.replace(path + ".tmp", path)
+        except OSError as exc:  # a full disk must not stop a controller
+            log.warning("agent %d: checkpoint not written: %s", self.id, exc)
 
     def phase_s(self, period_s: float) -> float:
         """This follower's slot after the world's tick: the followers spread over [0.2, 0.7] P."""

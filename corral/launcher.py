@@ -279,7 +279,7 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     (out / "reports").mkdir(exist_ok=True)
-    for stale in (out / "reports").glob("*.msgpack"):
+    for stale in [*(out / "reports").glob("*.msgpack"), *(out / "reports").glob("*.detect.json")]:
         stale.unlink()
     run_id = run_id or f"r{os.getpid()}x{secrets.token_hex(3)}"
     port = port or free_port()

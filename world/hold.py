@@ -23,7 +23,7 @@ saturated (above v_s = tau_max / K) at the worst deceleration
 ``b = minv_min tau_max - minv_max (C2 |dq|^2 + G0)``, then in its linear part (speed
 decaying at the rate K minv_min at least; the velocity-quadratic and gravity drift is
 neglected there, where the speed is below v_s).  The sups and infs are those of
-:func:`agent.margins.model_bounds` over the scenario's parameter box; if b <= 0 the brake
+:func:`plant_bounds` over the scenario's parameter box; if b <= 0 the brake
 cannot be shown to stop the plant and a stale command is never held.  Far from every
 barrier the hold stays (a late command costs nothing there, up to the watchdog's bound);
 near one the world brakes at the first missed period.  Only the true state the world
@@ -38,11 +38,39 @@ import math
 import numpy as np
 
 from agent.barriers import Geometry, distance_terms
-from agent.margins import model_bounds, obstacle_motion
-from agent.models import make_model
+from agent.margins import obstacle_motion
+from agent.models import ELModel, make_model
 from wire.scenario import Scenario
 
-__all__ = ["HoldGuard"]
+__all__ = ["HoldGuard", "plant_bounds"]
+
+_Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only), as agent.margins
+_PARAM_POINTS = 5  # grid points per parameter axis of the box (its vertices included)
+_DIRS = 36  # unit velocity directions (|C(q, u) u| is even in u: half a circle would do)
+
+
+def plant_bounds(model: ELModel, box: np.ndarray) -> tuple[float, float, float, float]:
+    """(sup ||M^-1||, inf sigma_min(M^-1), sup |C(q, u) u| over |u| = 1, sup |G|) over the box and configurations.
+
+    The same grid sups as :func:`agent.margins.model_bounds` (whose ``minv_max, minv_min, C2, G0``
+    these are; ``tests/unit/world/test_hold.py`` checks they agree) without the nominal models'
+    error terms the world does not need, so the world starts in a tenth of the time.
+    """
+    axes = [np.linspace(lo, hi, _PARAM_POINTS) if hi > lo else np.array([lo]) for lo, hi in box]
+    grid = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    ang = np.linspace(0.0, 2.0 * np.pi, 2 * _DIRS, endpoint=False)
+    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    qs = np.linspace(0.0, 2.0 * np.pi, _Q_GRID, endpoint=False) if model.name == "planar2" else np.zeros(1)
+    minv_max, minv_min, c2, g0 = 0.0, math.inf, 0.0, 0.0
+    for q2 in qs:
+        q = np.array([0.0, q2])
+        minv, h0 = model.minv_h_many(q, np.zeros(2), grid)
+        sv = np.linalg.svd(minv, compute_uv=False)
+        minv_max, minv_min = max(minv_max, float(sv.max())), min(minv_min, float(sv.min()))
+        g0 = max(g0, float(np.linalg.norm(h0, axis=1).max()))
+        for u in dirs:
+            c2 = max(c2, float(np.linalg.norm(model.minv_h_many(q, u, grid)[1] - h0, axis=1).max()))
+    return minv_max, minv_min, c2, g0
 
 
 class HoldGuard:
@@ -61,9 +89,7 @@ class HoldGuard:
         truth = np.asarray(sc.model.true_params, dtype=float)
         box = np.asarray(sc.model.param_bounds, dtype=float) if sc.model.param_bounds is not None \
             else np.stack([truth, truth], axis=1)  # no box stated: the plant the world integrates
-        mb = model_bounds(model, box, truth[None, :])
-        self.minv_max, self.minv_min = mb.minv_max, mb.minv_min
-        self.C2, self.G0 = mb.C2, mb.G0
+        self.minv_max, self.minv_min, self.C2, self.G0 = plant_bounds(model, box)
         self.tau_max = float(sc.control.tau_max)
         self.K = float(sc.control.K)
         self.d = sc.dof

@@ -63,6 +63,21 @@ def _reports(folder: Path) -> dict[str, ReportMsg]:
     return out
 
 
+def _checkpoints(folder: Path, reported: dict[str, int]) -> list[dict]:
+    """The checkpoints of every agent incarnation whose final report is not in ``reported`` (proc ->
+    incarnation): a SIGKILLed follower's detections survive it (unreadable files are skipped)."""
+    out = []
+    for p in sorted(folder.glob("*.detect.json")):
+        try:
+            body = json.loads(p.read_text())
+            proc, inc = str(body["proc"]), int(body["incarnation"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if reported.get(proc) != inc:
+            out.append(body)
+    return out
+
+
 def _pairs(rows: list, into: dict[int, int]) -> None:
     for k, n in rows or []:
         into[int(k)] = into.get(int(k), 0) + int(n)
@@ -93,6 +108,11 @@ def gather(out: Path, faults: list[Fault], inj: Injector, dt: float, duration_s:
             continue
         _pairs(rep.body.get("rejected_at", []), rejected)
         for kind, rows in (rep.body.get("detections") or {}).items():
+            _pairs(rows, detections.setdefault(kind, {}))
+    # the incarnations that sent no report (killed): their last checkpoint (agent.loop.AgentLoop.checkpoint)
+    for body in _checkpoints(out / "reports", {n: r.hdr.incarnation for n, r in reps.items()}):
+        _pairs(body.get("rejected_at", []), rejected)
+        for kind, rows in (body.get("detections") or {}).items():
             _pairs(rows, detections.setdefault(kind, {}))
     events = []
     path = out / "logs" / "recorder-events.jsonl"

@@ -113,3 +113,18 @@ def test_the_world_brakes_a_stale_command_near_a_barrier_at_the_first_missed_per
     assert loop.sup.watchdog_ticks == 0
     # the brake, not the held push: the speed toward the obstacle fell
     assert loop.world.dq[0][0] > dq_before[0]
+
+
+def test_plant_bounds_agree_with_the_margins_module(paper) -> None:
+    """The world's lean sups equal agent.margins.model_bounds' on the same box (an independent loop)."""
+    from agent.margins import model_bounds
+    from agent.models import make_model
+    from world.hold import plant_bounds
+
+    sc, _, guard = paper
+    model = make_model(sc.model.kind)
+    box = np.asarray(sc.model.param_bounds, dtype=float)
+    mb = model_bounds(model, box, np.asarray(sc.model.true_params)[None, :])
+    got = plant_bounds(model, box)
+    assert np.allclose(got, (mb.minv_max, mb.minv_min, mb.C2, mb.G0), rtol=1e-9, atol=1e-12)
+    assert (guard.minv_max, guard.minv_min, guard.C2, guard.G0) == got

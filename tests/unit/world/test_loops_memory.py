@@ -151,7 +151,9 @@ def test_handshake_waits_for_every_expected_process(tmp_path) -> None:
 
 def test_a_lost_follower_is_braked_then_the_lockstep_run_aborts(tmp_path) -> None:
     sc = small(4.0)
-    swarm = Swarm(sc, tmp_path, RunOptions(wait_timeout_s=3.0))
+    # ten followers build their filters in threads of one process (the GIL): under load that alone
+    # takes more than the 9 s the world's handshake allows with 3.0
+    swarm = Swarm(sc, tmp_path, RunOptions(wait_timeout_s=10.0))
     victim = agent_proc(sc.follower_ids[0])
     swarm.start()
     swarm.wait_tick(20)  # then the victim's process vanishes (its token goes, its puts stop)

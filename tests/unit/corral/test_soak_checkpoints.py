@@ -1,0 +1,40 @@
+"""A killed follower's detections survive it: agent checkpoints read by corral.soak.evidence."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from agent.loop import AgentLoop
+from corral.runtime.conf import RunOptions
+from corral.runtime.memory import MemoryHub
+from corral.runtime.node import Node
+from corral.soak.evidence import _checkpoints
+from wire.scenario import load_scenario
+
+PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
+
+
+def test_the_checkpoint_of_a_follower_is_what_its_detector_counted(tmp_path) -> None:
+    sc = load_scenario(PAPER)
+    node = Node("agent-3", "t", MemoryHub().bus("agent-3"), report_dir=str(tmp_path))
+    loop = AgentLoop(node, sc, 3, RunOptions())
+    det = loop.inbox.line.detect
+    det.released(src=1, seq=10, tick=12, tick_delay_s=0.2, configured_s=0.2)
+    det.released(src=1, seq=14, tick=260, tick_delay_s=0.2, configured_s=0.2)  # 3 lost: a gap at t = 5.2 s
+    det.released(src=1, seq=15, tick=300, tick_delay_s=2.0, configured_s=0.2)  # 1.8 s late at t = 6 s
+    loop.checkpoint()
+    files = list(tmp_path.glob("*.detect.json"))
+    assert [f.name for f in files] == [f"agent-3.{node.incarnation}.detect.json"]
+    body = json.loads(files[0].read_text())
+    assert body["detections"] == {"gap": [[5, 3]], "late": [[6, 1]]}
+    # no final report from this incarnation (killed): its checkpoint counts; with the report, it does not
+    assert _checkpoints(tmp_path, {}) == [body]
+    assert _checkpoints(tmp_path, {"agent-3": node.incarnation}) == []
+    assert _checkpoints(tmp_path, {"agent-3": node.incarnation + 1}) == [body]  # a later incarnation reported
+
+
+def test_unreadable_checkpoints_are_skipped(tmp_path) -> None:
+    (tmp_path / "agent-1.5.detect.json").write_text("{not json")
+    (tmp_path / "agent-2.5.detect.json").write_text(json.dumps({"proc": "agent-2"}))
+    assert _checkpoints(tmp_path, {}) == []
