@@ -27,6 +27,7 @@ from pathlib import Path
 
 import msgspec
 
+from corral.runtime.conf import _priority
 from wire.jsonsafe import json_safe
 from wire.overrides import with_overrides
 from wire.scenario import ScenarioError, load_scenario
@@ -54,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
     p.add_argument("--speed", type=float, default=1.0, help="realtime: simulated seconds per wall second")
+    p.add_argument("--rt-priority", type=_priority, default=0, metavar="N",
+                   help="realtime: SCHED_FIFO priority N for every node (world and router N+1) when the process "
+                        "may have it (root, CAP_SYS_NICE); keeps the swarm's clock when other work loads the machine")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -92,7 +96,8 @@ def run_soak(sc, args: argparse.Namespace, faults: list, nemeses: list[str], dur
     from .soak.verdict import fault_rows, invariants
 
     out = Path(args.out)
-    opts = RunOptions(clock=args.clock, speed=args.speed, netem_faults=str(plan.resolve()))
+    opts = RunOptions(clock=args.clock, speed=args.speed, netem_faults=str(plan.resolve()),
+                      rt_priority=args.rt_priority if args.clock == "realtime" else 0)
     inj = Injector(sc, faults, speed=args.speed)
     log.info("soak: %d faults over %g s (%s clock); schedule in %s", len(faults), duration_s, args.clock,
              out / "soak-schedule.json")

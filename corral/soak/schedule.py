@@ -38,6 +38,9 @@ SLOT_S = 30.0  # a long soak's slot (window + settle); a short one squeezes ever
 #: longest window of each kind, s (kill: time dead before the restart; pause: below Zenoh's 10 s lease)
 MAX_WINDOW_S = {"kill": 1.0, "pause": 3.0, "loss": 6.0, "delay_spike": 5.0, "duplicate": 6.0, "reorder": 6.0,
                 "partition": 6.0, "clock_offset": 6.0, "garbage": 3.0, "disk_full": 6.0, "recorder_kill": 1.0}
+#: a kill ends at least this long before the run does: its restart needs the start-up of a new
+#: interpreter and filter (2 s on a quiet machine, 9 s seen at load 17) before it can rejoin
+KILL_ROOM_S = 20.0
 WINDOW_FRACTION = 0.4  # of a slot at most; the rest is settle time (kill: the restart takes seconds)
 
 
@@ -126,6 +129,7 @@ def build_schedule(seed: int, duration_s: float, nemeses: list[str], sc: Scenari
         cycle = kinds[:]
         rng.shuffle(cycle)
         order += cycle
+    order = _kills_early_enough(order[:n], duration_s, slot)
     phi = delay_bound_s(sc)
     out, pauses = [], 0
     for i, kind in enumerate(order[:n]):
@@ -134,6 +138,26 @@ def build_schedule(seed: int, duration_s: float, nemeses: list[str], sc: Scenari
         out.append(_fault(kind, round(t0, 3), round(t0 + window, 3), rng, sc, phi, pauses))
         pauses += kind == "pause"
     return out
+
+
+def _kills_early_enough(order: list[str], duration_s: float, slot: float) -> list[str]:
+    """``order`` with every kill whose window would end within :data:`KILL_ROOM_S` of the end swapped
+    with the latest earlier fault that is not a kill and leaves the room (deterministic)."""
+    order = list(order)
+    latest = duration_s - KILL_ROOM_S
+
+    def kill_end(i: int) -> float:
+        return WARMUP_S + i * slot + min(MAX_WINDOW_S["kill"], WINDOW_FRACTION * slot)
+
+    for i in range(len(order) - 1, -1, -1):
+        if order[i] != "kill" or kill_end(i) <= latest:
+            continue
+        j = next((j for j in range(i - 1, -1, -1) if order[j] != "kill" and kill_end(j) <= latest), None)
+        if j is None:
+            raise ValueError(f"--duration {duration_s:g} s leaves no room for a kill to rejoin "
+                             f"({KILL_ROOM_S:g} s before the end)")
+        order[i], order[j] = order[j], order[i]
+    return order
 
 
 def net_plan(faults: list[Fault], dt: float, seed: int) -> list[NetFault]:

@@ -56,3 +56,18 @@ def test_spike_beyond_phi_and_net_plan_in_ticks(sc) -> None:
     off = next(p for p in plan if p.kind == "clock_offset")
     f = next(f for f in faults if f.kind == "clock_offset")
     assert off.sender == int(f.target.split("-")[1]) and off.k0 * 0.02 >= f.t_start - 0.02 and off.k1 * 0.02 >= f.t_end
+
+
+@pytest.mark.parametrize("duration", [60.0, 180.0])
+def test_every_kill_leaves_its_restart_room_to_rejoin(sc, duration) -> None:
+    """A kill late in the run left its restart no time to rejoin (seen: seed 2, 180 s, kill at 163 s)."""
+    from corral.soak.schedule import KILL_ROOM_S
+
+    for seed in range(8):  # seed 2 at 180 s put its kill in the last slot before the fix
+        faults = build_schedule(seed, duration, parse_nemeses("all"), sc)
+        assert sorted({f.kind for f in faults}) == sorted(KINDS)
+        for f in faults:
+            if f.kind == "kill":
+                assert f.t_end <= duration - KILL_ROOM_S, (seed, f)
+        for a, b in zip(faults, faults[1:]):
+            assert a.t_end < b.t_start
