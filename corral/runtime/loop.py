@@ -13,7 +13,7 @@ import logging
 import resource
 import time
 from collections import Counter
-from typing import Callable, NoReturn
+from typing import Callable
 
 from wire.messages import CtlMsg
 
@@ -92,14 +92,27 @@ class NodeLoop:
             raise Stop(f"{msg.what} from {msg.hdr.sender}" + (f": {msg.reason}" if msg.reason else ""), 0)
         return msg
 
-    def world_gone(self) -> NoReturn:
+    def world_gone(self) -> None:
         """The world's token vanished: a stop/abort may still be queued behind it (another subscription);
-        take it (:class:`Stop` 0), else fail (:class:`Stop` 1)."""
-        deadline = time.monotonic() + WORLD_GONE_GRACE_S
+        take it (:class:`Stop` 0).  If the token comes back within the grace (the world's session to the
+        router dropped and reconnected: seen once in a 1 h soak at load 20), go on; else fail (:class:`Stop` 1).
+        Everything else that arrives meanwhile is handled as usual."""
+        t0 = time.monotonic()
+        deadline = t0 + WORLD_GONE_GRACE_S
         while (left := deadline - time.monotonic()) > 0:
             item = self.node.inbound.get(left)
-            if item is not None and item[0] == "ctl":
-                self.handle_ctl(item[1], item[2])
+            if item is None:
+                continue
+            tag, key, data = item
+            if tag == "ctl":
+                self.handle_ctl(key, data)
+            elif tag == "alive" and key.rsplit("/", 1)[-1] == "world":
+                if data == b"+":
+                    log.warning("%s: the world's liveliness token is back after %.3f s; going on",
+                                self.node.proc, time.monotonic() - t0)
+                    return
+            else:
+                self.handle(tag, key, data)
         raise Stop("the world's liveliness token is gone", 1)
 
     def is_world_gone(self, tag: str, key: str, data: bytes) -> bool:

@@ -69,6 +69,20 @@ def test_world_gone_fails_but_a_queued_stop_wins() -> None:
     assert exc.value.code == 0 and "stop from world" in exc.value.reason
 
 
+def test_a_world_token_back_within_the_grace_is_not_a_failure() -> None:
+    """The world's session to the router dropped and reconnected (its token gone, then back at once):
+    the follower goes on; a token that stays gone still fails it."""
+    loop, world, hub = setup()
+    world.bus.close()
+    back = hub.bus("world-reconnected")
+    Node("world", "t", back).declare_alive()
+    loop.drain(0.5)  # no Stop: the token came back within the grace
+    back.close()  # and a disappearance that lasts still fails the follower
+    with pytest.raises(Stop) as exc:
+        loop.drain(2.0)
+    assert exc.value.code == 1 and "liveliness token is gone" in exc.value.reason
+
+
 def test_realtime_slots_spread_the_followers_over_the_middle_of_the_period() -> None:
     """Every follower has its own slot in [0.2, 0.7] P, all different, in follower order."""
     loop, _, _ = setup()
