@@ -1,0 +1,98 @@
+"""Run mutmut on one module of the core with only the tests that module needs.
+
+    .venv/bin/python tests/mutmut_module.py PROFILE run [NAME ...]     # mutate, run
+    .venv/bin/python tests/mutmut_module.py PROFILE results            # list the survivors
+    .venv/bin/python tests/mutmut_module.py PROFILE show NAME          # one mutant's diff
+    .venv/bin/python tests/mutmut_module.py PROFILE score              # tests/mutation_score.py on it
+
+Why a wrapper: mutmut 3 reads one ``[tool.mutmut]`` (from ``pyproject.toml`` in the working
+directory) and runs, for each mutant, every selected test that calls the mutated function.  With
+one selection for the whole core, a surviving ``wire.scenario._validate`` mutant ran every test
+that loads a scenario (the QP's, the controller's, the world's: 10-25 s each on this machine),
+and a controller mutant ran the closed-loop filter tests (20 s).  Each profile here mutates one
+module with its own, narrower selection, in its own copy of the tree under
+``build/mutmut/PROFILE/`` (ignored by git; its ``mutants/`` holds mutmut's results, so the
+profiles' runs neither share nor reset each other's results).  The copy is refreshed from the
+work tree before every command, so a re-run sees the current tests and source.
+
+The commands run under ``nice -n 19`` with ``--max-children 1`` (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the directories the tests import or read (the packages, the scenario files, the tests)
+TREE = ["agent", "wire", "netem", "world", "corral", "scenarios", "tests"]
+U = "tests/unit"
+
+#: profile -> (the module mutated, the tests selected for it, extra pytest arguments of the selection)
+PROFILES: dict[str, tuple[str, list[str]]] = {
+    # the QP alone: its unit tests (PIQP against cvxpy/Clarabel) and the non-finite inputs;
+    # test_filters.py (closed loops through every filter, 5-20 s a test) is left to the suite
+    "qp": ("agent/qp.py", [f"{U}/agent/test_qp.py", f"{U}/agent/test_qp_slack.py", f"{U}/agent/test_non_finite.py"]),
+    # the controller: the control law written out, its held history and pair states, the
+    # non-finite inputs; not the closed-loop filter tests
+    "controller": ("agent/controller.py", [f"{U}/agent/test_control_law.py", f"{U}/agent/test_uncertainty.py",
+                                           f"{U}/agent/test_non_finite.py", f"{U}/agent/test_controller_sequence.py"]),
+    # the scenario loader: its own tests only, without the one that starts `corral check` as a
+    # subprocess (2 s; the same message is checked in-process by the others)
+    "scenario": ("wire/scenario.py", [f"{U}/wire/test_scenario.py", f"{U}/wire/test_expr.py",
+                                      f"--deselect={U}/wire/test_scenario.py::test_cli_bad_scenario_exits_2_one_line"]),
+    # the wire codec: its own tests
+    "codec": ("wire/codec.py", [f"{U}/wire/test_wire_codec.py"]),
+}
+
+
+def _mutmut_section(module: str, selection: list[str]) -> str:
+    # JSON arrays of strings are TOML arrays
+    return "\n".join([
+        "[tool.mutmut]",
+        f"source_paths = {json.dumps([module])}",
+        f"pytest_add_cli_args_test_selection = {json.dumps(selection)}",
+        f"also_copy = {json.dumps(TREE)}",
+        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x", "-W", "ignore"]',
+        "",
+    ])
+
+
+def refresh(profile: str) -> Path:
+    """Copy the work tree into ``build/mutmut/PROFILE`` with that profile's ``[tool.mutmut]``."""
+    module, selection = PROFILES[profile]
+    work = ROOT / "build" / "mutmut" / profile
+    work.mkdir(parents=True, exist_ok=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis")
+    for name in TREE:
+        shutil.rmtree(work / name, ignore_errors=True)
+        shutil.copytree(ROOT / name, work / name, ignore=ignore)
+    text = (ROOT / "pyproject.toml").read_text()
+    # replace the whole-core [tool.mutmut] table (the last table of the file, or up to the next one)
+    text = re.sub(r"(?ms)^\[tool\.mutmut\]\n.*?(?=^\[|\Z)", lambda _: _mutmut_section(module, selection), text)
+    (work / "pyproject.toml").write_text(text)
+    return work
+
+
+def main() -> None:
+    if len(sys.argv) < 3 or sys.argv[1] not in PROFILES:
+        sys.exit(f"usage: {sys.argv[0]} {{{','.join(PROFILES)}}} run|results|show|score [ARGS]")
+    profile, cmd, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
+    work = refresh(profile)
+    if cmd == "score":
+        args = [sys.executable, str(ROOT / "tests" / "mutation_score.py"), "--mutants", str(work / "mutants"),
+                "--equivalent", str(ROOT / "docs" / "testing.md")]
+    else:
+        mutmut = str(Path(sys.executable).with_name("mutmut"))
+        extra = ["--max-children", "1"] if cmd == "run" else []
+        args = ["nice", "-n", "19", mutmut, cmd, *extra, *rest]
+    sys.exit(subprocess.call(args, cwd=work, env=os.environ))
+
+
+if __name__ == "__main__":
+    main()
