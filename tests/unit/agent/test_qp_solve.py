@@ -145,3 +145,13 @@ def test_a_priority_scale_below_one_is_used_as_given(scale: float) -> None:
     qp = SafetyQP(2, 3, TAU_MAX, 1e6, priority_scale=scale, min_weight=1e-9)
     p = np.array([0.0, 0.5, 1.0])
     np.testing.assert_allclose(qp.weights(p), [10.0 ** (-(pk - 0.0) / scale) for pk in p], rtol=1e-12)
+
+
+def test_the_solvers_print_nothing(capfd: pytest.CaptureFixture[str]) -> None:
+    """A controller solves every tick: PIQP's own progress output (verbose) must stay off, for the
+    hard and the slack problem (captured at the file descriptor: PIQP prints from C++)."""
+    qp = SafetyQP(2, 2, TAU_MAX, 1e6)
+    res = qp.solve(np.array([3.0, 1.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-5.0, -5.0]), np.zeros(2))
+    assert res.mode == "slack"  # both problems were solved
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
