@@ -13,6 +13,7 @@ torque) is checked too.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 from pathlib import Path
 
@@ -55,10 +56,15 @@ class Recorder:
         return [np.array([7.0, 8.0])]
 
 
-def spec_with(v0: np.ndarray):  # noqa: ANN201
+@functools.cache
+def paper_spec():  # noqa: ANN201
     sc = load_scenario(PAPER)
     sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, filter="none"))
-    spec = follower_specs(sc)[0]
+    return follower_specs(sc, only=0)[0]
+
+
+def spec_with(v0: np.ndarray):  # noqa: ANN201
+    spec = paper_spec()
     # a box wide enough that (12) moves freely, narrow in one parameter so the projection acts
     return replace(spec, v0=v0, geometry=replace(spec.geometry, radii=np.zeros(0), con_a=np.zeros((0, 2)),
                                                  con_b=np.zeros(0)), theta_bounds=np.array([[-5.0, 5.0], [-5.0, 5.0], [0.54, 0.56]]),
@@ -247,3 +253,28 @@ def test_hold_history_writes_only_the_skipped_ticks(last: int, k: int) -> None:
     expect = before.copy()
     expect[sorted(skipped)] = src
     np.testing.assert_array_equal(ctrl.hist, expect)
+
+
+@pytest.mark.parametrize("unheard", [False, True])
+def test_a_sample_from_tick_0_is_used_until_its_own_state_leaves_the_history(unheard: bool) -> None:
+    """The own history holds the last HISTORY ticks (k - HISTORY + 1 .. k): a sample sent at tick 0
+    is paired with the own state of tick 0 up to tick HISTORY - 1, and is stale at tick HISTORY
+    (its own state is gone).  With every in-neighbour heard and with one never heard."""
+    rng = np.random.default_rng(11)
+    spec = spec_with(rng.normal(size=2))
+    ctrl = FollowerController(spec)
+    ctrl.filter = Recorder(rng, 2)
+    ref = Model(spec)
+    ob = ObstacleState(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+    senders = spec.neighbors[1:] if unheard else spec.neighbors
+    stale = []
+    for i, k in enumerate([0, 1, HISTORY - 1, HISTORY, HISTORY + 1]):
+        inbox = [NeighborState(n, 0, rng.normal(size=2), rng.normal(size=2), rng.normal(size=2))
+                 for n in senders] if i == 1 else []
+        q, dq = rng.normal(size=2), rng.normal(size=2)
+        out = ctrl.step(k, q, dq, inbox, ob)
+        tau_bar, n_stale = ref.step(k, q, dq, inbox)
+        np.testing.assert_allclose(out.tau_bar, tau_bar, rtol=1e-10, atol=1e-10)
+        assert out.stale == n_stale
+        stale.append(n_stale)
+    assert stale == [0, 0, 0, len(senders), len(senders)]
