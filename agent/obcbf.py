@@ -33,6 +33,7 @@ from .barriers import BarrierTerms, Geometry
 from .deadlock import DeadlockEscape
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
 from .margins import ModelBounds, RowMargins, end_of_period_bound
+from .obcbf_fast import certify_nominal, fast_path_applies
 from .pairs import PairStates, neighbour_discs
 from .qp import SafetyQP
 from .squeeze import stadium_points
@@ -47,7 +48,6 @@ __all__ = ["DerivedMargins", "PairParams", "ObCbfParams", "ObCbfFilter", "vertex
 #: not cover its interior (M^{-1} is not affine in theta; tests/test_filters.py found 0.07 of violation
 #: with 2), 3 per axis did not show any in the same test
 GRID_POINTS = 3
-
 
 
 @dataclass(frozen=True)
@@ -183,6 +183,11 @@ class ObCbfFilter(QPFilter):
             self.qp_x = SafetyQP(spec.model.dof, (nb_main + self.n_extra) * len(self.vertices), spec.gains.tau_max,
                                  params.qp.slack_penalty)
             self._pad_c = np.zeros((self.n_extra, spec.model.dof))
+        # the scalar pass of the common step (agent.obcbf_fast), with its constants as floats
+        self.fast = fast_path_applies(self)
+        if self.fast:
+            self.lo_f, self.hi_f, self._kJ_f, self._N_f = self.lo.tolist(), self.hi.tolist(), \
+                np.broadcast_to(self._kJ, (self.nb,)).tolist(), np.broadcast_to(self.N, (self.nb,)).tolist()
 
     def _setup_pairs(self, spec: FollowerSpec, params: ObCbfParams) -> None:
         """Rows for the neighbours as discs of radius 2 r: geometry [obstacles, pairs, half-planes]."""
@@ -223,6 +228,8 @@ class ObCbfFilter(QPFilter):
                                                   self.needed_ob)
             if active.any():
                 strips = (type(ob)(p_eff, v_eff, ob.a), active)
+        if self.fast and strips is None and (out := certify_nominal(self, q, dq, tau_bar, ob.p, ob.v, ob.a, tau_prev)):
+            return out
         minv, hbar, s, bt = self.nominal(q, dq, ob)
         delta_hat, n_t = self.observer.estimate(bt.psi, t)
         assert self.qp is not None
