@@ -107,6 +107,10 @@ class FollowerController:
         # follower-follower rows: the rows of _nbr that are followers, in the filter's order
         pp = getattr(self.filter, "pairs", None)
         self._pair_rows = [self._nbr_row[n] for n in pp.neighbours] if pp is not None else []
+        # the scalar law of d = 2 (_step2) when the model offers its regressor products in floats
+        law2 = getattr(spec.model, "regress2", None)
+        self._law2 = law2 if d == 2 and self.lo.size == 3 and law2 is not None else None
+        self._box = (self.lo.tolist(), self.hi.tolist())
 
     @property
     def qp(self) -> SafetyQP | None:
@@ -167,6 +171,8 @@ class FollowerController:
 
     def step(self, k: int, q: np.ndarray, dq: np.ndarray, inbox: list[NeighborState], obstacles: ObstacleState) -> StepOutput:
         """Compute the torque for tick ``k`` from measured (q, dq) and delivered messages."""
+        if self._law2 is not None:
+            return self._step2(k, q, dq, inbox, obstacles)
         spec, g = self.spec, self.spec.gains
         dt = spec.dt
         t = k * dt
@@ -175,14 +181,7 @@ class FollowerController:
         row[:d] = q
         row[d : 2 * d] = dq
         row[2 * d :] = self.v_hat
-        for msg in inbox:
-            r = self._nbr_row.get(msg.sender)
-            if r is not None and msg.seq > self._nbr_seq[r]:
-                self._nbr_seq[r] = msg.seq
-                nrow = self._nbr[r]
-                nrow[:d] = msg.q
-                nrow[d : 2 * d] = msg.dq
-                nrow[2 * d :] = msg.v
+        self._receive(inbox)
         sums, stale = self._coupling(k)
         pos, vel, obs = sums[:d], sums[d : 2 * d], sums[2 * d :]
         vdot = -g.lam * obs  # observer (6)
@@ -202,6 +201,56 @@ class FollowerController:
         self.v_hat = self.v_hat + dt * vdot
         self.tau_prev = tau
         return StepOutput(tau, tau_bar, out.s, out.mode, out.qp_ns, stale)
+
+    def _receive(self, inbox: list[NeighborState]) -> None:
+        """Keep the newest delivered message of each in-neighbour (rows [q, dq, v])."""
+        d = self.d
+        for msg in inbox:
+            r = self._nbr_row.get(msg.sender)
+            if r is not None and msg.seq > self._nbr_seq[r]:
+                self._nbr_seq[r] = msg.seq
+                nrow = self._nbr[r]
+                nrow[:d] = msg.q
+                nrow[d : 2 * d] = msg.dq
+                nrow[2 * d :] = msg.v
+
+    def _step2(self, k: int, q: np.ndarray, dq: np.ndarray, inbox: list[NeighborState],
+               obstacles: ObstacleState) -> StepOutput:
+        """:meth:`step` for d = 2: the law (6)-(12) in Python floats, the operations of the reference in its order.
+
+        Two dozen numpy calls on 2-vectors cost several times their arithmetic; the only
+        rounding that may differ is that of the regressor products (numpy may fuse them),
+        ``tests/unit/agent/test_control_fast.py`` compares both paths (Hypothesis, 1e-12).
+        """
+        spec, g = self.spec, self.spec.gains
+        dt = spec.dt
+        q1, q2 = q.tolist()
+        d1, d2 = dq.tolist()
+        v1, v2 = self.v_hat.tolist()
+        self.hist[k % HISTORY] = (q1, q2, d1, d2, v1, v2)
+        self._receive(inbox)
+        sums, stale = self._coupling(k)
+        p1, p2, w1, w2, o1, o2 = sums.tolist()
+        lam, sigma = -g.lam, g.sigma
+        vd1, vd2 = lam * o1, lam * o2  # observer (6)
+        z1, z2 = v1 - sigma * p1, v2 - sigma * p2  # (7)
+        zz1, zz2 = vd1 - sigma * w1, vd2 - sigma * w2  # (10)
+        e1, e2 = d1 - z1, d2 - z2  # (8)
+        th = self.theta_hat.tolist()
+        yt1, yt2, ye1, ye2, ye3 = self._law2(q2, d1, d2, zz1, zz2, z1, z2, th, e1, e2)
+        nk = -g.K
+        tau_bar = np.array([nk * e1 + yt1, nk * e2 + yt2])  # (11)
+        if self._pair_rows:
+            out = self.filter.apply(k * dt, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
+        else:
+            out = self.filter.apply(k * dt, q, dq, tau_bar, obstacles, self.tau_prev)
+        gain = dt * g.Xi  # adaptive law (12), projected onto the box
+        (l1, l2, l3), (h1, h2, h3) = self._box
+        self.theta_hat = np.array([min(max(th[0] - gain * ye1, l1), h1), min(max(th[1] - gain * ye2, l2), h2),
+                                   min(max(th[2] - gain * ye3, l3), h3)])
+        self.v_hat = np.array([v1 + dt * vd1, v2 + dt * vd2])
+        self.tau_prev = out.tau
+        return StepOutput(out.tau, tau_bar, out.s, out.mode, out.qp_ns, stale)
 
     def state_vector(self) -> np.ndarray:
         """Internal state for digests: v_hat, theta_hat, observer eta."""

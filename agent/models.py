@@ -86,6 +86,17 @@ class Planar2:
             ]
         )
 
+    def regress2(self, q2: float, d1: float, d2: float, x1: float, x2: float, y1: float, y2: float,
+                 theta: list[float], e1: float, e2: float) -> tuple[float, float, float, float, float]:
+        """``(Y theta, Y^T e)`` of :meth:`regressor` in Python floats (d = 2, the control law's hot path)."""
+        c, s = math.cos(q2), math.sin(q2)
+        th1, th2, th3 = theta
+        y12 = 2.0 * c * x1 + c * x2 - s * d2 * y1 - s * (d1 + d2) * y2
+        y22 = c * x1 + s * d1 * y1
+        y23 = x1 + x2
+        return (x1 * th1 + y12 * th2 + x2 * th3, 0.0 * th1 + y22 * th2 + y23 * th3,
+                x1 * e1 + 0.0 * e2, y12 * e1 + y22 * e2, x2 * e1 + y23 * e2)
+
     def minv_h(self, q: np.ndarray, dq: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(M^{-1}, h) with h = C dq + G, in closed form (2x2)."""
         a1, a2, a3 = float(theta[0]), float(theta[1]), float(theta[2])
@@ -151,6 +162,13 @@ class PointMass:
 
     def regressor(self, q: np.ndarray, dq: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.array([[float(x[0]), 1.0, 0.0], [float(x[1]), 0.0, 1.0]])
+
+    def regress2(self, q2: float, d1: float, d2: float, x1: float, x2: float, y1: float, y2: float,
+                 theta: list[float], e1: float, e2: float) -> tuple[float, float, float, float, float]:
+        """``(Y theta, Y^T e)`` of :meth:`regressor` in Python floats."""
+        m, g1, g2 = theta
+        return (x1 * m + 1.0 * g1 + 0.0 * g2, x2 * m + 0.0 * g1 + 1.0 * g2,
+                x1 * e1 + x2 * e2, 1.0 * e1 + 0.0 * e2, 0.0 * e1 + 1.0 * e2)
 
     def minv_h(self, q: np.ndarray, dq: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = float(theta[0])
