@@ -33,6 +33,7 @@ from .barriers import BarrierTerms, Geometry
 from .deadlock import DeadlockEscape
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
 from .margins import ModelBounds, RowMargins, end_of_period_bound
+from .membership import SetMembership
 from .pairs import PairStates, neighbour_discs
 from .qp import SafetyQP
 from .squeeze import stadium_points
@@ -78,6 +79,8 @@ class DerivedMargins:
     speeds: np.ndarray | None = None
     N_table: np.ndarray | None = None
     J_table: np.ndarray | None = None
+    #: shrink the box with every measured period (agent.membership); the grid rows follow it
+    set_membership: bool = False
 
 
 @dataclass(frozen=True)
@@ -144,6 +147,10 @@ class ObCbfFilter(QPFilter):
             self.a1, self.a0 = params.barrier.alpha1, params.barrier.alpha0
             self.W = self.derived.bounds.W
             self._fold_end_of_period()
+        #: the parameters consistent with the measurements so far (agent.membership), None = off
+        self.membership = None
+        if self.derived is not None and self.derived.set_membership:
+            self.membership = SetMembership(spec.model, spec.theta_bounds, spec.dt)
         sweep = None if self.derived is None else self.derived.sweep_s
         self.sweep = sweep if sweep is not None and np.any(sweep > 0) else None
         if self.sweep is not None:
@@ -312,6 +319,9 @@ class ObCbfFilter(QPFilter):
         error on their normal (the observer tracks the own rows only).
         """
         assert self.qp is not None
+        if self.membership is not None and self.membership.update(q, dq, tau_prev):
+            # the box shrank: the grid models span the parameters still consistent with the plant
+            self.vertices = parameter_grid(self.membership.box, GRID_POINTS)
         brake = -self.K * dq
         tau_nom = tau_bar
         ob_p = ob.p

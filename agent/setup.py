@@ -144,7 +144,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
             safety = dataclasses.replace(safety, derived=DerivedMargins(
                 mb, rm, sweep, needed, motion.speed, pairs, deadlock=s.deadlock, backup=backup,
                 squeeze_needed_ob=needed_ob, squeeze_mask=mask, squeeze_step_s=MASK_STEP_S,
-                speeds=speeds, N_table=N_tab, J_table=J_tab))
+                speeds=speeds, N_table=N_tab, J_table=J_tab, set_membership=s.set_membership))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

@@ -137,6 +137,9 @@ class Safety(_Base):
     backup: bool = False
     #: derived margins at the follower's own speed (a table over speeds), not only at the leaders' speed
     speed_margins: bool = True
+    #: shrink the parameter box with every measured period (set-membership; agent/membership.py): the
+    #: derived rows' model grid then spans only the parameters consistent with the plant's measurements
+    set_membership: bool = True
 
 
 class Leader(_Base):

@@ -1,0 +1,261 @@
+"""Set-membership identification: shrink the known parameter box with every measured period.
+
+The derived rows are robust over a grid of models of the box (agent.obcbf.vertex_rows).
+On a wide box (true parameters on its edge, near-singular corners) that robustness leaves
+almost no certified authority: a torque that moves the follower away from one barrier
+under one model moves it toward another barrier under another, the hard QP is infeasible
+and the slack QP's least-violation torque is about 0 -- the follower coasts into the wall
+(campaign gen-0043) or is overrun in a pocket (gen-0035, gen-0046); docs/safety.md,
+"Set-membership".  But every period measures the plant: an Euler-Lagrange model is linear
+in its parameters, ``M(q) ddq + C(q, dq) dq + G(q) = Y(q, dq, ddq, dq) theta = tau``, and
+with the mean acceleration over the period ``a = (dq_{k+1} - dq_k) / T`` under the held
+torque
+
+    |Y(q_k, dq_k, a, dq_k) theta - tau_k| = |M(q_k) (a - ddq(t_k))| <= |M| T / 2 sup |dddq|,
+
+so the true theta lies in the slab ``|y_j . theta - tau_j| <= eps`` of each joint j.
+:func:`shrink_box` intersects the box with the slabs (interval propagation: sound, the
+result contains every theta of the old box that lies in the slabs), so the box only
+shrinks and always contains the true parameters -- provided the torque the plant held is
+the one the controller computed (see the module docs in docs/safety.md for the hold).
+
+``eps`` (:func:`residual_bound`) follows from sups over the original box (grid sups like
+agent.margins.model_bounds): the speed over the period from the smallest fixed point of
+``v = |dq_k| + T A(v)`` with ``A(v) = minv_max (|tau| + C2 v^2 + G0)`` (the sup of the
+acceleration), then
+
+    |dddq| <= Dm v (|tau| + C2 v^2 + G0) + minv_max (Hq v^3 + 2 C2 v A + Gq v)
+
+with ``Dm`` the configuration rate of ``M^{-1}``, ``Hq`` that of the velocity-quadratic
+part of ``h``, ``Gq`` that of ``G`` (per unit speed).  Pure, numpy only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .models import ELModel
+
+__all__ = ["MembershipBounds", "membership_bounds", "residual_bound", "shrink_box", "SetMembership"]
+
+_Q_GRID = 73
+_PARAM_POINTS = 5
+_DIRS = 36
+_FD = 1e-6
+
+
+@dataclass(frozen=True)
+class MembershipBounds:
+    """Sups over the original box and every configuration (per unit speed where marked)."""
+
+    M_max: float  # sup ||M||_2
+    minv_max: float  # sup ||M^{-1}||_2
+    C2: float  # sup |C(q, u) u| over |u| = 1
+    G0: float  # sup |G|
+    Dm: float  # sup ||d M^{-1}/dq . u||_2 over |u| = 1
+    Hq: float  # sup |d/dq (C(q, u) u) . u| over |u| = 1
+    Gq: float  # sup |dG/dq . u| over |u| = 1
+
+
+def _box_grid(box: np.ndarray, points: int) -> np.ndarray:
+    axes = [np.linspace(lo, hi, points) if hi > lo else np.array([lo]) for lo, hi in box]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1)
+
+
+_CACHE: dict[tuple[str, bytes], "MembershipBounds"] = {}
+
+
+def membership_bounds(model: ELModel, box: np.ndarray) -> MembershipBounds:
+    """Cached :func:`_membership_bounds` (every follower of a scenario shares the known box)."""
+    key = (model.name, np.asarray(box, float).tobytes())
+    if key not in _CACHE:
+        _CACHE[key] = _membership_bounds(model, box)
+    return _CACHE[key]
+
+
+def _membership_bounds(model: ELModel, box: np.ndarray) -> MembershipBounds:
+    """Grid sups of :class:`MembershipBounds` over ``box`` (p, 2), central differences in q.
+
+    Only q2 matters for planar2 (M, C depend on q2) and nothing for the point mass.  The
+    velocity-quadratic part is a quadratic form in u, ``h_C(u) = u1^2 H11 + 2 u1 u2 H12 + u2^2 H22``,
+    and the q-derivatives are linear in the direction, so three evaluations per configuration
+    give every direction u of the unit circle exactly.
+    """
+    grid = _box_grid(np.asarray(box, float), _PARAM_POINTS)
+    ang = np.linspace(0.0, 2.0 * np.pi, _DIRS, endpoint=False)
+    u1, u2 = np.cos(ang), np.sin(ang)
+    qs = np.linspace(0.0, 2.0 * np.pi, _Q_GRID, endpoint=False) if model.name == "planar2" else np.zeros(1)
+    M_max = minv_max = C2 = G0 = Dm = Hq = Gq = 0.0
+    zero = np.zeros(2)
+    e1, e2, e12 = np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([1.0, 1.0])
+
+    def quad(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(minv, G, h_C over the directions (G, K, 2)) at q."""
+        minv, g = model.minv_h_many(q, zero, grid)
+        h11 = model.minv_h_many(q, e1, grid)[1] - g
+        h22 = model.minv_h_many(q, e2, grid)[1] - g
+        h12 = 0.5 * (model.minv_h_many(q, e12, grid)[1] - g - h11 - h22)
+        hc = (u1[None, :, None] ** 2 * h11[:, None] + 2 * (u1 * u2)[None, :, None] * h12[:, None]
+              + u2[None, :, None] ** 2 * h22[:, None])
+        return minv, g, hc
+
+    for q2 in qs:
+        q = np.array([0.0, q2])
+        minv, g, hc = quad(q)
+        sv = np.linalg.svd(minv, compute_uv=False)
+        minv_max = max(minv_max, float(sv.max()))
+        M_max = max(M_max, float(1.0 / sv.min()))
+        G0 = max(G0, float(np.linalg.norm(g, axis=1).max()))
+        C2 = max(C2, float(np.linalg.norm(hc, axis=2).max()))
+        dmi, dg, dhc = [], [], []
+        for e in (e1, e2):
+            mp, gp, hp = quad(q + _FD * e)
+            mm, gm, hm = quad(q - _FD * e)
+            dmi.append((mp - mm) / (2 * _FD))
+            dg.append((gp - gm) / (2 * _FD))
+            dhc.append((hp - hm) / (2 * _FD))
+        # along u: d/dq . u = u1 d/dq1 + u2 d/dq2
+        Dmu = u1[:, None, None, None] * dmi[0][None] + u2[:, None, None, None] * dmi[1][None]  # (K, G, 2, 2)
+        Dm = max(Dm, float(np.linalg.svd(Dmu.reshape(-1, 2, 2), compute_uv=False).max()))
+        Gu = u1[:, None, None] * dg[0][None] + u2[:, None, None] * dg[1][None]
+        Gq = max(Gq, float(np.linalg.norm(Gu, axis=2).max()))
+        Hu = u1[None, :, None] * dhc[0] + u2[None, :, None] * dhc[1]  # (G, K, 2): d/dq h_C(u) . u
+        Hq = max(Hq, float(np.linalg.norm(Hu, axis=2).max()))
+    return MembershipBounds(M_max=M_max, minv_max=minv_max, C2=C2, G0=G0, Dm=Dm, Hq=Hq, Gq=Gq)
+
+
+def residual_bound(mb: MembershipBounds, T: float, speed0: float, tau_norm: float, accel_mean: float,
+                   iters: int = 8) -> float:
+    """eps: the bound on |M(q_k) (a - ddq(t_k))| over one period (module docstring); inf if none.
+
+    A priori (continuity in time): the period's speed is at most the smallest fixed point
+    ``v_cap`` of ``v = speed0 + T A(v)``, ``A(v) = minv_max (|tau| + C2 v^2 + G0)``, reached by
+    iterating upward from speed0; without one (a torque that the box's most mobile model could
+    turn into a large speed within the period) there is no bound and the measurement is not used.
+    Then the measured mean acceleration ``accel_mean`` tightens it: with ``A`` the period's sup
+    of |ddq|, ``v`` of |dq| and ``J`` of |dddq|,
+
+        v <= speed0 + T A,   A <= accel_mean + T J,
+        J <= Dm v M_max A + minv_max (Hq v^3 + 2 C2 v A + Gq v)
+
+    (``d(M^{-1})/dt (tau - h) = d(M^{-1})/dt M ddq``).  The right-hand sides are increasing, so
+    iterating them from an upper bound (the a-priori caps) gives upper bounds at every step.
+    """
+    # the smallest fixed point of v = speed0 + T A(v) (continuity in time: the period's speed starts
+    # below it and cannot cross the band above it where v > speed0 + T A(v)); none: no bound
+    v = speed0
+    for _ in range(50):
+        v_next = speed0 + T * mb.minv_max * (tau_norm + mb.C2 * v * v + mb.G0)
+        if not v_next < 1e6:
+            return math.inf
+        done = v_next - v <= 1e-12 * max(v_next, 1.0)
+        v = v_next
+        if done:
+            break
+    else:
+        return math.inf
+    v_cap = v
+    A_cap = mb.minv_max * (tau_norm + mb.C2 * v_cap * v_cap + mb.G0)
+    A = A_cap
+
+    def jerk(v: float, A: float) -> float:
+        return mb.Dm * v * mb.M_max * A + mb.minv_max * (mb.Hq * v ** 3 + 2.0 * mb.C2 * v * A + mb.Gq * v)
+
+    J = jerk(v, A)
+    for _ in range(iters):
+        v = min(v_cap, speed0 + T * A)
+        J = jerk(v, A)
+        A = min(A_cap, accel_mean + T * J)
+    J = jerk(v, A)
+    return mb.M_max * 0.5 * T * J
+
+
+def shrink_box(box: np.ndarray, Y: np.ndarray, tau: np.ndarray, eps: float) -> np.ndarray:
+    """The box intersected with the slabs |Y_j . theta - tau_j| <= eps (interval propagation).
+
+    For each joint j and parameter i: y_ji theta_i lies in tau_j +- eps minus the range of the
+    other terms over the box, so theta_i's interval is cut to that; sound (no theta of the box
+    inside the slabs is lost).  Returns a new (p, 2) array; lo > hi on some axis means the box
+    and the slabs do not meet (the measurement contradicts the box).  Python floats: p is 3.
+    """
+    lo_b = [float(x) for x in box[:, 0]]
+    hi_b = [float(x) for x in box[:, 1]]
+    p = len(lo_b)
+    for j in range(Y.shape[0]):
+        y = [float(x) for x in Y[j]]
+        lo_t = [min(y[i] * lo_b[i], y[i] * hi_b[i]) for i in range(p)]
+        hi_t = [max(y[i] * lo_b[i], y[i] * hi_b[i]) for i in range(p)]
+        tj = float(tau[j])
+        for i in range(p):
+            yi = y[i]
+            if abs(yi) < 1e-12:
+                continue
+            r_lo = sum(lo_t) - lo_t[i]
+            r_hi = sum(hi_t) - hi_t[i]
+            x1 = (tj - eps - r_hi) / yi
+            x2 = (tj + eps - r_lo) / yi
+            if x1 > x2:
+                x1, x2 = x2, x1
+            if x1 > lo_b[i]:
+                lo_b[i] = x1
+            if x2 < hi_b[i]:
+                hi_b[i] = x2
+            if lo_b[i] > hi_b[i]:
+                return np.array([lo_b, hi_b]).T
+            lo_t[i] = min(yi * lo_b[i], yi * hi_b[i])
+            hi_t[i] = max(yi * lo_b[i], yi * hi_b[i])
+    return np.array([lo_b, hi_b]).T
+
+
+class SetMembership:
+    """The box of parameters consistent with every period measured so far (one follower).
+
+    ``update(q, dq, tau_held)`` is called at tick k with the state and the torque held over
+    [t_{k-1}, t_k] (the one computed at tick k - 1): it closes that period.  A
+    contradiction (empty intersection: the plant did not hold that torque, or the model
+    class is wrong) restores the original box, which contains the true parameters by the
+    scenario contract.  ``changed`` counts how often the box moved enough (``rebuild``,
+    a share of the original widths) for the caller to rebuild its model grid.
+    """
+
+    def __init__(self, model: ELModel, box: np.ndarray, T: float, rebuild: float = 0.02) -> None:
+        self.model = model
+        self.box0 = np.array(box, dtype=float)
+        self.box = self.box0.copy()
+        self.T = float(T)
+        self.bounds = membership_bounds(model, self.box0)
+        self.width0 = np.maximum(self.box0[:, 1] - self.box0[:, 0], 1e-300)
+        self.rebuild = float(rebuild)
+        self._built = self.box.copy()
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.resets = 0
+
+    def update(self, q: np.ndarray, dq: np.ndarray, tau_held: np.ndarray) -> bool:
+        """Close the last period: ``tau_held`` was held since the last call's state; (q, dq) now.
+
+        Returns True when the box moved by more than ``rebuild`` of a width since the last
+        True (the caller's grid is then out of date)."""
+        last, self._last = self._last, (np.array(q, float), np.array(dq, float))
+        if last is None or not (np.all(np.isfinite(dq)) and np.all(np.isfinite(tau_held))):
+            return False
+        q0, dq0 = last
+        a = (self._last[1] - dq0) / self.T
+        eps = residual_bound(self.bounds, self.T, float(math.sqrt(dq0 @ dq0)), float(math.sqrt(tau_held @ tau_held)),
+                             float(math.sqrt(a @ a)))
+        if not math.isfinite(eps):
+            return False
+        Y = self.model.regressor(q0, dq0, a, dq0)
+        nb = shrink_box(self.box, Y, tau_held, eps)
+        if np.any(nb[:, 0] > nb[:, 1]):
+            self.box = self.box0.copy()
+            self.resets += 1
+        else:
+            self.box = nb
+        moved = bool(np.any(np.abs(self._built - self.box) > self.rebuild * self.width0[:, None]))
+        if moved:
+            self._built = self.box.copy()
+        return moved
