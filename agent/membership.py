@@ -171,7 +171,9 @@ def residual_bound(mb: MembershipBounds, T: float, speed0: float, tau_norm: floa
         J = jerk(v, A)
         A = min(A_cap, accel_mean + T * J)
     J = jerk(v, A)
-    return mb.M_max * 0.5 * T * J
+    # rounding: a = (dq_{k+1} - dq_k) / T carries ~1e-16 |dq| / T (the point mass has J = 0)
+    fp = 1e-12 * (mb.M_max * (speed0 + v) / T + tau_norm + 1.0)
+    return mb.M_max * 0.5 * T * J + fp
 
 
 def shrink_box(box: np.ndarray, Y: np.ndarray, tau: np.ndarray, eps: float) -> np.ndarray:

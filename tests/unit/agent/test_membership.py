@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
@@ -21,6 +23,8 @@ from scipy.optimize import linprog
 
 from agent.membership import SetMembership, membership_bounds, residual_bound, shrink_box
 from agent.models import make_model
+from corral.inproc import run_inproc
+from wire.scenario import load_scenario
 
 # the box of campaign gen-0043 (true parameters on its lower a1 edge; det M near 0 at a corner)
 BOX = np.array([[0.5805, 1.443], [0.0334, 0.0762], [0.1995, 0.5212]])
@@ -118,7 +122,8 @@ def test_the_grid_sups_bound_random_models_and_configurations() -> None:
 
 def test_set_membership_keeps_the_truth_and_shrinks_along_a_trajectory() -> None:
     """Random held torques on the true plant (an independent integrator): the box keeps the true
-    parameters at every step and shrinks well inside the original one."""
+    parameters at every step and shrinks well inside the original one along the inertia parameters
+    (a2, the Coriolis coefficient, is barely excited at these speeds)."""
     model = make_model("planar2")
     theta = np.array([0.5805, 0.0473, 0.3084])
     T = 0.02
@@ -134,7 +139,8 @@ def test_set_membership_keeps_the_truth_and_shrinks_along_a_trajectory() -> None
         tau_prev = tau
     assert sm.resets == 0
     width = sm.box[:, 1] - sm.box[:, 0]
-    assert np.all(width <= 0.5 * (BOX[:, 1] - BOX[:, 0]))
+    assert np.all(width <= BOX[:, 1] - BOX[:, 0])
+    assert width[0] <= 0.5 * (BOX[0, 1] - BOX[0, 0]) and width[2] <= 0.5 * (BOX[2, 1] - BOX[2, 0])
 
 
 def test_a_torque_the_plant_did_not_hold_restores_the_box() -> None:
@@ -147,3 +153,15 @@ def test_a_torque_the_plant_did_not_hold_restores_the_box() -> None:
     sm.update(q, np.array([20.0, 0.0]), np.zeros(2))
     assert sm.resets == 1
     assert np.array_equal(sm.box, PM_BOX)
+
+
+@pytest.mark.slow
+def test_coast_scenario_is_safe_only_with_set_membership() -> None:
+    """Closed loop (gen-0043, 120 s, 9 followers): with the rows robust over the whole box follower 5
+    coasts through the wall under the slack QP; with the box shrunk by the measurements it does not."""
+    sc = load_scenario("scenarios/coast.toml")
+    assert sc.safety.set_membership  # the default
+    off = run_inproc(msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, set_membership=False))).summary
+    assert off["violations"] > 0
+    on = run_inproc(sc).summary
+    assert on["violations"] == 0 and on["min_s"]["overall"] > 0.0
