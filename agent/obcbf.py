@@ -33,6 +33,7 @@ from .barriers import BarrierTerms, Geometry
 from .deadlock import DeadlockEscape
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
 from .margins import ModelBounds, RowMargins, end_of_period_bound
+from .membership import SetMembership
 from .obcbf_fast import certify_nominal, fast_path_applies
 from .pairs import PairStates, neighbour_discs
 from .qp import SafetyQP
@@ -78,6 +79,8 @@ class DerivedMargins:
     speeds: np.ndarray | None = None
     N_table: np.ndarray | None = None
     J_table: np.ndarray | None = None
+    #: shrink the box with every measured period (agent.membership); the grid rows follow it
+    set_membership: bool = False
 
 
 @dataclass(frozen=True)
@@ -144,6 +147,10 @@ class ObCbfFilter(QPFilter):
             self.a1, self.a0 = params.barrier.alpha1, params.barrier.alpha0
             self.W = self.derived.bounds.W
             self._fold_end_of_period()
+        #: the parameters consistent with the measurements so far (agent.membership), None = off
+        self.membership = None
+        if self.derived is not None and self.derived.set_membership:
+            self.membership = SetMembership(spec.model, spec.theta_bounds, spec.dt)
         sweep = None if self.derived is None else self.derived.sweep_s
         self.sweep = sweep if sweep is not None and np.any(sweep > 0) else None
         if self.sweep is not None:
@@ -217,6 +224,10 @@ class ObCbfFilter(QPFilter):
               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
         if (bad := self.non_finite_state(q, dq, ob)) is not None:
             return bad
+        if self.membership is not None and self.membership.update(q, dq, tau_prev):
+            # the box shrank: the grid models span the parameters still consistent with the plant
+            # (here, once per step, so that the fast path below and every row path see the same box)
+            self.vertices = parameter_grid(self.membership.box, GRID_POINTS)
         if self.pairs is not None:
             return self._apply_rows(t, q, dq, tau_bar, *self._with_pairs(q, dq, ob, pairs), tau_prev)
         strips = None
