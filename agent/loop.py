@@ -155,8 +155,9 @@ class AgentLoop(NodeLoop):
         self.cmd_key = node.keys.agent_cmd(agent_id)
         self.tick_path = False  # the world's ping arrived on the tick key
         self.state_keys = {nid: node.keys.state_of(nid, self.leaders) for nid in self.inbox.neighbours}
-        for key in (self.state_key, self.cmd_key, node.keys.ctl(node.proc)):
-            node.declare(key)
+        for key in (self.state_key, self.cmd_key):  # periodic streams: dropped, not blocked, when congested in real time
+            node.declare(key, drop=conf.clock == "realtime")
+        node.declare(node.keys.ctl(node.proc))
         self._subscribe()
 
     # -- bus ---------------------------------------------------------------------------

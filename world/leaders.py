@@ -63,8 +63,9 @@ class LeaderLoop(NodeLoop):
         if conf.clock == "lockstep":
             inb.subscribe(node.keys.tick, "tick")
         inb.liveliness(node.keys.alive("world"), "alive")
-        for key in self.keys + [node.keys.ctl(node.proc)]:
-            node.declare(key)
+        for key in self.keys:  # periodic streams: dropped, not blocked, when congested in real time
+            node.declare(key, drop=conf.clock == "realtime")
+        node.declare(node.keys.ctl(node.proc))
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         codec = self.node.codec

@@ -119,7 +119,7 @@ class WorldLoop(NodeLoop):
         inb.subscribe(keys.all_cmds, "cmd", wake=conf.clock == "lockstep")
         inb.subscribe(keys.all_ctl, "ctl")
         inb.liveliness(keys.all_alive, "alive")
-        node.declare(keys.tick)
+        node.declare(keys.tick, drop=conf.clock == "realtime")  # a paused subscriber must not hold the clock
         node.declare(keys.ctl("world"))
 
     # -- inbound -----------------------------------------------------------------------

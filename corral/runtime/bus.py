@@ -154,8 +154,9 @@ class Bus(Protocol):
         """This participant's id on the bus (logged)."""
         ...
 
-    def publisher(self, key: str) -> Callable[[bytes], None]:
-        """A function that puts bytes on ``key`` (reliable; blocks rather than drops)."""
+    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
+        """A function that puts bytes on ``key`` (reliable; blocks rather than drops, unless ``drop``:
+        then a put that finds the way congested is dropped -- for the periodic streams of a realtime run)."""
         ...
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Declared:
@@ -199,9 +200,10 @@ class ZenohBus:
     def ident(self) -> str:
         return str(self.session.zid())
 
-    def publisher(self, key: str) -> Callable[[bytes], None]:
+    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
+        cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
         pub = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+            key, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE,
             express=True,
         )
         return pub.put

@@ -130,6 +130,7 @@ class MemoryBus:
     """One participant of a :class:`MemoryHub` (the :class:`~corral.runtime.bus.Bus` interface)."""
 
     def __init__(self, hub: MemoryHub, owner: int, name: str) -> None:
+        self.dropping: set[str] = set()  # keys whose publisher would drop when congested (Zenoh)
         self.hub, self._owner, self.name = hub, owner, name
         self.closed = False
 
@@ -137,7 +138,11 @@ class MemoryBus:
     def ident(self) -> str:
         return f"mem-{self._owner}-{self.name}"
 
-    def publisher(self, key: str) -> Callable[[bytes], None]:
+    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
+        # in memory nothing is ever congested: ``drop`` changes nothing (kept to be inspected by tests)
+        if drop:
+            self.dropping.add(key)
+
         def put(data: bytes) -> None:
             if not self.closed:
                 self.hub._put(key, data)

@@ -92,14 +92,17 @@ class Node:
     def hdr(self, seq: int) -> Header:
         return Header(self.proc, self.incarnation, seq, time.time() + self.clock_offset_s)
 
-    def declare(self, key: str) -> Callable[[bytes], None]:
-        """The publisher of ``key`` (reliable, blocking congestion control: nothing is dropped).
+    def declare(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
+        """The publisher of ``key``: reliable, blocking congestion control (nothing is dropped) unless
+        ``drop`` -- the periodic streams of a realtime run (tick, states, commands), where a put that would
+        wait for a congested subscriber (a paused process) is dropped instead: the next period's message
+        supersedes it, and a blocked world would hold every plant's clock back.
 
         Nodes declare their publishers before the handshake, so routing is settled by tick 0.
         """
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._pubs[key] = self.bus.publisher(key)
+            pub = self._pubs[key] = self.bus.publisher(key, drop=drop) if drop else self.bus.publisher(key)
         return pub
 
     def put(self, key: str, msg: Message) -> None:

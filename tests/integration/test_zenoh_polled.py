@@ -43,3 +43,14 @@ def test_polled_subscription_between_two_sessions() -> None:
         time.sleep(0.5)
         assert [d for _, d in _drain_until(sub, 4)] == [bytes([16]), bytes([17]), bytes([18]), bytes([19])]
         assert sub.try_recv() is None
+
+
+def test_realtime_streams_drop_when_congested_and_everything_else_blocks() -> None:
+    """``publisher(key, drop=True)``: Zenoh's DROP congestion control (a paused subscriber must not hold
+    a realtime publisher back); the default stays BLOCK (control messages, reports, lockstep)."""
+    import zenoh
+
+    port = free_port()
+    with open_bus(BusConf(None, "peer", (f"tcp/127.0.0.1:{port}",), ())) as a:
+        assert a.publisher("t/x/1", drop=True).__self__.congestion_control == zenoh.CongestionControl.DROP
+        assert a.publisher("t/x/2").__self__.congestion_control == zenoh.CongestionControl.BLOCK

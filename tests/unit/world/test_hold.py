@@ -128,3 +128,13 @@ def test_plant_bounds_agree_with_the_margins_module(paper) -> None:
     got = plant_bounds(model, box)
     assert np.allclose(got, (mb.minv_max, mb.minv_min, mb.C2, mb.G0), rtol=1e-9, atol=1e-12)
     assert (guard.minv_max, guard.minv_min, guard.C2, guard.G0) == got
+
+
+@pytest.mark.parametrize("clock, dropped", [("realtime", True), ("lockstep", False)])
+def test_the_tick_stream_drops_rather_than_blocks_only_in_real_time(tmp_path, clock, dropped) -> None:
+    """A paused subscriber must not hold the world's clock back (real time); lockstep loses nothing."""
+    sc = load_scenario(PAPER)
+    bus = MemoryHub().bus("world")
+    loop = WorldLoop(Node("world", "t", bus), sc, RunOptions(clock=clock), [], tmp_path)
+    assert (loop.node.keys.tick in bus.dropping) is dropped
+    assert not any("/ctl/" in k or "/report/" in k for k in bus.dropping)
