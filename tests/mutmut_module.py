@@ -4,6 +4,7 @@
     .venv/bin/python tests/mutmut_module.py PROFILE results            # list the survivors
     .venv/bin/python tests/mutmut_module.py PROFILE show NAME          # one mutant's diff
     .venv/bin/python tests/mutmut_module.py PROFILE score              # tests/mutation_score.py on it
+    .venv/bin/python tests/mutmut_module.py PROFILE check TEST NAME ...  # does TEST kill these mutants?
 
 Why a wrapper: mutmut 3 reads one ``[tool.mutmut]`` (from ``pyproject.toml`` in the working
 directory) and runs, for each mutant, every selected test that calls the mutated function.  With
@@ -37,7 +38,8 @@ U = "tests/unit"
 PROFILES: dict[str, tuple[str, list[str]]] = {
     # the QP alone: its unit tests (PIQP against cvxpy/Clarabel) and the non-finite inputs;
     # test_filters.py (closed loops through every filter, 5-20 s a test) is left to the suite
-    "qp": ("agent/qp.py", [f"{U}/agent/test_qp.py", f"{U}/agent/test_qp_slack.py", f"{U}/agent/test_non_finite.py"]),
+    "qp": ("agent/qp.py", [f"{U}/agent/test_qp.py", f"{U}/agent/test_qp_slack.py", f"{U}/agent/test_qp_solve.py",
+                           f"{U}/agent/test_non_finite.py"]),
     # the controller: the control law written out, its held history and pair states, the
     # non-finite inputs; not the closed-loop filter tests
     "controller": ("agent/controller.py", [f"{U}/agent/test_control_law.py", f"{U}/agent/test_uncertainty.py",
@@ -79,10 +81,33 @@ def refresh(profile: str) -> Path:
     return work
 
 
+def check(profile: str, test: str, names: list[str]) -> int:
+    """Run one test file of the work tree against each named mutant of the profile's last run.
+
+    For survivors and the tests written for them after the run: the file is copied into that
+    run's ``mutants/`` tree (where mutmut's trampolines pick the mutant named by
+    ``MUTANT_UNDER_TEST``), its results are not written to mutmut's; prints killed/survived.
+    """
+    mutants = ROOT / "build" / "mutmut" / profile / "mutants"
+    (mutants / test).parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(ROOT / test, mutants / test)
+    survived = 0
+    for name in names:
+        env = {**os.environ, "MUTANT_UNDER_TEST": name}
+        rc = subprocess.call(["nice", "-n", "19", sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider",
+                              "-W", "ignore", test], cwd=mutants, env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+        print("killed  " if rc == 1 else f"survived (pytest exit {rc})", name, flush=True)
+        survived += rc != 1
+    return 1 if survived else 0
+
+
 def main() -> None:
     if len(sys.argv) < 3 or sys.argv[1] not in PROFILES:
         sys.exit(f"usage: {sys.argv[0]} {{{','.join(PROFILES)}}} run|results|show|score [ARGS]")
     profile, cmd, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
+    if cmd == "check":
+        sys.exit(check(profile, rest[0], rest[1:]))
     work = refresh(profile)
     if cmd == "score":
         args = [sys.executable, str(ROOT / "tests" / "mutation_score.py"), "--mutants", str(work / "mutants"),

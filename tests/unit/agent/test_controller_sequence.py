@@ -230,7 +230,9 @@ def test_the_filter_gets_the_follower_neighbours_newest_samples_from_tick_0_on()
     msg = NeighborState(nbr[0], 0, np.array([1.0, 2.0]), np.array([0.5, -0.5]), np.zeros(2))
     ctrl.step(1, np.zeros(2), np.zeros(2), [msg], ob)
     ctrl.step(4, np.zeros(2), np.zeros(2), [], ob)
-    ps = rec.calls[-1]["pairs"]
+    call = rec.calls[-1]
+    assert call["t"] == pytest.approx(4 * spec.dt) and call["ob"] is ob
+    ps = call["pairs"]
     assert ps.known[0] and not ps.known[1:].any()
     np.testing.assert_array_equal(ps.q[0], msg.q)
     np.testing.assert_array_equal(ps.dq[0], msg.dq)
