@@ -232,6 +232,7 @@ def test_the_filter_gets_the_follower_neighbours_newest_samples_from_tick_0_on()
     ctrl.step(4, np.zeros(2), np.zeros(2), [], ob)
     call = rec.calls[-1]
     assert call["t"] == pytest.approx(4 * spec.dt) and call["ob"] is ob
+    np.testing.assert_array_equal(call["tau_prev"], rec.calls[-2]["out"].tau)  # the last filtered torque
     ps = call["pairs"]
     assert ps.known[0] and not ps.known[1:].any()
     np.testing.assert_array_equal(ps.q[0], msg.q)
