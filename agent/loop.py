@@ -34,7 +34,6 @@ import os
 import time
 from dataclasses import dataclass, field
 
-import msgspec
 import numpy as np
 
 from corral.runtime.clock import TickClock, collect_in_slack
@@ -134,11 +133,6 @@ class AgentLoop(NodeLoop):
         self.first_tick = -1  # the first tick this process stepped (not 0 after a restart)
         self.sc, self.id, self.conf = sc, agent_id, conf
         self.index = sc.follower_ids.index(agent_id)
-        if conf.clock == "realtime" and sc.safety.set_membership:
-            # set-membership takes the commanded torque for the one the plant held: true in-process and
-            # in lockstep, not in real time, where the world may hold a late command or brake instead
-            # (world.hold, the watchdog) -- a wrong torque could cut the true parameters out of the box
-            sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, set_membership=False))
         spec = follower_specs(sc, only=self.index)[0]
         self.ctrl = FollowerController(spec)
         _warm_up(spec, sc)

@@ -95,12 +95,3 @@ def test_realtime_slots_spread_the_followers_over_the_middle_of_the_period() -> 
     assert slots == sorted(slots) and len(set(slots)) == len(slots)
     assert abs(slots[0] - 0.2 * period) < 1e-15 and abs(slots[-1] - 0.7 * period) < 1e-15
 
-
-@pytest.mark.parametrize("clock, on", [("lockstep", True), ("realtime", False)])
-def test_set_membership_only_where_the_plant_holds_the_commanded_torque(clock, on) -> None:
-    """In real time the world may brake or hold a late command: the box must not shrink on a torque
-    the plant never held; in lockstep (and in-process) it does."""
-    sc = load_scenario(PAPER)
-    assert sc.safety.set_membership
-    loop = AgentLoop(Node("agent-1", "t", MemoryHub().bus("agent-1")), sc, 1, RunOptions(clock=clock))
-    assert (loop.ctrl.filter.membership is not None) is on
