@@ -21,6 +21,7 @@ import logging
 import os
 import sys
 import threading
+import time
 from typing import Callable
 
 from corral.runtime.bus import Bus
@@ -127,8 +128,16 @@ def run_agents(conf: NodeConf, agent_ids: list[int], env: Settings = Settings(),
                 for node in nodes:
                     abort = encode(CtlMsg(header("launcher", 0, -1, 0.0), "abort", reason=stop.reason))
                     node.inbound.q.put(("ctl", node.keys.ctl("launcher"), abort))
+            # wait for every follower to report before the shared session closes; a further signal
+            # (Stop again) must not cut the wait short: a follower still reporting on a closed session
+            # died with "session closed" and took the process down with it (seen once in .ci/run)
+            deadline = time.monotonic() + conf.options.wait_timeout_s
             for t in threads:
-                t.join(conf.options.wait_timeout_s)
+                while t.is_alive() and time.monotonic() < deadline:
+                    try:
+                        t.join(0.2)
+                    except Stop:
+                        pass
     return max((codes.get(aid, 1) for aid in agent_ids), default=0)
 
 
