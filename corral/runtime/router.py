@@ -113,7 +113,7 @@ class AclAudit:
         t.start()
         return t
 
-    def untap(self, timeout_s: float = 2.0) -> None:
+    def untap(self, timeout_s: float = 10.0) -> None:
         """Put the original file back (the pipe's last writer closes) and count what is still in the pipe."""
         sys.stdout.flush()
         os.dup2(self._restore, self._fd)

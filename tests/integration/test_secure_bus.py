@@ -228,11 +228,26 @@ def test_router_process_counts_what_its_acl_denied(sc, pki, tmp_path: Path) -> N
                 attacker = _client(ep, pki.dir, "agent-5")
             except zenoh.ZError:
                 assert time.monotonic() < deadline and router.poll() is None, "router did not come up"
-        pub = attacker.declare_publisher(f"corral/{RUN}/agent/3/cmd")
+        # the world hears agent-5's own command key: a marker there, put on the attacker's session after
+        # the forgeries, arrives once the router has taken (and traced) every one of them
+        heard: list[bytes] = []
+        world = _client(ep, pki.dir, "world")
+        world.declare_subscriber(f"corral/{RUN}/agent/5/cmd", lambda s: heard.append(bytes(s.payload)))
+        block = zenoh.CongestionControl.BLOCK  # the attacker's puts must all leave, not be dropped at its queue
+        own = attacker.declare_publisher(f"corral/{RUN}/agent/5/cmd", congestion_control=block)
+        while not heard:  # routing settled
+            assert time.monotonic() < deadline, "the world never heard agent-5's own key"
+            own.put(b"start")
+            time.sleep(0.05)
+        pub = attacker.declare_publisher(f"corral/{RUN}/agent/3/cmd", congestion_control=block)
         for _ in range(50):
             pub.put(b"forged")
-        time.sleep(0.5)  # the puts are in the router's queue; nothing to wait on but time
+        own.put(b"end")
+        while heard[-1] != b"end":
+            assert time.monotonic() < deadline, "the end marker never arrived"
+            time.sleep(0.01)
         attacker.close()
+        world.close()
     finally:
         router.terminate()
         out, _ = router.communicate(timeout=WAIT_S)

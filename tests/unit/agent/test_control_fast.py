@@ -4,8 +4,8 @@
 * ``FollowerController._step2`` against the reference ``step`` (the law (6)-(12));
 * ``agent.obcbf_fast.certify_nominal`` against ``ObCbfFilter._solve_derived`` (the filter's
   common step): same torque, s_k, observer state, margins when it certifies; no state
-  change when it does not, and then the reference does not return the nominal torque
-  (up to a tie within 1e-12 of the bound);
+  change when it does not, and then the reference's own certificate (the nominal rows with
+  the vertex spare) fails too, up to a tie at the bound;
 * a whole run of the paper scenario with and without the fast paths.
 """
 
@@ -110,18 +110,30 @@ def _filter_pair(i: int) -> tuple[ObCbfFilter, ObCbfFilter]:
     return a, b
 
 
-@settings(max_examples=80, deadline=None)
-@given(st.integers(0, 9), st.lists(st.floats(-1.0, 1.0), min_size=33, max_size=33), st.floats(0.0, 600.0))
-def test_certify_nominal_is_the_reference_common_step(i: int, v: list[float], t: float) -> None:
+# (obstacle offset, nominal torque, slew from the last torque, observer error) scales: close
+# obstacles and large torques (mostly declined), far obstacles and the torques of a tracking
+# follower (mostly certified), and between (ties near the bound)
+SCALES = [(12.0, 70.0, 60.0, 5.0), (40.0, 5.0, 0.3, 0.2), (40.0, 20.0, 3.0, 0.2), (25.0, 10.0, 1.0, 0.5)]
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 9), st.lists(st.floats(-1.0, 1.0), min_size=33, max_size=33), st.floats(0.0, 600.0),
+       st.sampled_from(SCALES))
+def test_certify_nominal_is_the_reference_common_step(i: int, v: list[float], t: float,
+                                                      scale: tuple[float, float, float, float]) -> None:
     fa, fb = _filter_pair(i)
     no = fa.spec.geometry.n_obstacles
+    off, tau_s, slew, err = scale
     # followers anywhere in the arena, obstacles placed around them: some rows far, some binding
-    q = np.array([60.0 + 50.0 * v[0], 60.0 + 50.0 * v[1]])
+    q = np.array([60.0 + 40.0 * v[0], 60.0 + 40.0 * v[1]])
     dq = 3.0 * np.array(v[2:4])
-    p = q[None, :] + 12.0 * np.array(v[4:4 + 2 * no]).reshape(no, 2)
+    p = q[None, :] + off * np.array(v[4:4 + 2 * no]).reshape(no, 2)
     ob = ObstacleState(p, 0.5 * np.array(v[16:16 + 2 * no]).reshape(no, 2), 0.1 * np.array(v[4:4 + 2 * no]).reshape(no, 2))
-    tau_bar, tau_prev = 70.0 * np.array(v[28:30]), 60.0 * np.array(v[30:32])
-    eta = 5.0 * np.array((v * 2)[: fa.nb]) * v[32]
+    tau_bar = tau_s * np.array(v[28:30])
+    tau_prev = np.clip(tau_bar, fa.lo, fa.hi) + slew * np.array(v[30:32])
+    # the observer's state for an estimate Delta_hat = k1 psi - eta of size err
+    psi = fb.nominal(q, dq, ob)[3].psi
+    eta = fa.observer.k1 * psi - err * np.array((v * 2)[: fa.nb]) * v[32]
     for f in (fa, fb):
         f.observer.started = True
         f.observer.eta = eta.copy()
@@ -129,14 +141,19 @@ def test_certify_nominal_is_the_reference_common_step(i: int, v: list[float], t:
     minv, hbar, s, bt = fb.nominal(q, dq, ob)
     delta_hat, _ = fb.observer.estimate(bt.psi, t)
     ref = fb._solve_derived(q, dq, tau_bar, tau_prev, minv, hbar, bt, delta_hat, s, ob)
+    tau_c = np.clip(tau_bar, fb.lo, fb.hi)
+    rhs = np.minimum(bt.u, fb._kd * bt.sd + fb._kh * bt.s - fb._kJ) - fb.N - bt.f - delta_hat
+    # the reference's own certificate (its fast path): the nominal rows with the vertex spare
+    worst = float((bt.g @ tau_c - rhs).max()) + fb.W * float(np.abs(tau_c - tau_prev).max())
+    tie = 1e-9 * (1.0 + float(np.abs(rhs).max()))
     if out is None:
         np.testing.assert_array_equal(fa.observer.eta, eta)  # nothing committed
-        if ref.mode == "nominal":  # only a tie at the bound may split the two
-            tau_c = np.clip(tau_bar, fb.lo, fb.hi)
-            rhs = np.minimum(bt.u, fb._kd * bt.sd + fb._kh * bt.s - fb._kJ) - fb.N - bt.f - delta_hat
-            worst = float((bt.g @ tau_c - rhs).max()) + fb.W * float(np.abs(tau_c - tau_prev).max())
-            assert abs(worst) <= 1e-9 * (1.0 + float(np.abs(rhs).max()))
+        # declined only where the reference's certificate fails too (up to a tie at the bound); the
+        # reference may still return the clipped torque as "nominal" when the exact vertex rows hold
+        # (the spare is a bound on them, qp.SafetyQP.solve checks them exactly)
+        assert not worst < -tie  # (a NaN row, a follower on an obstacle's centre, declines too)
         return
+    assert worst <= tie
     assert ref.mode == "nominal" and out.mode == "nominal" and out.qp_ns == 0
     close(out.tau, ref.tau)
     close(out.s, ref.s)
@@ -146,6 +163,37 @@ def test_certify_nominal_is_the_reference_common_step(i: int, v: list[float], t:
     for x, y in zip(fa._prev, fb._prev):
         close(x, y)
     assert fa.escape is not None and fb.escape is not None and fa.escape.stalled_s == fb.escape.stalled_s
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 9), st.lists(st.floats(-1.0, 1.0), min_size=32, max_size=32),
+       st.sampled_from([-0.3, -1e-3, 1e-3, 0.3]))
+def test_certify_nominal_decides_at_the_bound(i: int, v: list[float], target: float) -> None:
+    """Every row's excess shifted (through the observer's estimate) so the certificate is ``target``."""
+    fa, fb = _filter_pair(i)
+    no = fa.spec.geometry.n_obstacles
+    q = np.array([60.0 + 40.0 * v[0], 60.0 + 40.0 * v[1]])
+    dq = 2.0 * np.array(v[2:4])
+    p = q[None, :] + 30.0 * np.array(v[4:4 + 2 * no]).reshape(no, 2)
+    ob = ObstacleState(p, 0.5 * np.array(v[16:16 + 2 * no]).reshape(no, 2), np.zeros((no, 2)))
+    tau_bar = 20.0 * np.array(v[28:30])
+    tau_prev = np.clip(tau_bar, fa.lo, fa.hi) + np.array(v[30:32])
+    _, _, _, bt = fb.nominal(q, dq, ob)
+    if not np.isfinite(bt.g).all():
+        return  # a follower on a centre: the NaN row test's case
+    tau_c = np.clip(tau_bar, fb.lo, fb.hi)
+    k1 = fa.observer.k1
+    # excess_k = g tau_c - (min(u, u_T) - N - f - Delta_hat_k), Delta_hat = k1 psi - eta (eq. 53),
+    # written out here: with eta = k1 psi the estimate is 0
+    rhs0 = np.minimum(bt.u, fb._kd * bt.sd + fb._kh * bt.s - fb._kJ) - fb.N - bt.f
+    worst0 = float((bt.g @ tau_c - rhs0).max()) + fb.W * float(np.abs(tau_c - tau_prev).max())
+    eta = k1 * bt.psi + (worst0 - target)  # Delta_hat = target - worst0 on every row
+    fa.observer.started = True
+    fa.observer.eta = eta.copy()
+    out = certify_nominal(fa, q, dq, tau_bar, ob.p, ob.v, ob.a, tau_prev)
+    assert (out is not None) == (target < 0.0), (worst0, target)
+    if out is not None:
+        close(out.tau, tau_c)
 
 
 def test_certify_nominal_leaves_a_nan_row_to_the_reference() -> None:
