@@ -310,7 +310,7 @@ class AgentLoop(NodeLoop):
         loop that falls behind takes the newest measurement and skips the ticks in between
         (counted as misses too).  Jitter: the delay from the slot (or from ``t0 + k P``) to the step.
         """
-        clock = TickClock(t0_wall, self.dt / self.conf.speed)
+        clock = self.wall_clock = TickClock(t0_wall, self.dt / self.conf.speed)
         spread = self.conf.agent_phase == "spread"
         phase = self.phase_s(clock.period_s) if spread else 0.0
         last = -1

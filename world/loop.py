@@ -98,6 +98,7 @@ class WorldLoop(NodeLoop):
         # the estimates the followers report with their commands; before the first one, the nominal model
         self.theta_hat = np.tile(np.asarray(sc.model.nominal_params, dtype=float), (len(self.ids), 1))
         self.sup = Supervision(node, sc, expect, expect_alive)
+        self.sup.wall_tick = self.schedule_tick
         # a stale command near a barrier: brake at the first missed period, not after the watchdog's bound
         self.hold = HoldGuard(sc, self.geom)
         self.hold_brakes = 0
@@ -278,7 +279,7 @@ class WorldLoop(NodeLoop):
 
     def run_realtime(self, t_start: float) -> None:
         """Tick k is due at ``t0 + k P`` (absolute, monotonic); the garbage collector runs in the slack."""
-        clock = TickClock(t_start, self.dt / self.conf.speed)
+        clock = self.wall_clock = TickClock(t_start, self.dt / self.conf.speed)
         period = clock.period_s
         self.loop_t0 = time.perf_counter()
         lp, ob = None, None

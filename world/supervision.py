@@ -39,7 +39,7 @@ rejoined, watchdog on/off) goes into :attr:`Supervision.timeline` with its tick.
 from __future__ import annotations
 
 import logging
-from typing import Iterable, Literal
+from typing import Callable, Iterable, Literal
 
 import numpy as np
 
@@ -94,15 +94,18 @@ class Supervision:
         self.brake_ticks = 0
         self.watchdog_ticks = 0
         self.events: list[str] = []
-        #: [tick, what, process] of every supervision change (bounded): lost, rejoined, watchdog_on, watchdog_off
+        #: [tick, what, process, schedule tick] of every supervision change (bounded): lost, rejoined,
+        #: watchdog_on, watchdog_off; the schedule tick is where the run's wall clock was (realtime; the
+        #: world's own tick in lockstep): a world that fell behind notes a change at an earlier tick
         self.timeline: list[list] = []
+        self.wall_tick: Callable[[], int] | None = None
         self.watchdogged: set[int] = set()
         self.returned: set[int] = set()  # lost followers whose token reappeared
         self.rejoins = 0
 
     def note(self, k: int, what: str, fid: int) -> None:
         if len(self.timeline) < TIMELINE_MAX:
-            self.timeline.append([k, what, agent_proc(fid)])
+            self.timeline.append([k, what, agent_proc(fid), k if self.wall_tick is None else self.wall_tick()])
 
     # -- what the bus says -------------------------------------------------------------
     def on_ready(self, sender: str) -> None:

@@ -17,7 +17,7 @@ from typing import Callable
 
 from wire.messages import CtlMsg
 
-from .clock import pause_gc, set_realtime_priority
+from .clock import TickClock, pause_gc, set_realtime_priority
 from .node import Node, Stop
 
 __all__ = ["NodeLoop", "outcome", "WORLD_GONE_GRACE_S"]
@@ -38,7 +38,20 @@ class NodeLoop:
         self.rt_priority = 0  # the SCHED_FIFO priority the loop got (0: the normal policy)
         #: codec rejections per block of 10 ticks (when, not only how many: ``corral soak`` attributes them)
         self.rejected_at: Counter[int] = Counter()
+        #: realtime: the run's wall-clock schedule (tick k due at t0 + k P); None in lockstep
+        self.wall_clock: TickClock | None = None
         node.codec.on_reject = self._on_reject
+
+    def schedule_tick(self) -> int:
+        """The tick the run's schedule is at now (realtime), else the loop's own tick.
+
+        A loop that fell behind is at an earlier tick than its schedule; what happens to it (a
+        rejection, a token gone) happened at the schedule's time, which is when ``corral soak``'s
+        faults are applied: attributing it to the loop's own tick would put it before its cause.
+        """
+        if self.wall_clock is None:
+            return self.k
+        return max(0, self.wall_clock.tick_now())
 
     def enter_realtime(self, priority: int) -> None:
         """Before a realtime loop's first tick: the collector out of the loop (:func:`pause_gc`) and, if
@@ -48,7 +61,8 @@ class NodeLoop:
         self.rt_priority = priority if policy.startswith("SCHED_FIFO") else 0
 
     def _on_reject(self, _reason: str) -> None:
-        self.rejected_at[self.k - self.k % 10] += 1
+        k = self.schedule_tick()
+        self.rejected_at[k - k % 10] += 1
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         """Dispatch one inbound sample (decoding happens here, on the loop thread)."""

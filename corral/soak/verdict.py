@@ -55,7 +55,7 @@ class Evidence:
     t: np.ndarray  # recorded frame times
     s: np.ndarray  # (frames, m, nb) safety values
     err: np.ndarray  # (frames, m) containment errors
-    timeline: list[list] = field(default_factory=list)  # [tick, what, proc] of the world's supervision
+    timeline: list[list] = field(default_factory=list)  # [tick, what, proc(, schedule tick)] of the world's supervision
     per_s: dict[str, dict[int, int]] = field(default_factory=dict)  # world: stale / brake / world_miss per second
     detections: dict[str, dict[int, int]] = field(default_factory=dict)  # agents: kind -> second -> count
     rejected_at: dict[int, int] = field(default_factory=dict)  # every node's rejections, tick block -> count
@@ -80,8 +80,14 @@ def _count(per_s: dict[int, int], t0: float, t1: float) -> int:
     return int(sum(n for sec, n in per_s.items() if math.floor(t0) <= sec <= math.floor(t1)))
 
 
+def _when(e: Evidence, entry: list) -> float:
+    """When a timeline entry happened on the run's schedule (the faults' clock): its schedule tick if
+    it has one (a world behind its clock notes a change at an earlier tick of its own), else its tick."""
+    return (entry[3] if len(entry) > 3 else entry[0]) * e.dt
+
+
 def _events(e: Evidence, what: str, proc: str, t0: float, t1: float) -> list[float]:
-    return [k * e.dt for k, w, p in e.timeline if w == what and p == proc and t0 <= k * e.dt <= t1]
+    return [t for x in e.timeline if x[1] == what and x[2] == proc and t0 <= (t := _when(e, x)) <= t1]
 
 
 def detected(e: Evidence, f: Fault, t_next: float) -> bool:
@@ -90,7 +96,7 @@ def detected(e: Evidence, f: Fault, t_next: float) -> bool:
     if f.kind == "kill":
         return bool(_events(e, "lost", f.target, t0, t1))
     if f.kind == "pause" and f.target.startswith("agent-"):
-        before = [w for k, w, p in e.timeline if p == f.target and k * e.dt < t0 and w.startswith("watchdog")]
+        before = [x[1] for x in e.timeline if x[2] == f.target and _when(e, x) < t0 and x[1].startswith("watchdog")]
         in_force = bool(before) and before[-1] == "watchdog_on"  # braked already (a starved machine): still braked
         return bool(_events(e, "watchdog_on", f.target, t0, t1) or _events(e, "lost", f.target, t0, t1) or in_force)
     if f.kind == "pause":  # the leaders: their followers see the gap (or the late burst) on their in-links
@@ -139,13 +145,13 @@ def _stalls(e: Evidence) -> list[str]:
     own = [(f.target, f.t_start, f.t_end + STALL_S) for f in e.faults if f.kind in ("kill", "pause")]
     on: dict[str, float] = {}
     out = []
-    for k, what, proc in e.timeline:
-        t = k * e.dt
+    for x in e.timeline:  # how long: the world's own ticks (the plant's time); whose fault: the schedule's
+        what, proc, t = x[1], x[2], x[0] * e.dt
         if what == "watchdog_on":
-            on[proc] = t
+            on[proc] = (t, _when(e, x))
         elif what == "watchdog_off" and proc in on:
-            t0 = on.pop(proc)
-            if t - t0 > STALL_S and not any(p == proc and a <= t0 <= b for p, a, b in own):
+            t0, t0_sched = on.pop(proc)
+            if t - t0 > STALL_S and not any(p == proc and a <= t0_sched <= b for p, a, b in own):
                 out.append(f"{proc} braked by the watchdog {t - t0:.1f} s from t = {t0:.1f} s")
     return out
 

@@ -77,3 +77,24 @@ def test_a_world_tick_published_seconds_late_is_a_stall() -> None:
                            "processes": {"world": {"stats": {"jitter_max_us": 4.5e6}}}})
     ok, violations = invariants(ev, fault_rows(ev))
     assert not ok["no_stall"] and violations == ["no_stall: the world published a tick 4.5 s late"]
+
+
+def test_a_world_behind_its_clock_notes_the_kill_at_the_schedule_tick() -> None:
+    """The world was 3 s behind when agent-1's token vanished: its own tick is before the kill (7.1 s),
+    the run's schedule tick inside it (10.1 s); the kill is detected by the schedule tick."""
+    behind = [[int(7.1 / DT), "lost", "agent-1", int(10.1 / DT)], [int(10.0 / DT), "rejoined", "agent-1", int(13.0 / DT)]]
+    row = fault_rows(evidence(timeline=behind))[0]
+    assert row["detected"] and row["rejoin_s"] == 2.0
+    # the control: the same entries without a schedule tick (the world's own ticks only) miss it
+    assert not fault_rows(evidence(timeline=[x[:3] for x in behind]))[0]["detected"]
+
+
+def test_a_watchdog_stall_belongs_to_the_fault_on_the_schedule() -> None:
+    """agent-1 braked 4 s (world ticks) from a pause at 10-11 s on the schedule, noted by a world 2 s behind:
+    the pause's own brake, not a stall; without the schedule tick it would start before the pause."""
+    faults = [Fault("pause", "agent-1", 10.0, 11.0)]
+    marks = [[int(8.2 / DT), "watchdog_on", "agent-1", int(10.2 / DT)], [int(12.4 / DT), "watchdog_off", "agent-1", int(14.4 / DT)]]
+    ok, violations = invariants(ev := evidence(faults=faults, timeline=marks), fault_rows(ev))
+    assert ok["no_stall"], violations
+    ok, violations = invariants(ev := evidence(faults=faults, timeline=[x[:3] for x in marks]), fault_rows(ev))
+    assert not ok["no_stall"] and any("agent-1 braked by the watchdog" in v for v in violations)

@@ -77,3 +77,12 @@ def test_tokens_leaving_after_the_stop_are_not_losses(sup) -> None:
     s.finished = True
     s.on_liveliness("corral/t/alive/agent-1", b"-", 9)
     assert s.dead == {} and s.override(1, cmd(1, 9), 9, exact=True) is None
+
+
+def test_the_timeline_notes_the_schedule_tick_next_to_the_worlds_own(sup) -> None:
+    s, _ = sup
+    s.on_liveliness("corral/t/alive/agent-1", b"+", 0)
+    s.on_liveliness("corral/t/alive/agent-1", b"", 40)  # lockstep (no schedule): the world's tick twice
+    s.wall_tick = lambda: 540  # realtime, the world 500 ticks behind its clock
+    assert s.on_rejoin(1, 41, True)
+    assert s.timeline == [[40, "lost", "agent-1", 40], [41, "rejoined", "agent-1", 540]]

@@ -1,0 +1,40 @@
+"""corral.runtime.loop.NodeLoop: when a rejection is counted (the loop's tick, or the schedule's in realtime)."""
+
+from __future__ import annotations
+
+from corral.runtime.clock import TickClock
+from corral.runtime.loop import NodeLoop
+from corral.runtime.memory import MemoryHub
+from corral.runtime.node import Node
+
+
+class FakeClocks:
+    def __init__(self) -> None:
+        self.wall, self.mono = 1000.0, 50.0
+
+
+def _loop() -> NodeLoop:
+    return NodeLoop(Node("world", "r", MemoryHub().bus("world")))
+
+
+def test_lockstep_rejections_count_at_the_loops_own_tick() -> None:
+    loop = _loop()
+    loop.k = 123
+    assert loop.schedule_tick() == 123
+    loop.node.codec.on_reject("malformed")
+    assert dict(loop.rejected_at) == {120: 1}
+
+
+def test_a_realtime_loop_behind_its_schedule_counts_rejections_at_the_schedule_tick() -> None:
+    c = FakeClocks()
+    loop = _loop()
+    # started at wall 1000 s with a 0.02 s period; now 7.31 s later on the monotonic clock
+    loop.wall_clock = TickClock(1000.0, 0.02, wall=lambda: c.wall, mono=lambda: c.mono)
+    c.mono += 7.31
+    loop.k = 65  # the loop itself is 6 s behind
+    assert loop.schedule_tick() == 365
+    loop.node.codec.on_reject("schedule")
+    loop.node.codec.on_reject("schedule")
+    assert dict(loop.rejected_at) == {360: 2}
+    c.mono = 40.0  # before the start (a rejection during start-up): tick 0, not a negative block
+    assert loop.schedule_tick() == 0
