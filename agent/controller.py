@@ -169,6 +169,14 @@ class FollowerController:
         self.hist[:] = np.concatenate([np.asarray(q, dtype=float), self.v_hat, self.v_hat])
         self.tau_prev = np.zeros(self.d)
 
+    def plant_held(self, tau_held: np.ndarray) -> None:
+        """The torque the plant was driven by over the period that ends at the next step's measurement
+        (the world's ``TickMsg.tau_held``: this follower's command, an older one the world held, or the
+        world's brake).  A filter that learns from the plant's response (set-membership) closes that
+        period with it instead of with the torque it sent; without a call it uses what it sent."""
+        if getattr(self.filter, "membership", None) is not None:
+            self.filter.plant_tau = np.array(tau_held, dtype=float)  # type: ignore[union-attr]
+
     def step(self, k: int, q: np.ndarray, dq: np.ndarray, inbox: list[NeighborState], obstacles: ObstacleState) -> StepOutput:
         """Compute the torque for tick ``k`` from measured (q, dq) and delivered messages."""
         if self._law2 is not None:

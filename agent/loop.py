@@ -241,6 +241,8 @@ class AgentLoop(NodeLoop):
         obstacles = ObstacleState(np.array(tick.ob_p, dtype=float).reshape(-1, d),
                                   np.array(tick.ob_v, dtype=float).reshape(-1, d),
                                   np.array(tick.ob_a, dtype=float).reshape(-1, d))
+        if len(tick.tau_held) == len(tick.q) and len(tick.tau_held[i]) == d:
+            ctrl.plant_held(np.array(tick.tau_held[i], dtype=float))
         t0 = time.perf_counter_ns()  # the pure step has no clock: the loop times it
         out = ctrl.step(k, q, dq, msgs, obstacles)
         step_ns = time.perf_counter_ns() - t0

@@ -146,19 +146,19 @@ def residual_bound(mb: MembershipBounds, T: float, speed0: float, tau_norm: floa
     iterating them from an upper bound (the a-priori caps) gives upper bounds at every step.
     """
     # the smallest fixed point of v = speed0 + T A(v) (continuity in time: the period's speed starts
-    # below it and cannot cross the band above it where v > speed0 + T A(v)); none: no bound
-    v = speed0
-    for _ in range(50):
-        v_next = speed0 + T * mb.minv_max * (tau_norm + mb.C2 * v * v + mb.G0)
-        if not v_next < 1e6:
-            return math.inf
-        done = v_next - v <= 1e-12 * max(v_next, 1.0)
-        v = v_next
-        if done:
-            break
-    else:
+    # below it and cannot cross the band above it where v > speed0 + T A(v)); none: no bound.
+    # v = b + c v^2 with b = speed0 + T minv_max (|tau| + G0), c = T minv_max C2: the smaller root,
+    # 2 b / (1 + sqrt(1 - 4 b c)), in closed form (an iteration from speed0 converges to it at the
+    # rate 2 c v, too slowly near 4 b c = 1 to stop at a bound in a fixed number of steps)
+    b = speed0 + T * mb.minv_max * (tau_norm + mb.G0)
+    c = T * mb.minv_max * mb.C2
+    disc = 1.0 - 4.0 * b * c
+    if not (math.isfinite(b) and disc >= 0.0):
         return math.inf
-    v_cap = v
+    v_cap = 2.0 * b / (1.0 + math.sqrt(disc)) * (1.0 + 1e-12)  # rounded up: an upper bound of the root
+    if not v_cap < 1e6:
+        return math.inf
+    v = v_cap
     A_cap = mb.minv_max * (tau_norm + mb.C2 * v_cap * v_cap + mb.G0)
     A = A_cap
 
@@ -234,15 +234,23 @@ class SetMembership:
         self.rebuild = float(rebuild)
         self._built = self.box.copy()
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last_k: int | None = None
         self.resets = 0
 
-    def update(self, q: np.ndarray, dq: np.ndarray, tau_held: np.ndarray) -> bool:
+    def update(self, q: np.ndarray, dq: np.ndarray, tau_held: np.ndarray, k: int | None = None) -> bool:
         """Close the last period: ``tau_held`` was held since the last call's state; (q, dq) now.
+
+        ``k`` (optional): the tick of (q, dq).  A call that is not the tick after the last one (a
+        real-time follower that skipped ticks, or stepped twice on one measurement) closes no
+        period: the slab is derived for one period T under one held torque.
 
         Returns True when the box moved by more than ``rebuild`` of a width since the last
         True (the caller's grid is then out of date)."""
         last, self._last = self._last, (np.array(q, float), np.array(dq, float))
+        last_k, self._last_k = self._last_k, k
         if last is None or not (np.all(np.isfinite(dq)) and np.all(np.isfinite(tau_held))):
+            return False
+        if k is not None and last_k is not None and k != last_k + 1:
             return False
         q0, dq0 = last
         a = (self._last[1] - dq0) / self.T

@@ -149,6 +149,9 @@ class ObCbfFilter(QPFilter):
             self._fold_end_of_period()
         #: the parameters consistent with the measurements so far (agent.membership), None = off
         self.membership = None
+        #: the torque the plant held over the period that ends at the next step's state, when the world
+        #: said (TickMsg.tau_held, FollowerController.plant_held); None: this filter's last output
+        self.plant_tau: np.ndarray | None = None
         if self.derived is not None and self.derived.set_membership:
             self.membership = SetMembership(spec.model, spec.theta_bounds, spec.dt)
         sweep = None if self.derived is None else self.derived.sweep_s
@@ -224,7 +227,8 @@ class ObCbfFilter(QPFilter):
               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
         if (bad := self.non_finite_state(q, dq, ob)) is not None:
             return bad
-        if self.membership is not None and self.membership.update(q, dq, tau_prev):
+        held, self.plant_tau = (tau_prev if self.plant_tau is None else self.plant_tau), None
+        if self.membership is not None and self.membership.update(q, dq, held, int(round(t / self.dt))):
             # the box shrank: the grid models span the parameters still consistent with the plant
             # (here, once per step, so that the fast path below and every row path see the same box)
             self.vertices = parameter_grid(self.membership.box, GRID_POINTS)

@@ -76,7 +76,7 @@ def _finite(msg: Message) -> bool:
     if isinstance(msg, TickMsg):
         return (
             _isfinite(msg.t_s) and _rows_ok(msg.q) and _rows_ok(msg.dq)
-            and _rows_ok(msg.ob_p) and _rows_ok(msg.ob_v) and _rows_ok(msg.ob_a)
+            and _rows_ok(msg.ob_p) and _rows_ok(msg.ob_v) and _rows_ok(msg.ob_a) and _rows_ok(msg.tau_held)
         )
     if isinstance(msg, CtlMsg):
         return _isfinite(msg.t0_wall)

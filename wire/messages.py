@@ -59,7 +59,13 @@ class StateMsg(_Msg, tag="state"):
 
 
 class TickMsg(_Msg, tag="tick"):
-    """World measurement broadcast for tick ``hdr.seq`` (rows in scenario follower order)."""
+    """World measurement broadcast for tick ``hdr.seq`` (rows in scenario follower order).
+
+    ``tau_held``: the torque each plant was driven by over the period that ended at this tick
+    (the follower's command, an older one the world held, or the world's brake); empty at the
+    first tick.  A follower that learns from the plant's response (set-membership) closes the
+    period with this torque, not with the one it sent.
+    """
 
     t_s: float
     q: list[list[float]]
@@ -67,6 +73,7 @@ class TickMsg(_Msg, tag="tick"):
     ob_p: list[list[float]]
     ob_v: list[list[float]]
     ob_a: list[list[float]]
+    tau_held: list[list[float]] = []
 
 
 class CmdMsg(_Msg, tag="cmd"):

@@ -103,6 +103,7 @@ class WorldLoop(NodeLoop):
         self.hold = HoldGuard(sc, self.geom)
         self.hold_brakes = 0
         self.cmds: dict[int, CmdMsg] = {}
+        self.taus_held: np.ndarray | None = None  # what drove each plant over the last period (the next tick says)
         self.m, self.d = len(self.ids), sc.dof
         self.tau_held = np.zeros((self.m, self.d))
         self.stale_cmds = 0
@@ -200,8 +201,11 @@ class WorldLoop(NodeLoop):
         w, t = self.world, k * self.dt
         lp = w.leaders.at_tick(k)[0].copy()
         ob = tuple(a.copy() for a in w.obstacles.at_tick(k))
+        # over [t_{k-1}, t_k]; none if not finite (the world braked a plant it could not integrate: every
+        # follower would reject a tick carrying it)
+        held = [] if self.taus_held is None or not np.isfinite(self.taus_held).all() else self.taus_held.tolist()
         self.node.put(self.node.keys.tick, TickMsg(self.node.hdr(k), t, w.q.tolist(), w.dq.tolist(), ob[0].tolist(),
-                                                   ob[1].tolist(), ob[2].tolist()))
+                                                   ob[1].tolist(), ob[2].tolist(), held))
         return lp, ob
 
     def close_tick(self, k: int, lp: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray], exact: bool) -> None:
@@ -246,6 +250,7 @@ class WorldLoop(NodeLoop):
                 self.core.timing(cmd.step_ns, cmd.qp_ns, cmd.stale)
         self.core.close(k, w.q, w.dq, lp, ob[0], s_all, modes, taus, self.theta_hat)
         w.advance(taus)
+        self.taus_held = taus
 
     def progress(self, k: int) -> None:
         if k % 100 == 0 or k == self.n:

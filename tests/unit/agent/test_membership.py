@@ -28,6 +28,7 @@ from wire.scenario import load_scenario
 
 # the box of campaign gen-0043 (true parameters on its lower a1 edge; det M near 0 at a corner)
 BOX = np.array([[0.5805, 1.443], [0.0334, 0.0762], [0.1995, 0.5212]])
+PAPER = __import__("pathlib").Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 PM_BOX = np.array([[0.8, 1.6], [-2.0, 2.0], [-1.0, 3.0]])
 
 
@@ -165,3 +166,61 @@ def test_coast_scenario_is_safe_only_with_set_membership() -> None:
     assert off["violations"] > 0
     on = run_inproc(sc).summary
     assert on["violations"] == 0 and on["min_s"]["overall"] > 0.0
+
+
+def test_a_call_that_is_not_the_next_tick_closes_no_period() -> None:
+    """Ticks 0, 1, then 3 (a real-time follower skipped tick 2, under a torque it did not see): with the
+    ticks given the call at 3 closes nothing; without them it takes two periods for one (T) and the
+    held torque of one for both, and the slab contradicts the plant (the box falls back to the known one)."""
+    model = make_model("pointmass")
+    theta = np.array([1.2, 0.3, 1.0])
+    T = 0.02
+    q, dq = np.zeros(2), np.zeros(2)
+    states = [(q, dq)]
+    for tau in (np.array([5.0, 0.0]), np.array([-40.0, 10.0]), np.array([5.0, 0.0])):
+        q, dq = _period(model, theta, q, dq, tau, T)
+        states.append((q, dq))
+    for ticks in (True, False):
+        sm = SetMembership(model, PM_BOX, T)
+        sm.update(*states[0], np.zeros(2), *([0] if ticks else []))
+        sm.update(*states[1], np.array([5.0, 0.0]), *([1] if ticks else []))
+        box1 = sm.box.copy()
+        assert np.all(box1[:, 0] <= theta) and np.all(theta <= box1[:, 1])
+        moved = sm.update(*states[3], np.array([5.0, 0.0]), *([3] if ticks else []))
+        if ticks:
+            assert not moved and np.array_equal(sm.box, box1) and sm.resets == 0
+        else:
+            assert sm.resets == 1  # the control: the mistaken period contradicts the plant
+
+
+def test_the_filter_closes_the_period_with_the_torque_the_world_held() -> None:
+    """Paper follower 1, far from every barrier: the filter sends a torque, the world brakes the plant
+    instead (a late command): the next step's update, told (``FollowerController.plant_held``), is
+    consistent with the plant; not told, the torque it sent contradicts the plant (the box falls back).
+    The two differ only in the torque the period was closed with."""
+    from agent.controller import FollowerController, ObstacleState
+    from agent.setup import follower_specs
+
+    sc = load_scenario(PAPER)
+    spec = follower_specs(sc)[0]
+    theta = np.array(sc.model.true_params, dtype=float)
+    T = spec.dt
+    far = ObstacleState(np.full((spec.geometry.n_obstacles, 2), -1e4), np.zeros((spec.geometry.n_obstacles, 2)),
+                        np.zeros((spec.geometry.n_obstacles, 2)))
+    q0, dq0 = np.array([40.0, 60.0]), np.array([0.05, -0.03])  # slow: a slab narrow enough to learn from
+    tau_brake = np.clip(-spec.gains.K * dq0, -spec.gains.tau_max, spec.gains.tau_max)
+    q1, dq1 = _period(spec.model, theta, q0, dq0, tau_brake, T)
+    boxes = {}
+    for told in (True, False):
+        ctrl = FollowerController(spec)
+        f = ctrl.filter
+        assert f.membership is not None  # on by default
+        out0 = f.apply(0.0, q0, dq0, np.array([3.0, -2.0]), far, np.zeros(2))
+        assert np.abs(out0.tau - tau_brake).max() > 2.0  # what it sent is far from what the plant held
+        if told:
+            ctrl.plant_held(tau_brake)
+        f.apply(T, q1, dq1, np.array([3.0, -2.0]), far, out0.tau)
+        boxes[told] = (f.membership.box.copy(), f.membership.resets)
+    box, resets = boxes[True]
+    assert resets == 0 and np.all(box[:, 0] <= theta) and np.all(theta <= box[:, 1])
+    assert boxes[False][1] == 1  # the control: the torque it sent contradicts the plant's response

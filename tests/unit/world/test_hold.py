@@ -138,3 +138,36 @@ def test_the_tick_stream_drops_rather_than_blocks_only_in_real_time(tmp_path, cl
     loop = WorldLoop(Node("world", "t", bus), sc, RunOptions(clock=clock), [], tmp_path)
     assert (loop.node.keys.tick in bus.dropping) is dropped
     assert not any("/ctl/" in k or "/report/" in k for k in bus.dropping)
+
+
+def test_the_next_tick_says_which_torque_drove_each_plant(tmp_path) -> None:
+    """The brake that replaced follower 0's stale push and the held zero commands of the others are
+    what tick k + 1 reports as ``tau_held`` (the first tick reports none)."""
+    from wire.codec import Codec
+    from wire.messages import TickMsg
+
+    sc = load_scenario(PAPER)
+    hub = MemoryHub()
+    got: list[bytes] = []
+    hub.bus("agent").subscribe("corral/t/world/tick", lambda _key, data: got.append(data))
+    loop = WorldLoop(Node("world", "t", hub.bus("world")), sc, RunOptions(clock="realtime"), [], tmp_path)
+    codec = Codec()
+    loop.publish_tick(0)
+    assert codec.decode(got[-1], (TickMsg,), "tick").tau_held == []
+    k = 50
+    ob = tuple(a.copy() for a in loop.world.obstacles.at_tick(k))
+    lp = loop.world.leaders.at_tick(k)[0].copy()
+    loop.world.q[0] = ob[0][0] + np.array([sc.obstacle[0].radius + 0.5, 0.0])
+    loop.world.dq[0] = np.array([-5.0, 0.0])
+    loop.world.q[1:] = np.array([40.0, 40.0])
+    loop.world.dq[1:] = 0.0
+    for i, fid in enumerate(sc.follower_ids):
+        loop.cmds[fid] = CmdMsg(Header(f"agent-{fid}", 1, k - 1, 0.0), fid, [-60.0, 0.0] if i == 0 else [0.0, 0.0],
+                                "qp", [1.0] * len(loop.names), 0, 0, 0)
+    dq0 = loop.world.dq[0].copy()
+    loop.close_tick(k, lp, ob, exact=False)
+    loop.publish_tick(k + 1)
+    held = np.array(codec.decode(got[-1], (TickMsg,), "tick").tau_held)
+    brake = np.clip(-sc.control.K * dq0, -sc.control.tau_max, sc.control.tau_max)  # the documented brake
+    assert np.array_equal(held[0], brake) and not np.array_equal(held[0], [-60.0, 0.0])
+    assert np.array_equal(held[1:], np.zeros((len(sc.follower_ids) - 1, 2)))
