@@ -53,11 +53,17 @@ OVERSIZE_BYTES = 3 << 19  # 1.5 MiB: past every node's 1 MiB payload limit
 
 
 def rss_mb(pid: int) -> float | None:
-    """Resident set size of ``pid`` in MB (``/proc``), None if it is gone."""
+    """The resident anonymous memory of ``pid`` in MB (``RssAnon`` in ``/proc/PID/status``), None if gone.
+
+    Not ``VmRSS``: that counts the pages of shared memory a process maps, and Zenoh moves large
+    payloads (the garbage nemesis' 1.5 MiB puts) through shared-memory segments that every receiver
+    maps (two of 16 MB each in a 1 h soak: +32 MB of "RSS" in every process at once, the same pages).
+    A process's own growth -- a leak, a queue that fills -- is anonymous memory.
+    """
     try:
         with open(f"/proc/{pid}/status", encoding="ascii") as f:
             for line in f:
-                if line.startswith("VmRSS:"):
+                if line.startswith("RssAnon:"):
                     return int(line.split()[1]) / 1024.0
     except (OSError, ValueError):
         return None
