@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import shutil
-import sys
 import threading
 import time
 from collections import deque
@@ -46,41 +44,13 @@ from wire.scenario import Scenario
 
 from .geometry import circles, clip_halfplane_boundary, convex_hull, follower_color, workspace_bounds
 from .layout import APPLICATION_ID, TIMELINE, barrier_labels, entity_name, make_blueprint, recording_id_for
+from .rerun_viewer import sinks_for, viewer_sinks
 
 __all__ = ["RerunSink", "recording_id_for", "barrier_labels", "APPLICATION_ID", "TIMELINE", "make_blueprint"]
 
 log = logging.getLogger("corral.viz")
 
 _STOP = object()
-#: where ``rerun`` listens by default (``GrpcSink()`` without a URL)
-DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
-
-
-def _wait_reachable(url: str, timeout_s: float) -> bool:
-    """Poll :func:`_reachable` until it succeeds or ``timeout_s`` passed."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if _reachable(url, 0.2):
-            return True
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.1)
-
-
-def _reachable(url: str, timeout_s: float = 0.5) -> bool:
-    """Whether a TCP connection to the host:port of a Rerun gRPC URL succeeds."""
-    import socket
-    from urllib.parse import urlparse
-
-    u = urlparse(url.replace("rerun+", "", 1))
-    port = u.port or (443 if u.scheme == "https" else 9876)
-    try:
-        with socket.create_connection((u.hostname or "127.0.0.1", port), timeout=timeout_s):
-            return True
-    except OSError:
-        return False
-
-
 class RerunSink:
     """Logs the frames of one run into one Rerun recording (and ``DIR/run.rrd``).
 
@@ -108,6 +78,13 @@ class RerunSink:
         The logging thread wakes this often and logs every queued frame (no wake-up per frame).
     close_timeout_s : float
         :meth:`close` waits at most this long for an unreachable viewer.
+    segment_s : float or None
+        Simulated time per recording stream: past it the sink opens a new stream of the same
+        recording, to ``run.1.rrd``, ``run.2.rrd``, ... (None: one stream).  The SDK's stream
+        holds memory for every chunk it logged until it is disconnected (measured with
+        rerun-sdk 0.47: linear growth, given back at the disconnect; upstream
+        rerun-io/rerun#12623), so a soak's world must not keep one stream for hours.  The
+        viewer merges the segments (same application and recording id).
     frame_period_s : float or None
         Simulated time between frames (default: 10 control periods).
     trail_s : float
@@ -136,6 +113,7 @@ class RerunSink:
         poll_s: float = 0.1,
         close_timeout_s: float = 5.0,
         frame_period_s: float | None = None,
+        segment_s: float | None = 600.0,
     ) -> None:
         import rerun as rr
 
@@ -174,38 +152,14 @@ class RerunSink:
 
         self.viewer, self.url = viewer, url
         self.close_timeout_s = float(close_timeout_s)
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
-        self.rec.set_log_time_enabled(False)  # one timeline: simulation time
-        self.rec.set_log_tick_enabled(False)
-        sinks: list[Any] = [rr.FileSink(str(self.path))]
+        self.segment_s = None if segment_s is None else float(segment_s)
+        self.segment_paths = [self.path]  # run.rrd, then run.1.rrd, ... (see segment_s)
+        self._segment_t0: float | None = None
+        self.rec = self._stream()
         #: the viewer URL this sink streams to (None: file only)
-        self.live_url: str | None = None
-        if viewer == "spawn":
-            try:
-                # `rerun` of this venv even when its bin/ is not on PATH
-                exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-                rr.spawn(connect=False, executable_path=exe if Path(exe).exists() else None, recording=self.rec)
-                spawned = True
-            except Exception as exc:
-                log.warning("could not spawn a Rerun viewer (%s); writing %s only", str(exc).splitlines()[0], self.path)
-                spawned = False
-            if spawned and _wait_reachable(DEFAULT_URL, 1.0):  # rr.spawn already waited for the port
-                sinks.append(rr.GrpcSink())
-                self.live_url = DEFAULT_URL
-            elif spawned:  # no display, crashed viewer: keep the file
-                log.warning("the spawned Rerun viewer did not come up; writing %s only", self.path)
-        elif viewer == "connect":
-            if _reachable(url or DEFAULT_URL):
-                sinks.append(rr.GrpcSink(url) if url else rr.GrpcSink())
-                self.live_url = url or DEFAULT_URL
-            else:
-                log.warning("no Rerun viewer at %s; writing %s only", url or DEFAULT_URL, self.path)
-        elif viewer != "none":
-            raise ValueError(f"viewer must be spawn, connect or none, got {viewer!r}")
+        sinks, self.live_url = viewer_sinks(rr, self.rec, self.path, viewer, url)
         self.rec.set_sinks(*sinks)
-        self.rec.send_recording_name(f"{sc.name or 'corral'} {sc.safety.filter}/{sc.safety.barrier}")
-        self.rec.send_blueprint(make_blueprint(sc))
-        self._log_static()
+        self._announce()
         log.info("rerun: recording %s -> %s (viewer=%s)", self.recording_id, self.path, viewer)
 
         self._q: queue.Queue | None = None
@@ -216,6 +170,50 @@ class RerunSink:
             self._q = queue.Queue(maxsize=queue_size)
             self._thread = threading.Thread(target=self._run, name="corral-rerun", daemon=True)
             self._thread.start()
+
+    # ------------------------------------------------------------------ streams
+    def _stream(self) -> Any:
+        rec = self.rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        rec.set_log_time_enabled(False)  # one timeline: simulation time
+        rec.set_log_tick_enabled(False)
+        return rec
+
+    def _announce(self) -> None:
+        """What every segment starts with, so that each file opens on its own too."""
+        sc = self.sc
+        self.rec.send_recording_name(f"{sc.name or 'corral'} {sc.safety.filter}/{sc.safety.barrier}")
+        self.rec.send_blueprint(make_blueprint(sc))
+        self._log_static()
+
+    def _rotate(self, t: float) -> None:
+        """Close the stream (its file complete) and go on in a new stream of the same recording."""
+        self._flush_columns()
+        old = self.rec
+        path = self.path.with_name(f"{self.path.stem}.{len(self.segment_paths)}{self.path.suffix}")
+        self.rec = self._stream()
+        self.rec.set_sinks(*sinks_for(self.rr, path, self.live_url))
+        self._announce()
+        self.segment_paths.append(path)
+        self._segment_t0 = t
+        self._finish(old)
+        log.info("rerun: t = %.0f s, recording goes on in %s", t, path)
+
+    def _finish(self, rec: Any) -> None:
+        """Flush and disconnect ``rec`` (its file gets its footer); bounded when a viewer is involved."""
+        try:
+            rec.flush(timeout_sec=self.close_timeout_s)
+        except Exception as exc:  # an unreachable viewer: the file sink may still hold data
+            log.warning("rerun: flush did not finish within %.0f s (%s); viewer unreachable?", self.close_timeout_s, exc)
+        if self.live_url is None:
+            rec.disconnect()  # finishes the file (footer)
+            return
+        # disconnect() waits for the gRPC sink too; do it off-thread, bounded
+        th = threading.Thread(target=rec.disconnect, name="corral-rerun-close", daemon=True)
+        th.start()
+        th.join(self.close_timeout_s)
+        if th.is_alive():
+            log.warning("rerun: viewer at %s did not take the recording; %s is complete up to the last flush",
+                        self.live_url, self.segment_paths[-1])
 
     # ------------------------------------------------------------------ static
     def _log_static(self) -> None:
@@ -288,21 +286,9 @@ class RerunSink:
         self._flush_columns()
         if self.dropped:
             log.warning("rerun: %d of %d frames dropped (logging thread behind)", self.dropped, self.frames_in)
-        try:
-            self.rec.flush(timeout_sec=self.close_timeout_s)
-        except Exception as exc:  # an unreachable viewer: the file sink may still hold data
-            log.warning("rerun: flush did not finish within %.0f s (%s); viewer unreachable?", self.close_timeout_s, exc)
-        if self.viewer == "none":
-            self.rec.disconnect()  # finishes run.rrd (footer)
-        else:
-            # disconnect() waits for the gRPC sink too; do it off-thread, bounded
-            t = threading.Thread(target=self.rec.disconnect, name="corral-rerun-close", daemon=True)
-            t.start()
-            t.join(self.close_timeout_s)
-            if t.is_alive():
-                log.warning("rerun: viewer at %s did not take the recording; %s is complete up to the last flush",
-                            self.url or "default URL", self.path)
-        log.info("rerun: %d frames logged to %s", self.frames_logged, self.path)
+        self._finish(self.rec)
+        log.info("rerun: %d frames logged to %s", self.frames_logged,
+                 ", ".join(str(p) for p in self.segment_paths))
 
     # ------------------------------------------------------------------ worker
     def _run(self) -> None:
@@ -351,6 +337,11 @@ class RerunSink:
 
     def _log_frame(self, f: dict) -> None:
         t = float(f["t"])
+        if self.segment_s is not None:
+            if self._segment_t0 is None:
+                self._segment_t0 = t
+            elif t - self._segment_t0 >= self.segment_s:
+                self._rotate(t)
         q = np.asarray(f["q"], dtype=float)[:, :2]
         self._push("world/followers", t, q, "points")
         if "target" in f:

@@ -230,3 +230,34 @@ def test_frames_with_the_world_nodes_keys(sc, tmp_path: Path) -> None:
     assert sink.frames_logged == 8
     _, chunks = read_rrd(tmp_path / "run.rrd")
     assert rows(chunks, "/metrics/err") == 8 and rows(chunks, "/metrics/delay") == 0
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_a_long_run_goes_on_in_segments_of_one_recording(sc, tmp_path: Path, threaded: bool) -> None:
+    """segment_s = 1 s over frames at t = 0.0 ... 3.9: four files, each complete and opening on its
+    own (blueprint, statics), one recording id, every frame in exactly one of them."""
+    frames = synthetic_frames(sc, n=40)
+    sink = RerunSink(sc, tmp_path, threaded=threaded, segment_s=1.0)
+    for f in frames:
+        sink.frame(f)
+    sink.close()
+    names = [p.name for p in sink.segment_paths]
+    assert names == ["run.rrd", "run.1.rrd", "run.2.rrd", "run.3.rrd"]
+    total = 0
+    for p in sink.segment_paths:
+        reader, chunks = read_rrd(p)
+        assert [(r.application_id, r.recording_id) for r in reader.recordings()] == [(APPLICATION_ID, recording_id_for(tmp_path))]
+        assert reader.blueprints() and rows(chunks, "/world/workspace", temporal=False) >= 1
+        n = rows(chunks, "/metrics/err")
+        assert n == 10
+        total += n
+    assert total == len(frames)
+
+
+def test_without_segments_one_file(sc, tmp_path: Path) -> None:
+    sink = RerunSink(sc, tmp_path, threaded=False, segment_s=None)
+    for f in synthetic_frames(sc, n=40):
+        sink.frame(f)
+    sink.close()
+    assert sink.segment_paths == [tmp_path / "run.rrd"] and not (tmp_path / "run.1.rrd").exists()
+    assert rows(read_rrd(tmp_path / "run.rrd")[1], "/metrics/err") == 40
