@@ -46,7 +46,8 @@ PROFILES: dict[str, tuple[str, list[str]]] = {
                                            f"{U}/agent/test_non_finite.py", f"{U}/agent/test_controller_sequence.py"]),
     # the scenario loader: its own tests only, without the one that starts `corral check` as a
     # subprocess (2 s; the same message is checked in-process by the others)
-    "scenario": ("wire/scenario.py", [f"{U}/wire/test_scenario.py", f"{U}/wire/test_expr.py",
+    "scenario": ("wire/scenario.py", [f"{U}/wire/test_scenario.py", f"{U}/wire/test_scenario_rules.py",
+                                      f"{U}/wire/test_expr.py",
                                       f"--deselect={U}/wire/test_scenario.py::test_cli_bad_scenario_exits_2_one_line"]),
     # the wire codec: its own tests
     "codec": ("wire/codec.py", [f"{U}/wire/test_wire_codec.py"]),

@@ -237,7 +237,8 @@ def _finite(source: str, key: str, value: float, positive: bool = False, nonneg:
 
 def _finite_path(source: str, key: str, expr: Expr, duration_s: float) -> None:
     """A path must stay a float64 number, with its velocity and acceleration, over the whole run
-    (checked on the tabulation grid of the run, 4000 points at most)."""
+    (checked on the grid on which :func:`wire.bounds.rate_bound` checks Assumption 2: 0.05 s apart,
+    4000 points at most); the message names the first time of the grid where it is not."""
     ts = np.linspace(0.0, duration_s, max(2, min(4000, int(duration_s / 0.05) + 1)))
     jets = expr.jet_array(ts)
     bad = ~np.isfinite(jets).all(axis=0)
@@ -415,7 +416,8 @@ def _validate(sc: Scenario, source: str) -> None:
 
 
 def loads_scenario(text: str | bytes, source: str = "<scenario>") -> Scenario:
-    """Decode and validate a scenario from TOML text."""
+    """Decode and validate a scenario from TOML text; ``source`` names it in the error messages
+    (``<scenario>`` when not given)."""
     try:
         raw = tomllib.loads(text.decode() if isinstance(text, bytes) else text)
     except tomllib.TOMLDecodeError as exc:
@@ -434,7 +436,9 @@ def loads_scenario(text: str | bytes, source: str = "<scenario>") -> Scenario:
             field = msg.split("`")[1] if "`" in msg else "?"
             loc = f"{loc}.{field}" if loc else field
             msg = "missing required key"
-        raise _fail(source, loc.replace("lam", "lambda") if loc.endswith("lam") else loc, msg) from None
+        # msgspec names a field by its key in the file (`lambda`, not the attribute `lam`); a
+        # rename here turned an unknown key `lam` into "control.lambda: unknown key"
+        raise _fail(source, loc, msg) from None
     _validate(sc, source)
     return sc
 
