@@ -154,3 +154,22 @@ def test_every_rejection_names_its_key_and_the_limit_is_inclusive(caplog) -> Non
     nan_stats = encode(ReportMsg(Header("agent-1", 1, 1, 0.0), "agent-1", "agent", "ok", stats={"x": math.nan}))
     c = Codec()
     assert c.decode(nan_stats) is None and c.rejected == {"nonfinite": 1}
+
+
+def test_on_reject_is_called_with_each_reason_and_decode_without_a_key_logs_it_unknown(caplog) -> None:
+    """``on_reject`` gets the reason of every rejection (decode's and the node's own); a decode
+    given no key logs it as ``?``, as :meth:`Codec.reject` does."""
+    import logging
+
+    c, seen = Codec(), []
+    c.on_reject = seen.append
+    with caplog.at_level(logging.WARNING, logger="wire.codec"):
+        assert c.decode(b"\xc1") is None
+        assert c.decode(b"\xc1") is None
+        c.reject("shape", "corral/r/agent/1/state")
+        assert c.decode(encode(CtlMsg(Header("world", 1, 0, 0.0), "ping")), StateMsg) is None
+    assert seen == ["malformed", "malformed", "shape", "kind"]
+    assert [r.getMessage() for r in caplog.records] == [
+        "rejected a message (malformed) on ?; further ones are only counted",
+        "rejected a message (shape) on corral/r/agent/1/state; further ones are only counted",
+        "rejected a message (kind) on ?; further ones are only counted"]
