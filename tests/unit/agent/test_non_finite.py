@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import math
-from datetime import timedelta
 from pathlib import Path
 
 import msgspec
@@ -30,8 +29,10 @@ CROSSING = Path(__file__).resolve().parents[2] / "data" / "crossing.toml"
 TAU_MAX = 10.0
 BAD = [math.nan, math.inf, -math.inf]
 
-#: modest and bounded: the default suite stays fast; derandomized so CI sees the same cases
-FAST = settings(max_examples=60, deadline=timedelta(seconds=5), derandomize=True,
+#: modest and bounded: the default suite stays fast; derandomized so CI sees the same cases.  No
+#: deadline: speed is measured in bench/, not in tests (a 5 s deadline failed a mutation run's stats
+#: pass at idle priority on the shared machine: one example took 9.8 s there)
+FAST = settings(max_examples=60, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -161,7 +162,7 @@ GOOD = dict(t=0.02, q=np.array([6.0, 0.3]), dq=np.array([0.8, 0.0]), tau_bar=np.
 
 
 @pytest.mark.parametrize("variant", range(len(VARIANTS)), ids=[str(v) for v in VARIANTS])
-@settings(max_examples=15, deadline=timedelta(seconds=5), derandomize=True,
+@settings(max_examples=15, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(args=step_args())
 def test_every_filter_step_output_is_finite(variant: int, args: dict) -> None:
@@ -178,7 +179,7 @@ def test_every_filter_step_output_is_finite(variant: int, args: dict) -> None:
 
 
 @pytest.mark.parametrize("variant", [0, 6, 7], ids=["ob-cbf", "apf", "none"])
-@settings(max_examples=20, deadline=timedelta(seconds=5), derandomize=True,
+@settings(max_examples=20, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(args=step_args(), nbr=vectors(6, 10.0))
 def test_controller_step_output_is_finite(variant: int, args: dict, nbr: np.ndarray) -> None:
