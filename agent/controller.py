@@ -93,7 +93,6 @@ class FollowerController:
         self.d = d
         self.v_hat = np.array(spec.v0, dtype=float)
         self.theta_hat = np.array(spec.theta0, dtype=float)
-        self.theta_nom = np.array(spec.theta0, dtype=float)
         self.lo = spec.theta_bounds[:, 0].copy()
         self.hi = spec.theta_bounds[:, 1].copy()
         # own history, one row per tick: [q, dq, v_hat] (the pairing of (6)-(8))

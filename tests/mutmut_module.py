@@ -41,9 +41,11 @@ PROFILES: dict[str, tuple[str, list[str]]] = {
     "qp": ("agent/qp.py", [f"{U}/agent/test_qp.py", f"{U}/agent/test_qp_slack.py", f"{U}/agent/test_qp_solve.py",
                            f"{U}/agent/test_non_finite.py"]),
     # the controller: the control law written out, its held history and pair states, the
-    # non-finite inputs; not the closed-loop filter tests
+    # non-finite inputs, the float path of d = 2 against the general law; not the closed-loop
+    # filter tests
     "controller": ("agent/controller.py", [f"{U}/agent/test_control_law.py", f"{U}/agent/test_uncertainty.py",
-                                           f"{U}/agent/test_non_finite.py", f"{U}/agent/test_controller_sequence.py"]),
+                                           f"{U}/agent/test_non_finite.py", f"{U}/agent/test_controller_sequence.py",
+                                           f"{U}/agent/test_control_fast.py::test_step2_is_the_reference_step"]),
     # the scenario loader: its own tests only, without the one that starts `corral check` as a
     # subprocess (2 s; the same message is checked in-process by the others)
     "scenario": ("wire/scenario.py", [f"{U}/wire/test_scenario.py", f"{U}/wire/test_scenario_rules.py",
@@ -51,6 +53,13 @@ PROFILES: dict[str, tuple[str, list[str]]] = {
                                       f"--deselect={U}/wire/test_scenario.py::test_cli_bad_scenario_exits_2_one_line"]),
     # the wire codec: its own tests
     "codec": ("wire/codec.py", [f"{U}/wire/test_wire_codec.py"]),
+    # netem's links: the link and inbox tests and the netem tests that drive links (schedules,
+    # faults, the receiver-side delay line); not the world's rejoin test
+    "link": ("netem/link.py", [f"{U}/netem/test_link.py", f"{U}/netem/test_schedule.py", f"{U}/netem/test_faults.py",
+                               f"{U}/netem/test_netem_node.py"]),
+    # the uncertainty models (observer, GP residual, R-CBF rows): their own tests and the
+    # observer's; not the closed-loop filter tests
+    "uncertainty": ("agent/uncertainty.py", [f"{U}/agent/test_uncertainty.py", f"{U}/agent/test_observer.py"]),
 }
 
 

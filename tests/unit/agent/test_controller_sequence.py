@@ -63,8 +63,28 @@ def paper_spec():  # noqa: ANN201
     return follower_specs(sc, only=0)[0]
 
 
-def spec_with(v0: np.ndarray):  # noqa: ANN201
+class GeneralModel:
+    """A model of the project without its float products ``regress2``: the controller then runs
+    its general law (any d, any parameter count) instead of the d = 2 float path; both must be
+    the bookkeeping below."""
+
+    def __init__(self, model) -> None:  # noqa: ANN001
+        self._model = model
+
+    def __getattr__(self, name: str):  # noqa: ANN204
+        if name == "regress2":
+            raise AttributeError(name)
+        return getattr(self._model, name)
+
+
+#: each test runs on both implementations of the law: the d = 2 float path and the general one
+LAW = pytest.mark.parametrize("general", [False, True], ids=["float-path", "general-law"])
+
+
+def spec_with(v0: np.ndarray, general: bool = False):  # noqa: ANN201
     spec = paper_spec()
+    if general:
+        spec = replace(spec, model=GeneralModel(spec.model))
     # a box wide enough that (12) moves freely, narrow in one parameter so the projection acts
     return replace(spec, v0=v0, geometry=replace(spec.geometry, radii=np.zeros(0), con_a=np.zeros((0, 2)),
                                                  con_b=np.zeros(0)), theta_bounds=np.array([[-5.0, 5.0], [-5.0, 5.0], [0.54, 0.56]]),
@@ -104,13 +124,15 @@ class Model:
         return tau_bar, stale
 
 
+@LAW
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_delivered_sequence_is_the_bookkeeping_of_6_to_12(seed: int) -> None:
+def test_a_delivered_sequence_is_the_bookkeeping_of_6_to_12(seed: int, general: bool) -> None:
     rng = np.random.default_rng(seed)
-    spec = spec_with(rng.normal(size=2))
+    spec = spec_with(rng.normal(size=2), general)
     ctrl = FollowerController(spec)
     rec = ctrl.filter = Recorder(rng, 2)
     ref = Model(spec)
+    assert (ctrl._law2 is None) == general  # the parametrization does pick the implementation
     ob = ObstacleState(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
     # ticks with gaps, one of them longer than the history (every sample before it goes stale)
     ticks = [0, 1, 2, 5, 6, 7, 9, 12, 13, 14, 15, 16, 20]
@@ -153,9 +175,10 @@ def test_a_delivered_sequence_is_the_bookkeeping_of_6_to_12(seed: int) -> None:
     assert len(ref.newest) == len(spec.neighbors)
 
 
-def test_rejoin_pairs_old_samples_with_the_rejoined_state_and_restarts_the_observer() -> None:
+@LAW
+def test_rejoin_pairs_old_samples_with_the_rejoined_state_and_restarts_the_observer(general: bool) -> None:
     rng = np.random.default_rng(5)
-    spec = spec_with(np.array([0.3, -0.2]))
+    spec = spec_with(np.array([0.3, -0.2]), general)
     ctrl = FollowerController(spec)
     rec = ctrl.filter = Recorder(rng, 2)
     ob = ObstacleState(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
@@ -184,8 +207,9 @@ def test_rejoin_pairs_old_samples_with_the_rejoined_state_and_restarts_the_obser
     np.testing.assert_allclose(ctrl.v_hat, dq + spec.dt * vdot, rtol=1e-12, atol=1e-14)
 
 
-def test_the_controller_starts_from_its_spec() -> None:
-    spec = spec_with(np.array([0.25, -0.75]))
+@LAW
+def test_the_controller_starts_from_its_spec(general: bool) -> None:
+    spec = spec_with(np.array([0.25, -0.75]), general)
     ctrl = FollowerController(spec)
     np.testing.assert_array_equal(ctrl.v_hat, [0.25, -0.75])
     np.testing.assert_array_equal(ctrl.theta_hat, spec.theta0)
@@ -212,12 +236,15 @@ class PairRecorder(Recorder):
         return out
 
 
-def test_the_filter_gets_the_follower_neighbours_newest_samples_from_tick_0_on() -> None:
+@LAW
+def test_the_filter_gets_the_follower_neighbours_newest_samples_from_tick_0_on(general: bool) -> None:
     """A sample sent at tick 0 is a known sample (seq -1 is 'none yet'); its age is counted to
     the next tick; leaders are no pair rows."""
     sc = load_scenario(CROSSING)
     sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, agent_radius=0.2, speed_max=2.0))
     spec = follower_specs(sc, only=0)[0]
+    if general:
+        spec = replace(spec, model=GeneralModel(spec.model))
     ctrl = FollowerController(spec)
     nbr = ctrl.filter.pairs.neighbours
     assert nbr and not set(nbr) & spec.leader_ids
@@ -258,13 +285,14 @@ def test_hold_history_writes_only_the_skipped_ticks(last: int, k: int) -> None:
     np.testing.assert_array_equal(ctrl.hist, expect)
 
 
+@LAW
 @pytest.mark.parametrize("unheard", [False, True])
-def test_a_sample_from_tick_0_is_used_until_its_own_state_leaves_the_history(unheard: bool) -> None:
+def test_a_sample_from_tick_0_is_used_until_its_own_state_leaves_the_history(unheard: bool, general: bool) -> None:
     """The own history holds the last HISTORY ticks (k - HISTORY + 1 .. k): a sample sent at tick 0
     is paired with the own state of tick 0 up to tick HISTORY - 1, and is stale at tick HISTORY
     (its own state is gone).  With every in-neighbour heard and with one never heard."""
     rng = np.random.default_rng(11)
-    spec = spec_with(rng.normal(size=2))
+    spec = spec_with(rng.normal(size=2), general)
     ctrl = FollowerController(spec)
     ctrl.filter = Recorder(rng, 2)
     ref = Model(spec)
