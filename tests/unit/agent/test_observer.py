@@ -90,3 +90,59 @@ def test_gp_jacobian_matches_finite_differences() -> None:
         e[4 + j] = h
         fd = (gp.predict(z + e, 2)[0] - gp.predict(z - e, 2)[0]) / (2 * h)
         np.testing.assert_allclose(jac[:, j], fd, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("t, eps0, l_delta, k1", [(0.0, 10.0, 2.0, 5.0), (0.3, 10.0, 2.0, 5.0), (4.0, 3.0, 0.5, 0.7),
+                                                  (1.5, 0.0, 1.0, 2.0)])
+def test_the_bound_is_n_t_of_lemma_3(t: float, eps0: float, l_delta: float, k1: float) -> None:
+    """N(t) = eps0 e^{-k1 t} + l / k1 (54)-(55), written out; whatever psi is."""
+    obs = DisturbanceObserver(2, k1, eps0=eps0, l_delta=l_delta)
+    obs.estimate(np.array([1.0, -2.0]), 0.0)
+    _, n_t = obs.estimate(np.array([0.5, 3.0]), t)
+    assert n_t == pytest.approx(eps0 * math.exp(-k1 * t) + l_delta / k1, rel=1e-14)
+
+
+def test_the_observer_starts_at_zero_and_its_first_estimate_is_zero() -> None:
+    """Before any estimate the state is one zero per row; eta then starts at k1 psi(0), so that
+    Delta_hat(0) = 0 (the class docstring), and moves by (53) from there."""
+    obs = DisturbanceObserver(3, 4.0, eps0=1.0, l_delta=1.0)
+    np.testing.assert_array_equal(obs.eta, np.zeros(3))
+    psi0 = np.array([0.5, -1.0, 2.0])
+    dhat, _ = obs.estimate(psi0, 0.0)
+    np.testing.assert_array_equal(dhat, np.zeros(3))
+    f, g, tau, dt = np.array([0.1, 0.2, 0.3]), np.ones((3, 2)), np.array([1.0, -0.5]), 0.01
+    obs.update(f, g, tau, dhat, dt)
+    psi1 = psi0 + 0.1
+    dhat1, _ = obs.estimate(psi1, dt)
+    np.testing.assert_allclose(dhat1, 4.0 * psi1 - (4.0 * psi0 + dt * 4.0 * (f + g @ tau)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("points", [2, 3, 4])
+def test_the_parameter_grid_is_every_combination_of_evenly_spaced_values_from_lo_to_hi(points: int) -> None:
+    bounds = np.array([[1.0, 1.5], [-0.2, 0.2], [0.25, 0.6]])
+    grid = parameter_grid(bounds, points)
+    assert grid.shape == (points**3, 3)
+    axes = [[lo + (hi - lo) * i / (points - 1) for i in range(points)] for lo, hi in bounds]
+    want = {(a, b, c) for a in axes[0] for b in axes[1] for c in axes[2]}
+    got = {tuple(row) for row in grid}
+    assert len(got) == points**3
+    for row in got:  # each row is one combination (to rounding of the spacing)
+        assert min(max(abs(x - y) for x, y in zip(row, w)) for w in want) < 1e-12
+
+
+def test_the_gp_keeps_each_residual_with_its_own_input() -> None:
+    """The window drops the oldest (input, residual) pair together: the residual of the interval
+    from step i is (dq_{i+1} - dq_i) / dt - acc_nom_i, paired with z_i = [q_i, dq_i, tau_i]."""
+    gp = GPResidual(2, window=4, lengthscale=1.5, noise=1e-2, beta=2.0)
+    model, th, dt = Planar2(), np.array([1.2, 0.1, 0.4]), 0.01
+    states = [(np.full(2, float(i)), np.array([0.1 * i * i, -0.05 * i]), np.array([float(i), 1.0]),
+               np.array([0.3 * i, 1.0 - i])) for i in range(8)]
+    for q, dq, tau, acc in states:
+        gp.observe(q, dq, dt, model, th)
+        gp.remember(q, dq, tau, acc)
+    # 7 intervals observed (0-1 ... 6-7), the newest 4 kept: those starting at steps 3..6
+    for (z, r), i in zip(zip(gp.Z, gp.R), range(3, 7)):
+        q, dq, tau, acc = states[i]
+        np.testing.assert_array_equal(z, np.concatenate([q, dq, tau]))
+        np.testing.assert_allclose(r, (states[i + 1][1] - dq) / dt - acc, rtol=1e-12)
+    assert len(gp.Z) == len(gp.R) == 4

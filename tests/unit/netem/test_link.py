@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from netem.link import Impairments, Link, unit_hash
+from netem.link import Impairments, Inbox, Link, unit_hash
 from netem.schedule import DelaySchedule, due_tick
 from wire.expr import Expr
 
@@ -158,3 +158,37 @@ def test_last_due_seq_without_a_due_message_is_none_and_a_one_tick_link_gives_th
     fast = link(Impairments(), delay="0.0")  # every message is due one tick after it is sent
     assert fast.last_due_seq(50, 3) == 49
     assert fast.last_due_seq(50, 49) is None
+
+
+def test_a_duplicate_draw_equal_to_the_probability_is_no_duplicate() -> None:
+    """A second copy iff u5 < duplicate, as for loss and reordering (P = duplicate exactly)."""
+    seq = 23
+    u_dup = unit_hash(3, 2, 5, seq, 5)
+    assert link(Impairments(duplicate=u_dup)).due_ticks(seq) == [due_tick(seq, 0.1, 0.02)]
+    assert len(link(Impairments(duplicate=np.nextafter(u_dup, 1.0))).due_ticks(seq)) == 2
+
+
+def test_the_duplicate_gap_is_its_own_draw() -> None:
+    """The second copy comes 1 + floor(3 u6) ticks after the first, u6 the purpose-6 draw of
+    (seed, src, dst, seq): neither the duplicate draw (5) nor any other purpose's."""
+    ln = link(Impairments(duplicate=0.5))
+    gaps = {}
+    for seq in range(2000):
+        dues = ln.due_ticks(seq)
+        if len(dues) == 2:
+            gaps[seq] = dues[1] - dues[0]
+            assert gaps[seq] == 1 + int(3 * unit_hash(3, 2, 5, seq, 6)), seq
+    assert set(gaps.values()) == {1, 2, 3} and len(gaps) > 800
+
+
+def test_the_inbox_releases_messages_due_at_the_same_tick_in_the_order_they_were_pushed() -> None:
+    """A delay line is first in, first out among messages due together (whatever the messages,
+    here strings in decreasing order, so that ordering them by value would be seen)."""
+    box: Inbox[str] = Inbox()
+    for item in ("d", "c", "b", "a"):
+        box.push(7, item)
+    box.push(6, "z")
+    assert len(box) == 5
+    assert box.pop_due(6) == ["z"]
+    assert box.pop_due(7) == ["d", "c", "b", "a"]
+    assert len(box) == 0 and box.pop_due(100) == []
