@@ -43,7 +43,7 @@ def main() -> None:
         for m in re.finditer(r"([\w.ǁ]*)__mutmut_(\d+)", text[start:end if end > 0 else None]):
             prefix = m.group(1) or prefix
             equivalent.add(f"{prefix}__mutmut_{m.group(2)}")
-    print(f"{'module':24} {'killed':>7} {'survived':>8} {'no test':>7} {'equiv':>5} {'not run':>7} {'score':>6}")
+    print(f"{'module':24} {'killed':>7} {'survived':>8} {'no test':>7} {'equiv':>5} {'not run':>7} {'score':>7}")
     merged: dict[str, dict[str, int | None]] = {}
     for root in args.mutants or ["mutants"]:
         for meta in sorted(Path(root).rglob("*.py.meta")):
@@ -66,8 +66,8 @@ def main() -> None:
             else:
                 c["survived"] += 1
         run = c["killed"] + c["survived"] + c["no test"]
-        score = f"{100.0 * c['killed'] / run:.0f} %" if run else "-"
-        print(f"{module:24} {c['killed']:7} {c['survived']:8} {c['no test']:7} {c['equiv']:5} {c['not run']:7} {score:>6}")
+        score = f"{100.0 * c['killed'] / run:.1f} %" if run else "-"  # 253 / 254 is not 100 %
+        print(f"{module:24} {c['killed']:7} {c['survived']:8} {c['no test']:7} {c['equiv']:5} {c['not run']:7} {score:>7}")
 
 
 if __name__ == "__main__":
