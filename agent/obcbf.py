@@ -228,7 +228,8 @@ class ObCbfFilter(QPFilter):
         if (bad := self.non_finite_state(q, dq, ob)) is not None:
             return bad
         held, self.plant_tau = (tau_prev if self.plant_tau is None else self.plant_tau), None
-        if self.membership is not None and self.membership.update(q, dq, held, int(round(t / self.dt))):
+        # (a non-finite time closes no period: the next call is then not the tick after it either)
+        if self.membership is not None and math.isfinite(t) and self.membership.update(q, dq, held, int(round(t / self.dt))):
             # the box shrank: the grid models span the parameters still consistent with the plant
             # (here, once per step, so that the fast path below and every row path see the same box)
             self.vertices = parameter_grid(self.membership.box, GRID_POINTS)

@@ -58,13 +58,14 @@ class StateMsg(_Msg, tag="state"):
     v: list[float]
 
 
-class TickMsg(_Msg, tag="tick"):
+class TickMsg(_Msg, tag="tick", omit_defaults=True):
     """World measurement broadcast for tick ``hdr.seq`` (rows in scenario follower order).
 
     ``tau_held``: the torque each plant was driven by over the period that ended at this tick
     (the follower's command, an older one the world held, or the world's brake); empty at the
     first tick.  A follower that learns from the plant's response (set-membership) closes the
-    period with this torque, not with the one it sent.
+    period with this torque, not with the one it sent.  An empty ``tau_held`` is not encoded
+    (``omit_defaults``): a tick of a recording made before the field re-encodes byte for byte.
     """
 
     t_s: float
