@@ -171,9 +171,9 @@ class FollowerController:
     def plant_held(self, tau_held: np.ndarray) -> None:
         """The torque the plant was driven by over the period that ends at the next step's measurement
         (the world's ``TickMsg.tau_held``: this follower's command, an older one the world held, or the
-        world's brake).  A filter that learns from the plant's response (set-membership) closes that
-        period with it instead of with the torque it sent; without a call it uses what it sent."""
-        if getattr(self.filter, "membership", None) is not None:
+        world's brake).  A filter that learns from the plant's response (its observer, set-membership)
+        closes that period with it instead of with the torque it sent; without a call it uses what it sent."""
+        if hasattr(self.filter, "plant_tau"):
             self.filter.plant_tau = np.array(tau_held, dtype=float)  # type: ignore[union-attr]
 
     def step(self, k: int, q: np.ndarray, dq: np.ndarray, inbox: list[NeighborState], obstacles: ObstacleState) -> StepOutput:

@@ -152,6 +152,9 @@ class ObCbfFilter(QPFilter):
         #: the torque the plant held over the period that ends at the next step's state, when the world
         #: said (TickMsg.tau_held, FollowerController.plant_held); None: this filter's last output
         self.plant_tau: np.ndarray | None = None
+        #: the last step: (tick, torque sent, q, dq, the obstacle state its observer rows were built on)
+        self._last_step: tuple[int, np.ndarray, np.ndarray, np.ndarray, ObstacleState] | None = None
+        self._rows_ob: ObstacleState | None = None
         if self.derived is not None and self.derived.set_membership:
             self.membership = SetMembership(spec.model, spec.theta_bounds, spec.dt)
         sweep = None if self.derived is None else self.derived.sweep_s
@@ -225,6 +228,38 @@ class ObCbfFilter(QPFilter):
 
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
+        k = int(round(t / self.dt)) if math.isfinite(t) else None
+        if self.plant_tau is not None and k is not None:
+            tau_prev = self._held_by_plant(k, self.plant_tau, tau_prev)
+        self._rows_ob = ob
+        out = self._apply(t, q, dq, tau_bar, ob, tau_prev, pairs)
+        if k is not None:
+            self._last_step = (k, out.tau, q.copy(), dq.copy(), self._rows_ob)
+        return out
+
+    def _held_by_plant(self, k: int, held: np.ndarray, tau_prev: np.ndarray) -> np.ndarray:
+        """The torque this step's model error is measured at: the one the plant held (the world said).
+
+        The observer integrated the last period with the torque this filter sent; when the plant got
+        another one (a command the world held, its brake), its estimate is off by ``g (held - sent)``,
+        and so would be every row linearised at the sent torque.  Re-integrated here with the held
+        torque (the last step's ``g``, recomputed at its state only when they differ), so that Delta_hat
+        is the model error at the torque the plant got; the rows are then linearised at that torque.
+        Only for the period right after this filter's last step (tick k - 1): else unchanged.
+        """
+        last = self._last_step
+        if last is None or last[0] != k - 1 or not np.isfinite(held).all() or held.shape != tau_prev.shape:
+            return tau_prev
+        _, sent, q0, dq0, ob0 = last
+        if np.array_equal(held, sent):
+            return tau_prev
+        if self.observer.started:
+            bt = self.nominal(q0, dq0, ob0)[3]
+            self.observer.eta = self.observer.eta + self.dt * self.observer.k1 * (bt.g @ (held - sent))
+        return held
+
+    def _apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
+               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
         if (bad := self.non_finite_state(q, dq, ob)) is not None:
             return bad
         held, self.plant_tau = (tau_prev if self.plant_tau is None else self.plant_tau), None
@@ -421,6 +456,7 @@ class ObCbfFilter(QPFilter):
     def _apply_rows(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ext: ObstacleState,
                     s_obs: np.ndarray | None, tau_prev: np.ndarray) -> FilterOutput:
         minv, hbar, s_ext, bt = self.nominal(q, dq, ext)
+        self._rows_ob = ext  # the observer's rows include the neighbours' discs
         s = s_ext[self.keep].copy()
         if s_obs is not None:
             s[: self.no_real] = s_obs

@@ -55,6 +55,10 @@ __all__ = ["WorldLoop"]
 # the world process's logger (its log lines keep the name they always had)
 log = logging.getLogger("world.node")
 
+#: a world behind its clock closes a tick no sooner than this share of a period after publishing it
+#: (unless every answer is in): its followers keep time to answer while it catches up
+CATCH_UP_SHARE = 0.5
+
 #: a command whose t_send is further than this from the world's clock comes from a skewed clock (counted)
 CLOCK_SKEW_S = 0.25
 
@@ -108,6 +112,7 @@ class WorldLoop(NodeLoop):
         self.tau_held = np.zeros((self.m, self.d))
         self.stale_cmds = 0
         self.deadline_misses = 0
+        self.catch_up_waits = 0  # late ticks the world held open for its followers' answers (await_answers)
         self.jitter_ns = TimingSamples()  # bounded: exact, then a histogram, over a long soak
         self.tick_ns = TimingSamples()
         self.loop_t0 = 0.0
@@ -288,12 +293,15 @@ class WorldLoop(NodeLoop):
         period = clock.period_s
         self.loop_t0 = time.perf_counter()
         lp, ob = None, None
+        published_mono = 0.0
         self.enter_realtime(min(self.conf.rt_priority + 1, 99) if self.conf.rt_priority else 0)  # the clock: above the followers
         try:
             for k in range(self.n + 1):
                 self.k = k
                 self.serve_until(clock.deadline(k))
                 self.drain(0)
+                if lp is not None and k - 1 >= 0:
+                    self.await_answers(k - 1, published_mono + CATCH_UP_SHARE * period)
                 late = clock.late_s(k)
                 self.jitter_ns.append(int(late * 1e9))
                 if late > period:
@@ -304,9 +312,36 @@ class WorldLoop(NodeLoop):
                     self.progress(k)
                 if k < self.n:
                     lp, ob = self.publish_tick(k)
+                    published_mono = time.monotonic()
                     collect_in_slack(clock.deadline(k + 1))
         finally:
             gc.enable()
+
+    def await_answers(self, k: int, until_mono: float) -> None:
+        """A world behind its clock: before closing tick ``k``, give its followers until ``until_mono``
+        (``CATCH_UP_SHARE`` of a period after tick k went out) to answer it; on time this has passed already.
+
+        A late world that closed each tick as soon as it had published it would integrate its catch-up
+        with every command stale (the followers cannot answer a tick in no time): the hold guard then
+        brakes every follower near a barrier, tick after tick, and the extra work keeps the world
+        behind (seen in 1 h soaks: a world up to 100 s late for the rest of the run).  The wait ends as
+        soon as every live follower's command for k is in; the catch-up then goes at the followers'
+        pace, at least 1 / CATCH_UP_SHARE times the clock's.
+        """
+        inb = self.node.inbound
+        if time.monotonic() >= until_mono or not self._unanswered(k):
+            return
+        self.catch_up_waits += 1
+        inb.want_quiet = True  # the commands are a quiet subscription: poll them
+        try:
+            while (left := until_mono - time.monotonic()) > 0 and self._unanswered(k):
+                self.drain(min(left, 0.001))
+        finally:
+            inb.want_quiet = False
+
+    def _unanswered(self, k: int) -> bool:
+        cmds = self.cmds
+        return any(self.sup.waiting_for(fid) and (fid not in cmds or cmds[fid].hdr.seq < k) for fid in self.ids)
 
     # -- the end -------------------------------------------------------------------------
     def linger(self, timeout_s: float = 10.0) -> None:
@@ -333,7 +368,7 @@ class WorldLoop(NodeLoop):
                                      for name, c in self.per_s.items()}}
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
-                    "deadline_misses": self.deadline_misses, "brake_ticks": self.sup.brake_ticks,
+                    "deadline_misses": self.deadline_misses, "catch_up_waits": self.catch_up_waits, "brake_ticks": self.sup.brake_ticks,
                     "watchdog_ticks": self.sup.watchdog_ticks, "hold_brakes": self.hold_brakes, "ring_full": node.inbound.ring_full,
                     "rejected": node.codec.total_rejected, **node.codec.counts()}
         tick = percentiles(self.tick_ns)
