@@ -98,7 +98,6 @@ def test_told_the_torque_it_sent_the_filter_is_unchanged_bit_for_bit() -> None:
 def test_a_held_torque_after_a_skipped_tick_is_not_applied_to_the_wrong_period() -> None:
     """The agent skipped a tick: the last step was not the period's start; the observer stays as it was."""
     sc, spec, ob = _setup()
-    T = spec.dt
     ctrl = FollowerController(spec)
     f = ctrl.filter
     out0 = f.apply(0.0, np.array([40.0, 60.0]), np.array([0.4, -0.3]), np.array([30.0, -20.0]), ob, np.zeros(2))
