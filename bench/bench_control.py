@@ -48,7 +48,7 @@ def run_variant(path: str, filt: str, duration_s: float, barrier: str) -> tuple[
     for _ in range(n):
         swarm.step()
     wall = time.perf_counter() - t0
-    return np.asarray(step_ns) / 1e3, np.asarray(swarm.metrics.qp_ns) / 1e3, trace, wall
+    return np.asarray(step_ns) / 1e3, np.asarray(swarm.metrics.qp_ns.values(), dtype=float) / 1e3, trace, wall
 
 
 def _timed(step: Callable, sink: list[int]) -> Callable:
