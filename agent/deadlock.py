@@ -12,9 +12,14 @@ Detection (every step, pure): an obstacle row binds, the follower is slow
 Resolution, without touching any margin (Wang, Ames, Egerstedt 2017: a perturbation
 that breaks the symmetry; here a deterministic one): for ``DETOUR_S`` seconds the
 nominal torque gets a tangential part ``Mbar a t`` along the obstacle's boundary,
-``t`` perpendicular to the row's normal, ``a`` the nominal's own acceleration
-magnitude, on the side the nominal torque leans to (counter-clockwise when it does
-not lean).  The QP still filters the result, so every barrier row holds as before.
+``t`` perpendicular to the row's normal, on the side the nominal torque leans to
+(counter-clockwise when it does not lean).  ``a`` steers the tangential speed to
+``v_cap``, the largest speed the filter's margins were derived for
+(``a = clip(DETOUR_GAIN (v_cap - t.dq), -a_nom, a_nom)``, ``a_nom`` the nominal's own
+acceleration magnitude): a detour at the nominal's full acceleration took a follower
+hugging a rock to 16 times the reference speed in 0.6 s, where the turning of the
+row's normal outgrew its margin (`corral campaign` gen-0047: s = -0.02).  The QP
+still filters the result, so every barrier row holds as before.
 """
 
 from __future__ import annotations
@@ -29,14 +34,16 @@ STALL_SHARE = 0.25  # slow: below a quarter of the reference speed
 BLOCKED_SHARE = 0.5  # blocked: the filter took away more than half the nominal torque
 STALL_S = 2.0  # how long the three must hold
 DETOUR_S = 10.0  # how long a detour lasts (unless the obstacle's row stops binding)
+DETOUR_GAIN = 2.0  # 1/s: the detour reaches its tangential speed in about half a second
 
 
 class DeadlockEscape:
     """State machine per follower: watch -> detour around obstacle k (sign) -> watch."""
 
-    def __init__(self, dt: float, v_ref: float, n_obstacles: int) -> None:
+    def __init__(self, dt: float, v_ref: float, n_obstacles: int, v_cap: float | None = None) -> None:
         self.dt = float(dt)
         self.v_stall = STALL_SHARE * float(v_ref)
+        self.v_cap = float(v_ref if v_cap is None else max(v_cap, v_ref))  # the detour's tangential speed
         self.no = int(n_obstacles)
         self.stalled_s = 0.0
         self.detour_s = 0.0
@@ -48,7 +55,7 @@ class DeadlockEscape:
     def active(self) -> bool:
         return self.detour_s > 0.0
 
-    def bias(self, q: np.ndarray, p: np.ndarray, minv: np.ndarray, tau_bar: np.ndarray) -> np.ndarray:
+    def bias(self, q: np.ndarray, dq: np.ndarray, p: np.ndarray, minv: np.ndarray, tau_bar: np.ndarray) -> np.ndarray:
         """The torque added to tau_bar this step (zeros outside a detour); d = 2."""
         if not self.active or self.k < 0:
             return np.zeros_like(tau_bar)
@@ -57,8 +64,9 @@ class DeadlockEscape:
         if dist < 1e-12:
             return np.zeros_like(tau_bar)
         t = self.sign * np.array([-e[1], e[0]]) / dist
-        acc = float(np.linalg.norm(minv @ tau_bar))
-        return np.linalg.solve(minv, acc * t)
+        a_nom = float(np.linalg.norm(minv @ tau_bar))
+        a = min(max(DETOUR_GAIN * (self.v_cap - float(t @ dq)), -a_nom), a_nom)
+        return np.linalg.solve(minv, a * t)
 
     def observe(self, q: np.ndarray, dq: np.ndarray, p: np.ndarray, minv: np.ndarray, tau_bar: np.ndarray,
                 tau: np.ndarray, binding_obstacle: int) -> None:

@@ -173,7 +173,9 @@ class ObCbfFilter(QPFilter):
             self.mask_step = self.derived.squeeze_step_s  # type: ignore[union-attr]
         self.escape = None
         if self.derived is not None and self.derived.deadlock and spec.model.dof == 2 and spec.geometry.n_obstacles:
-            self.escape = DeadlockEscape(spec.dt, self.derived.rows.speed, spec.geometry.n_obstacles)
+            # the detour goes no faster than the margins cover (the speed table's top, or the reference speed)
+            v_cap = float(self.derived.speeds[-1]) if self.derived.speeds is not None else self.derived.rows.speed
+            self.escape = DeadlockEscape(spec.dt, self.derived.rows.speed, spec.geometry.n_obstacles, v_cap)
         self.pairs = None if self.derived is None else self.derived.pairs
         if self.pairs is not None and self.pairs.neighbours:
             self._setup_pairs(spec, params)
@@ -374,7 +376,7 @@ class ObCbfFilter(QPFilter):
         tau_nom = tau_bar
         ob_p = ob.p
         if self.escape is not None and self.escape.active:
-            tau_bar = tau_bar + self.escape.bias(q, ob_p, minv, tau_bar)
+            tau_bar = tau_bar + self.escape.bias(q, dq, ob_p, minv, tau_bar)
         N, J = self.N, self.J
         if self.N_tab is not None:
             N, J = self._margins_at_speed(dq, bt, ob)
