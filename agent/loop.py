@@ -202,6 +202,8 @@ class AgentLoop(NodeLoop):
                     codec.reject("shape", key)
                 else:
                     self.tick = tick
+                    if self.wall_clock is not None:  # the world's clock slipped: so do this loop's slots
+                        self.wall_clock.follow(tick.slip_s)
         elif tag == "ctl":
             self.handle_ctl(key, data)
         elif tag == "alive" and data == b"+":  # an in-neighbour (back) on the bus: wait for it again

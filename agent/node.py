@@ -107,21 +107,29 @@ def run_agents(conf: NodeConf, agent_ids: list[int], env: Settings = Settings(),
         with lock:
             nodes.append(node)
 
+    # the main thread waits on these, not on Thread.join: a signal's Stop raised inside join() can leave
+    # is_alive() False for a thread still running (CPython 3.11), and the shared session was then closed
+    # under a follower that was still reporting ("session closed", exit 1) or still in Zenoh's code at
+    # interpreter exit (glibc "FATAL: exception not rethrown", SIGABRT): both seen in test_agent_group
+    done = {aid: threading.Event() for aid in agent_ids}
+
     def body(aid: int) -> None:
         try:
             codes[aid] = run_agent(conf, aid, env, shared, on_node=register, hosted=len(agent_ids))
         except Exception:  # a follower's bug must not leave the others' threads orphaned silently
             log.exception("%s: failed", agent_proc(aid))
             codes[aid] = 1
+        finally:
+            done[aid].set()
 
     with node_bus(conf, env, bus) as shared:
         threads = [threading.Thread(target=body, args=(aid,), name=agent_proc(aid), daemon=True) for aid in agent_ids]
         for t in threads:
             t.start()
         try:
-            for t in threads:
-                while t.is_alive():
-                    t.join(0.2)
+            for aid in agent_ids:
+                while not done[aid].wait(0.2):
+                    pass
         except Stop as stop:
             log.info("%s: passing it to %d followers", stop.reason, len(nodes))
             with lock:
@@ -132,10 +140,10 @@ def run_agents(conf: NodeConf, agent_ids: list[int], env: Settings = Settings(),
             # (Stop again) must not cut the wait short: a follower still reporting on a closed session
             # died with "session closed" and took the process down with it (seen once in .ci/run)
             deadline = time.monotonic() + conf.options.wait_timeout_s
-            for t in threads:
-                while t.is_alive() and time.monotonic() < deadline:
+            for aid in agent_ids:
+                while not done[aid].is_set() and time.monotonic() < deadline:
                     try:
-                        t.join(0.2)
+                        done[aid].wait(0.2)
                     except Stop:
                         pass
     return max((codes.get(aid, 1) for aid in agent_ids), default=0)

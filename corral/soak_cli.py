@@ -37,6 +37,13 @@ __all__ = ["main", "parse_duration"]
 log = logging.getLogger("corral.soak")
 
 
+#: a soak tests a real-time swarm: its nodes ask for SCHED_FIFO by default.  Without it, 14
+#: processes at 50 Hz on 2 cores time-share at every tick (agents preempting each other mid-step);
+#: session 8, the 60 s soak on this machine: 3 of 3 failed (s < 0, 11-24 k misses) under the
+#: normal policy, 3 of 3 passed (374-2312 misses, no slip) with it.
+SOAK_RT_PRIORITY = 10
+
+
 def parse_duration(text: str) -> float:
     """``2h``, ``90m``, ``60s`` or ``60`` -> seconds; ``ValueError`` otherwise."""
     m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([hms]?)\s*", text)
@@ -55,9 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime")
     p.add_argument("--speed", type=float, default=1.0, help="realtime: simulated seconds per wall second")
-    p.add_argument("--rt-priority", type=_priority, default=0, metavar="N",
+    p.add_argument("--rt-priority", type=_priority, default=SOAK_RT_PRIORITY, metavar="N",
                    help="realtime: SCHED_FIFO priority N for every node (world and router N+1) when the process "
-                        "may have it (root, CAP_SYS_NICE); keeps the swarm's clock when other work loads the machine")
+                        f"may have it (root, CAP_SYS_NICE; else a warning and the normal policy); default "
+                        f"{SOAK_RT_PRIORITY}, 0 for the normal policy")
     p.add_argument("--quiet", action="store_true")
     return p
 

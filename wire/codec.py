@@ -75,7 +75,7 @@ def _finite(msg: Message) -> bool:
         return _flat_ok(msg.tau) and _flat_ok(msg.s)
     if isinstance(msg, TickMsg):
         return (
-            _isfinite(msg.t_s) and _rows_ok(msg.q) and _rows_ok(msg.dq)
+            _isfinite(msg.t_s) and _isfinite(msg.slip_s) and _rows_ok(msg.q) and _rows_ok(msg.dq)
             and _rows_ok(msg.ob_p) and _rows_ok(msg.ob_v) and _rows_ok(msg.ob_a) and _rows_ok(msg.tau_held)
         )
     if isinstance(msg, CtlMsg):

@@ -66,6 +66,9 @@ class TickMsg(_Msg, tag="tick", omit_defaults=True):
     first tick.  A follower that learns from the plant's response (set-membership) closes the
     period with this torque, not with the one it sent.  An empty ``tau_held`` is not encoded
     (``omit_defaults``): a tick of a recording made before the field re-encodes byte for byte.
+    ``slip_s``: how far the world's realtime clock has slipped behind the run's start plus k
+    periods (``TickClock.slip``); every other node moves its own deadlines by as much.  Zero
+    (not encoded) in lockstep and in a realtime run whose world never missed a deadline.
     """
 
     t_s: float
@@ -75,6 +78,7 @@ class TickMsg(_Msg, tag="tick", omit_defaults=True):
     ob_v: list[list[float]]
     ob_a: list[list[float]]
     tau_held: list[list[float]] = []
+    slip_s: float = 0.0
 
 
 class CmdMsg(_Msg, tag="cmd"):

@@ -71,8 +71,10 @@ class LeaderLoop(NodeLoop):
         codec = self.node.codec
         if tag == "tick":
             tick = codec.decode(data, (TickMsg, CtlMsg), key)  # the world also pings on the tick key
-            if isinstance(tick, TickMsg):
+            if isinstance(tick, TickMsg) and tick.hdr.sender == "world":
                 self.seq = max(self.seq, tick.hdr.seq)
+                if self.wall_clock is not None:  # the world's clock slipped: the leaders' ticks move with it
+                    self.wall_clock.follow(tick.slip_s)
         elif tag == "ctl":
             self.handle_ctl(key, data)
         elif self.is_world_gone(tag, key, data):
@@ -106,7 +108,7 @@ class LeaderLoop(NodeLoop):
                 self.k = k
                 self.publish(k)
         else:
-            clock = TickClock(start.t0_wall, self.dt / self.conf.speed)
+            clock = self.wall_clock = TickClock(start.t0_wall, self.dt / self.conf.speed)
             self.enter_realtime(self.conf.rt_priority)
             try:
                 k = 0

@@ -55,10 +55,6 @@ __all__ = ["WorldLoop"]
 # the world process's logger (its log lines keep the name they always had)
 log = logging.getLogger("world.node")
 
-#: a world behind its clock closes a tick no sooner than this share of a period after publishing it
-#: (unless every answer is in): its followers keep time to answer while it catches up
-CATCH_UP_SHARE = 0.5
-
 #: a command whose t_send is further than this from the world's clock comes from a skewed clock (counted)
 CLOCK_SKEW_S = 0.25
 
@@ -112,7 +108,7 @@ class WorldLoop(NodeLoop):
         self.tau_held = np.zeros((self.m, self.d))
         self.stale_cmds = 0
         self.deadline_misses = 0
-        self.catch_up_waits = 0  # late ticks the world held open for its followers' answers (await_answers)
+        self.slip_max_s = 0.0  # the longest the realtime clock slipped at once (a missed deadline; TickClock.slip)
         self.jitter_ns = TimingSamples()  # bounded: exact, then a histogram, over a long soak
         self.tick_ns = TimingSamples()
         self.loop_t0 = 0.0
@@ -210,7 +206,8 @@ class WorldLoop(NodeLoop):
         # follower would reject a tick carrying it)
         held = [] if self.taus_held is None or not np.isfinite(self.taus_held).all() else self.taus_held.tolist()
         self.node.put(self.node.keys.tick, TickMsg(self.node.hdr(k), t, w.q.tolist(), w.dq.tolist(), ob[0].tolist(),
-                                                   ob[1].tolist(), ob[2].tolist(), held))
+                                                   ob[1].tolist(), ob[2].tolist(), held,
+                                                   self.wall_clock.slip_s if self.wall_clock is not None else 0.0))
         return lp, ob
 
     def close_tick(self, k: int, lp: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray], exact: bool) -> None:
@@ -293,55 +290,27 @@ class WorldLoop(NodeLoop):
         period = clock.period_s
         self.loop_t0 = time.perf_counter()
         lp, ob = None, None
-        published_mono = 0.0
         self.enter_realtime(min(self.conf.rt_priority + 1, 99) if self.conf.rt_priority else 0)  # the clock: above the followers
         try:
             for k in range(self.n + 1):
                 self.k = k
                 self.serve_until(clock.deadline(k))
                 self.drain(0)
-                if lp is not None and k - 1 >= 0:
-                    self.await_answers(k - 1, published_mono + CATCH_UP_SHARE * period)
                 late = clock.late_s(k)
                 self.jitter_ns.append(int(late * 1e9))
-                if late > period:
+                if late > period:  # missed: slip (the simulator pauses) rather than replay the missed periods
                     self.deadline_misses += 1
                     self.per_s["world_miss"][int(k * self.dt)] += 1
+                    clock.slip(late)
+                    self.slip_max_s = max(self.slip_max_s, late)
                 if lp is not None and ob is not None:
                     self.close_tick(k - 1, lp, ob, exact=False)
                     self.progress(k)
                 if k < self.n:
                     lp, ob = self.publish_tick(k)
-                    published_mono = time.monotonic()
                     collect_in_slack(clock.deadline(k + 1))
         finally:
             gc.enable()
-
-    def await_answers(self, k: int, until_mono: float) -> None:
-        """A world behind its clock: before closing tick ``k``, give its followers until ``until_mono``
-        (``CATCH_UP_SHARE`` of a period after tick k went out) to answer it; on time this has passed already.
-
-        A late world that closed each tick as soon as it had published it would integrate its catch-up
-        with every command stale (the followers cannot answer a tick in no time): the hold guard then
-        brakes every follower near a barrier, tick after tick, and the extra work keeps the world
-        behind (seen in 1 h soaks: a world up to 100 s late for the rest of the run).  The wait ends as
-        soon as every live follower's command for k is in; the catch-up then goes at the followers'
-        pace, at least 1 / CATCH_UP_SHARE times the clock's.
-        """
-        inb = self.node.inbound
-        if time.monotonic() >= until_mono or not self._unanswered(k):
-            return
-        self.catch_up_waits += 1
-        inb.want_quiet = True  # the commands are a quiet subscription: poll them
-        try:
-            while (left := until_mono - time.monotonic()) > 0 and self._unanswered(k):
-                self.drain(min(left, 0.001))
-        finally:
-            inb.want_quiet = False
-
-    def _unanswered(self, k: int) -> bool:
-        cmds = self.cmds
-        return any(self.sup.waiting_for(fid) and (fid not in cmds or cmds[fid].hdr.seq < k) for fid in self.ids)
 
     # -- the end -------------------------------------------------------------------------
     def linger(self, timeout_s: float = 10.0) -> None:
@@ -368,13 +337,15 @@ class WorldLoop(NodeLoop):
                                      for name, c in self.per_s.items()}}
         jit = percentiles(self.jitter_ns)
         counters = {"published_tick": node.published["TickMsg"], "stale_cmds": self.stale_cmds,
-                    "deadline_misses": self.deadline_misses, "catch_up_waits": self.catch_up_waits, "brake_ticks": self.sup.brake_ticks,
+                    "deadline_misses": self.deadline_misses, "brake_ticks": self.sup.brake_ticks,
                     "watchdog_ticks": self.sup.watchdog_ticks, "hold_brakes": self.hold_brakes, "ring_full": node.inbound.ring_full,
                     "rejected": node.codec.total_rejected, **node.codec.counts()}
         tick = percentiles(self.tick_ns)
         stats = {"jitter_p50_us": jit["p50"], "jitter_p99_us": jit["p99"], "jitter_max_us": jit["max"],
                  "tick_min_us": tick["min"], "tick_p50_us": tick["p50"], "tick_p99_us": tick["p99"],
-                 "loop_wall_s": time.perf_counter() - self.loop_t0 if self.loop_t0 else 0.0, **self.process_stats()}
+                 "loop_wall_s": time.perf_counter() - self.loop_t0 if self.loop_t0 else 0.0,
+                 "slip_s": self.wall_clock.slip_s if self.wall_clock is not None else 0.0, "slip_max_s": self.slip_max_s,
+                 **self.process_stats()}
         return ReportMsg(node.hdr(self.k), "world", "world", status, reason, counters,
                          {k: float(v) for k, v in stats.items() if np.isfinite(v)}, [], self.world.q.tolist(),
                          self.world.dq.tolist(), [], json_safe(summary))

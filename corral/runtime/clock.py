@@ -34,6 +34,27 @@ class TickClock:
         self.period_s = period_s
         self.mono = mono
         self.t0_mono = mono() + (t0_wall - wall())
+        self.slip_s = 0.0  # how far the run's clock has slipped behind ``t0_wall + k P`` (see ``slip``)
+
+    def slip(self, late_s: float) -> None:
+        """The world's clock: move every deadline from now on ``late_s`` later (the simulator paused).
+
+        A world that cannot integrate in real time for a while (a host that took its core) does not
+        replay the periods it missed in a burst no controller could answer: simulated time pauses,
+        as in a simulator running below real-time factor 1, and the ticks go on a period apart from
+        now.  The total goes out with every tick (``TickMsg.slip_s``) and the other nodes ``follow``.
+        """
+        if late_s > 0:
+            self.t0_mono += late_s
+            self.slip_s += late_s
+
+    def follow(self, slip_s: float) -> bool:
+        """Another node's clock: take the world's total slip (the newest tick's); True if it moved."""
+        if not slip_s > self.slip_s:  # also false for NaN: a clock never moves back
+            return False
+        self.t0_mono += slip_s - self.slip_s
+        self.slip_s = slip_s
+        return True
 
     def deadline(self, k: int) -> float:
         """Monotonic time at which tick ``k`` is due."""
@@ -46,6 +67,11 @@ class TickClock:
     def tick_now(self) -> int:
         """The last tick whose deadline has passed."""
         return int((self.mono() - self.t0_mono) // self.period_s)
+
+    def schedule_tick(self) -> int:
+        """The last tick of the run's wall-clock schedule (``t0_wall + k P``, no slip) that has passed:
+        the time base of ``corral soak``'s faults."""
+        return int((self.mono() - (self.t0_mono - self.slip_s)) // self.period_s)
 
 
 def pause_gc() -> None:

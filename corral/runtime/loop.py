@@ -51,7 +51,7 @@ class NodeLoop:
         """
         if self.wall_clock is None:
             return self.k
-        return max(0, self.wall_clock.tick_now())
+        return max(0, self.wall_clock.schedule_tick())
 
     def enter_realtime(self, priority: int) -> None:
         """Before a realtime loop's first tick: the collector out of the loop (:func:`pause_gc`) and, if

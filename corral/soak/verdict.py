@@ -188,8 +188,10 @@ def invariants(e: Evidence, rows: list[dict]) -> tuple[dict[str, bool], list[str
     why["finite"] = finite
     stalls = _stalls(e)
     world = ((e.summary.get("processes") or {}).get("world") or {}).get("stats") or {}
-    late_s = (world.get("jitter_max_us") or 0.0) / 1e6
-    if late_s > STALL_S:  # the world's own clock: a tick published this late is a stalled plant simulator
+    # the world's own clock: a tick published this late, or a slip this long at once (the world missed its
+    # deadline and paused simulated time, TickClock.slip), is a stalled plant simulator
+    late_s = max((world.get("jitter_max_us") or 0.0) / 1e6, world.get("slip_max_s") or 0.0)
+    if late_s > STALL_S:
         stalls.append(f"the world published a tick {late_s:.1f} s late")
     for r in rows:
         if r["kind"] == "kill" and (r.get("rejoin_s") is None or r["rejoin_s"] > REJOIN_S):

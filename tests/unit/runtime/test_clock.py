@@ -30,6 +30,31 @@ def test_deadlines_are_absolute_and_immune_to_wall_clock_steps() -> None:
     assert clock.late_s(11) < 0
 
 
+def test_a_slip_moves_every_later_deadline_and_not_the_schedule() -> None:
+    c = FakeClocks(wall=1000.0, mono=5.0)
+    clock = TickClock(t0_wall=1000.0, period_s=0.02, wall=c.wall, mono=c.mono)
+    c.m = 5.0 + 0.02 * 50 + 0.3  # tick 50 is 0.3 s late
+    clock.slip(clock.late_s(50))
+    assert abs(clock.late_s(50)) < 1e-12 and abs(clock.deadline(51) - (c.m + 0.02)) < 1e-12
+    assert abs(clock.slip_s - 0.3) < 1e-12
+    c.m += 0.005
+    assert clock.tick_now() == 50 and clock.schedule_tick() == 65  # the soak's schedule kept its own time
+    clock.slip(-1.0)  # early is no slip
+    assert abs(clock.slip_s - 0.3) < 1e-12
+
+
+def test_a_follower_takes_the_worlds_total_slip_and_never_moves_back() -> None:
+    c = FakeClocks(wall=1000.0, mono=5.0)
+    world = TickClock(t0_wall=1000.0, period_s=0.02, wall=c.wall, mono=c.mono)
+    other = TickClock(t0_wall=1000.0, period_s=0.02, wall=c.wall, mono=c.mono)
+    c.m = 6.5
+    world.slip(world.late_s(40))
+    assert other.follow(world.slip_s) and other.deadline(77) == world.deadline(77)
+    assert not other.follow(world.slip_s)  # the same total again: nothing moves
+    assert not other.follow(0.1) and not other.follow(float("nan"))  # an older tick's, or garbage
+    assert other.deadline(77) == world.deadline(77)
+
+
 def test_collect_only_with_slack() -> None:
     pause_gc()
     try:
