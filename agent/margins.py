@@ -28,7 +28,8 @@ import numpy as np
 from wire.expr import Expr
 from wire.scenario import Scenario
 
-from .models import ELModel, make_model
+from .models import ELModel
+from .sv2 import singular_values
 
 __all__ = [
     "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel", "delay_bound",
@@ -109,36 +110,45 @@ def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> Mo
     dq_eps = 1e-5
     W = E2 = dE2 = B2 = dB3 = B0 = C2 = G0 = 0.0
     minv_max, minv_min = 0.0, math.inf
+    u1, u2 = dirs[:, 0], dirs[:, 1]
+
+    def parts(q: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M^{-1} (n, 2, 2), G (n, 2), C(q, u) u over the directions (n, K, 2)) for the rows of ``thetas``.
+
+        C(q, u) u is a quadratic form in u: three evaluations besides G give every direction exactly
+        (was one evaluation per direction: 36 per configuration, most of a follower's start-up)."""
+        minv, g = model.minv_h_many(q, zero, thetas)
+        h11 = model.minv_h_many(q, e1, thetas)[1] - g
+        h22 = model.minv_h_many(q, e2, thetas)[1] - g
+        h12 = 0.5 * (model.minv_h_many(q, e12, thetas)[1] - g - h11 - h22)
+        hc = ((u1 ** 2)[None, :, None] * h11[:, None] + (2 * u1 * u2)[None, :, None] * h12[:, None]
+              + (u2 ** 2)[None, :, None] * h22[:, None])
+        return minv, g, hc
+
+    zero, e1, e2, e12 = np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([1.0, 1.0])
     for q2 in qs:
         q = np.array([0.0, q2])
         qp = np.array([0.0, q2 + dq_eps])
-        minv_t, _ = model.minv_h_many(q, np.zeros(2), grid)
-        minv_tp, _ = model.minv_h_many(qp, np.zeros(2), grid)
-        sv = np.linalg.svd(minv_t, compute_uv=False)
+        minv_t, h0_t, hC_t = parts(q, grid)  # (G, 2, 2), (G, 2): G only, (G, K, 2): velocity-quadratic
+        minv_tp, h0_tp, hC_tp = parts(qp, grid)
+        sv = singular_values(minv_t)
         minv_max = max(minv_max, float(sv.max()))
         minv_min = min(minv_min, float(sv.min()))
-        # velocity-quadratic parts for unit velocities u (h = C(q, u) u + G)
-        hC_t = np.stack([model.minv_h_many(q, u, grid)[1] for u in dirs], axis=1)  # (G, K, 2)
-        _, h0_t = model.minv_h_many(q, np.zeros(2), grid)  # (G, 2): G only
-        hC_t = hC_t - h0_t[:, None, :]
         G0 = max(G0, float(np.linalg.norm(h0_t, axis=1).max()))
         C2 = max(C2, float(np.linalg.norm(hC_t, axis=2).max()))
-        bC_t = np.einsum("gde,gke->gkd", minv_t, hC_t)
-        bC_tp = np.einsum("gde,gke->gkd", minv_tp, np.stack([model.minv_h_many(qp, u, grid)[1] for u in dirs], axis=1)
-                          - model.minv_h_many(qp, np.zeros(2), grid)[1][:, None, :])
+        bC_t = hC_t @ minv_t.transpose(0, 2, 1)  # (G, K, 2): M^{-1} C(q, u) u
+        bC_tp = hC_tp @ minv_tp.transpose(0, 2, 1)
         bG_t = np.einsum("gde,ge->gd", minv_t, h0_t)
         # every nominal model at once: (m, ...) stacks
-        mn, g0n = model.minv_h_many(q, np.zeros(2), nominals)
-        mnp, g0np = model.minv_h_many(qp, np.zeros(2), nominals)
-        hCn = np.stack([model.minv_h_many(q, u, nominals)[1] for u in dirs], axis=1) - g0n[:, None, :]  # (m, K, 2)
-        hCnp = np.stack([model.minv_h_many(qp, u, nominals)[1] for u in dirs], axis=1) - g0np[:, None, :]
+        mn, g0n, hCn = parts(q, nominals)
+        mnp, _, hCnp = parts(qp, nominals)
         E = minv_t[None] - mn[:, None]  # (m, G, 2, 2)
         Ep = minv_tp[None] - mnp[:, None]
         W = max(W, float(np.abs(np.einsum("kd,mgde->mgke", dirs, E)).sum(axis=3).max()))
-        E2 = max(E2, float(np.linalg.svd(E.reshape(-1, 2, 2), compute_uv=False).max()))
-        dE2 = max(dE2, float(np.linalg.svd(((Ep - E) / dq_eps).reshape(-1, 2, 2), compute_uv=False).max()))
-        bC = bC_t[None] - np.einsum("mde,mke->mkd", mn, hCn)[:, None]  # (m, G, K, 2)
-        bCp = bC_tp[None] - np.einsum("mde,mke->mkd", mnp, hCnp)[:, None]
+        E2 = max(E2, float(singular_values(E.reshape(-1, 2, 2)).max()))
+        dE2 = max(dE2, float(singular_values(((Ep - E) / dq_eps).reshape(-1, 2, 2)).max()))
+        bC = bC_t[None] - (hCn @ mn.transpose(0, 2, 1))[:, None]  # (m, G, K, 2)
+        bCp = bC_tp[None] - (hCnp @ mnp.transpose(0, 2, 1))[:, None]
         B2 = max(B2, float(np.linalg.norm(bC, axis=3).max()))
         dB3 = max(dB3, float(np.linalg.norm((bCp - bC) / dq_eps, axis=3).max()))
         B0 = max(B0, float(np.linalg.norm(bG_t[None] - np.einsum("mde,me->md", mn, g0n)[:, None], axis=2).max()))
@@ -284,7 +294,7 @@ def row_margins(mb: ModelBounds, sc: Scenario, mo: MotionBounds, speed: float | 
     dtau = sc.control.K * sc.control.sigma * v_ref * T
     acc = a_lead + mb.minv_max * dtau
     tau = acc / max(mb.minv_min, 1e-12) + mb.C2 * v * v + mb.G0
-    no, nc = len(sc.obstacle), len(sc.constraint)
+    nc = len(sc.constraint)
     radii = np.array([ob.radius for ob in sc.obstacle] + [math.inf] * nc)
     rel = v + np.concatenate([mo.speed, np.zeros(nc)]) + T * acc
     speed_T = v + T * acc

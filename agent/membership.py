@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .models import ELModel
+from .sv2 import singular_values
 
 __all__ = ["MembershipBounds", "membership_bounds", "residual_bound", "shrink_box", "SetMembership"]
 
@@ -106,7 +107,7 @@ def _membership_bounds(model: ELModel, box: np.ndarray) -> MembershipBounds:
     for q2 in qs:
         q = np.array([0.0, q2])
         minv, g, hc = quad(q)
-        sv = np.linalg.svd(minv, compute_uv=False)
+        sv = singular_values(minv)
         minv_max = max(minv_max, float(sv.max()))
         M_max = max(M_max, float(1.0 / sv.min()))
         G0 = max(G0, float(np.linalg.norm(g, axis=1).max()))
@@ -120,7 +121,7 @@ def _membership_bounds(model: ELModel, box: np.ndarray) -> MembershipBounds:
             dhc.append((hp - hm) / (2 * _FD))
         # along u: d/dq . u = u1 d/dq1 + u2 d/dq2
         Dmu = u1[:, None, None, None] * dmi[0][None] + u2[:, None, None, None] * dmi[1][None]  # (K, G, 2, 2)
-        Dm = max(Dm, float(np.linalg.svd(Dmu.reshape(-1, 2, 2), compute_uv=False).max()))
+        Dm = max(Dm, float(singular_values(Dmu.reshape(-1, 2, 2)).max()))
         Gu = u1[:, None, None] * dg[0][None] + u2[:, None, None] * dg[1][None]
         Gq = max(Gq, float(np.linalg.norm(Gu, axis=2).max()))
         Hu = u1[None, :, None] * dhc[0] + u2[None, :, None] * dhc[1]  # (G, K, 2): d/dq h_C(u) . u
