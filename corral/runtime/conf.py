@@ -14,8 +14,8 @@ Configuration order: command line > environment > scenario > default
 from __future__ import annotations
 
 import argparse
-import math
 import logging
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -112,6 +112,11 @@ class NodeConf:
     report_dir: str | None = None
 
 
+#: the SCHED_FIFO priority a realtime run's nodes ask for unless told otherwise (world and router one
+#: above).  Under the normal policy 14 processes on 2 cores time-share inside every tick; on a slow
+#: host that tipped the paper scenario into 73 % misses where FIFO held (docs/soak.md, session 8).
+REALTIME_RT_PRIORITY = 10
+
 def _priority(text: str) -> int:
     """``--rt-priority``: an integer 0-99 (SCHED_FIFO's range on Linux)."""
     try:
@@ -146,8 +151,9 @@ def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
     p.add_argument("--jitter-ms", type=float, default=0.0, help="netem: extra uniform delay in [0, jitter] ms")
     p.add_argument("--agent-phase", choices=["spread", "tick"], default="spread",
                    help="realtime: followers step in their own slot of the period (spread) or all on the tick")
-    p.add_argument("--rt-priority", type=_priority, default=0, metavar="N",
-                   help="realtime: SCHED_FIFO priority N (1-99) for every node when allowed (default 0: normal policy)")
+    p.add_argument("--rt-priority", type=_priority, default=None, metavar="N",
+                   help=f"realtime: SCHED_FIFO priority N (1-99) for every node when allowed, else a warning and the "
+                        f"normal policy (default {REALTIME_RT_PRIORITY}; 0: the normal policy; lockstep: unused)")
     p.add_argument("--netem-faults", default="", metavar="FILE",
                    help="scheduled network faults (JSON list of netem.faults.NetFault; written by corral soak)")
 
@@ -155,11 +161,13 @@ def add_run_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
 def run_options_from_args(args: argparse.Namespace, env: Settings) -> RunOptions:
     """:class:`RunOptions` from the command line, then the environment, then the defaults."""
     d = RunOptions()
+    clock = resolve(args.clock, env.clock, None, d.clock)
+    rt = args.rt_priority if args.rt_priority is not None else (REALTIME_RT_PRIORITY if clock == "realtime" else 0)
     return RunOptions(
-        clock=resolve(args.clock, env.clock, None, d.clock), speed=float(resolve(args.speed, env.speed, None, d.speed)),
+        clock=clock, speed=float(resolve(args.speed, env.speed, None, d.speed)),
         wait_timeout_s=float(resolve(args.wait_timeout, env.wait_timeout_s, None, d.wait_timeout_s)),
         loss=float(args.loss), duplicate=float(args.duplicate), reorder=float(args.reorder),
-        jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase, rt_priority=int(args.rt_priority),
+        jitter_ms=float(args.jitter_ms), agent_phase=args.agent_phase, rt_priority=int(rt) if clock == "realtime" else 0,
         netem_faults=args.netem_faults or "",
     )
 
@@ -203,7 +211,7 @@ def node_args(conf: NodeConf) -> list[str]:
             out += [flag, repr(value)]
     if o.agent_phase != RunOptions.agent_phase:
         out += ["--agent-phase", o.agent_phase]
-    if o.rt_priority:
+    if o.clock == "realtime":  # always, 0 too: a node's own default (REALTIME_RT_PRIORITY) must not overrule it
         out += ["--rt-priority", str(o.rt_priority)]
     if o.netem_faults:
         out += ["--netem-faults", o.netem_faults]

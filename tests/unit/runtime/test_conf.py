@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from corral.runtime.conf import RunOptions, add_node_arguments, node_args, node_conf_from_args
+from corral.runtime.conf import REALTIME_RT_PRIORITY, RunOptions, add_node_arguments, node_args, node_conf_from_args
 from corral.runtime.settings import Settings
 
 
@@ -28,6 +28,16 @@ def test_options_round_trip_through_node_args() -> None:
 def test_defaults() -> None:
     o = _parse().options
     assert o == RunOptions() and o.rt_priority == 0 and "--rt-priority" not in node_args(_parse())
+
+
+def test_a_realtime_run_asks_for_sched_fifo_unless_told_not_to() -> None:
+    rt = _parse("--clock", "realtime")
+    assert rt.options.rt_priority == REALTIME_RT_PRIORITY > 0
+    off = _parse("--clock", "realtime", "--rt-priority", "0")
+    assert off.options.rt_priority == 0
+    args = node_args(off)  # passed as 0: the node's own default must not turn FIFO back on
+    assert args[args.index("--rt-priority") + 1] == "0" and _parse(*args[1:]).options.rt_priority == 0
+    assert _parse("--rt-priority", "20").options.rt_priority == 0  # lockstep: no real-time loop to give it to
 
 
 @pytest.mark.parametrize("flag, value", [("--rt-priority", "100"), ("--rt-priority", "-1"), ("--rt-priority", "x"),
