@@ -87,8 +87,15 @@ def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bu
                 loop.linger_until_stop(conf.options.wait_timeout_s)
         except Stop as stop:  # a signal while reporting keeps the run's exit status
             log.info("%s: %s", proc, stop.reason)
-        if code:
+        # a failed follower ends a lockstep run (it can go no further without it) and a start it never
+        # reached; in a realtime run that is going it ends alone: the world sees its token vanish and
+        # brakes its plant, as for a kill (the 1 h soak of session 8: a restarted follower that got no
+        # measurement in 20 s aborted the whole swarm's run at t = 3100 s)
+        running = conf.options.clock == "realtime" and loop.loop_started
+        if code and not running:
             node.ctl("abort", reason)
+        elif code:
+            log.warning("%s: failed in a running realtime run: leaving it, not aborting it", proc)
     log.info("%s: exit %d (%s)", proc, code, status)
     return code
 

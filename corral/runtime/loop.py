@@ -76,6 +76,11 @@ class NodeLoop:
             self.handle(*item)
             item = inb.get(0)
 
+    @property
+    def loop_started(self) -> bool:
+        """Whether the loop got past its start (``mark_loop_start``): the run is going."""
+        return self._ru_start is not None
+
     def mark_loop_start(self) -> None:
         """Tick 0 is next: what the process uses from here on is the loop's (``loop_*`` in :meth:`process_stats`)."""
         self._ru_start = resource.getrusage(resource.RUSAGE_SELF)

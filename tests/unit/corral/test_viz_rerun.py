@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import rerun as rr
 from rerun.chunk import RrdReader  # noqa: E402
 

@@ -207,3 +207,33 @@ def test_several_followers_in_one_process_share_its_bus(tmp_path) -> None:
     digest = digest_of(np.asarray(world.final_q), np.asarray(world.final_dq),
                        *[np.asarray(a.state_vector) for a in agents])
     assert digest == run_inproc(sc).summary["digest"]
+
+
+def test_a_follower_failing_in_a_running_realtime_run_leaves_it_alone(tmp_path, monkeypatch) -> None:
+    """A follower that fails once the realtime run is going (a restart that gets no measurement, say)
+    ends alone: the world brakes its plant and the others finish the run.  (In lockstep it aborts the
+    run: the test above.)  The 1 h soak of session 8 lost its whole run to one such restart."""
+    import agent.node as agent_node
+    from agent.loop import AgentLoop
+    from corral.runtime.node import Stop
+
+    sc = small(3.0)
+    victim_id = sc.follower_ids[0]
+
+    class FailingAfterStart(AgentLoop):
+        def _run_realtime(self, t0_wall: float) -> None:
+            if self.id == victim_id:
+                raise Stop(f"agent {self.id}: no measurement after tick -1 within 20 s", 1)
+            super()._run_realtime(t0_wall)
+
+    monkeypatch.setattr(agent_node, "AgentLoop", FailingAfterStart)
+    swarm = Swarm(sc, tmp_path, RunOptions(clock="realtime", wait_timeout_s=20.0))
+    swarm.start()
+    swarm.join()
+    victim = agent_proc(victim_id)
+    assert swarm.codes[victim] == 1
+    world = swarm.reports()["world"]
+    assert world.status == "ok", world.reason  # not "aborted by agent-..."
+    assert world.body["ticks_done"] == round(3.0 / sc.run.control_period_s)
+    assert str(victim_id) in world.body["safe_behaviour"]["lost"]  # its plant was braked
+    assert all(c == 0 for n, c in swarm.codes.items() if n != victim), swarm.codes
