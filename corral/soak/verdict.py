@@ -92,7 +92,10 @@ def _events(e: Evidence, what: str, proc: str, t0: float, t1: float) -> list[flo
 
 def detected(e: Evidence, f: Fault, t_next: float) -> bool:
     """Whether the part of the system that must notice ``f`` did (table in the module docstring)."""
-    t0, t1 = f.t_start, min(f.t_end + DETECT_SLACK_S, t_next)
+    # from the start of the tick the fault fell in: a timeline entry is noted at its (schedule) tick, the
+    # floor of its time, so a loss seen within the kill's own tick would read as before the kill (seen at
+    # --speed 0.5, where a tick is 40 ms of wall time: killed at 16.167 s, noted lost at tick 808 = 16.16 s)
+    t0, t1 = math.floor(f.t_start / e.dt) * e.dt, min(f.t_end + DETECT_SLACK_S, t_next)
     if f.kind == "kill":
         return bool(_events(e, "lost", f.target, t0, t1))
     if f.kind == "pause" and f.target.startswith("agent-"):

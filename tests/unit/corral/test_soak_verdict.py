@@ -98,3 +98,11 @@ def test_a_watchdog_stall_belongs_to_the_fault_on_the_schedule() -> None:
     assert ok["no_stall"], violations
     ok, violations = invariants(ev := evidence(faults=faults, timeline=[x[:3] for x in marks]), fault_rows(ev))
     assert not ok["no_stall"] and any("agent-1 braked by the watchdog" in v for v in violations)
+
+
+def test_a_loss_noted_in_the_kills_own_tick_is_detected_and_one_tick_earlier_is_not() -> None:
+    kill = Fault("kill", "agent-1", 16.167, 17.0)
+    same_tick = evidence(faults=[kill], timeline=[[int(16.16 / DT + 0.5), "lost", "agent-1"]])
+    assert fault_rows(same_tick)[0]["detected"]  # tick 808 holds t = 16.167
+    before = evidence(faults=[kill], timeline=[[int(16.14 / DT + 0.5), "lost", "agent-1"]])
+    assert not fault_rows(before)[0]["detected"]  # tick 807 ended before the kill
