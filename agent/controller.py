@@ -28,6 +28,7 @@ from .qp import SafetyQP
 __all__ = ["Gains", "FollowerSpec", "NeighborState", "ObstacleState", "StepOutput", "FollowerController"]
 
 HISTORY = 4096  # ticks of own history kept (40 s at 100 Hz): older neighbour samples are stale
+AHEAD_MAX = 256  # messages from ticks this follower has not stepped yet, kept back (FollowerController._receive)
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,11 @@ class FollowerController:
         law2 = getattr(spec.model, "regress2", None)
         self._law2 = law2 if d == 2 and self.lo.size == 3 and law2 is not None else None
         self._box = (self.lo.tolist(), self.hi.tolist())
+        self._ahead: list[NeighborState] = []  # messages stamped after the tick being stepped (_receive)
+        self._k_last: int | None = None  # the last tick stepped (the integrators' period, _period)
+        # the longest stretch (6) and (12) integrate in one step: forward Euler of (6) stays stable
+        # (lam * in-degree * h < 1) with a factor 2 to spare
+        self._h_max = 0.5 / (max(spec.gains.lam, 1e-12) * max(1, len(spec.neighbors)))
 
     @property
     def qp(self) -> SafetyQP | None:
@@ -156,6 +162,19 @@ class FollowerController:
         for s in range(last + 1, min(k, last + HISTORY)):
             self.hist[s % HISTORY] = src
 
+    def _period(self, k: int) -> float:
+        """The time the observer (6) and the adaptive law (12) integrate over at tick ``k``: one period, or
+        -- after ticks skipped in real time -- the time since the last step (at most ``_h_max``).
+
+        Stepping the integrators by one period per step while the run moved several would slow the
+        leaders' velocity estimate to the share of ticks stepped (a starved real-time follower falls
+        out of the hull: v_hat integrates a third of the time at 3 periods per step).
+        """
+        last, self._k_last = self._k_last, k
+        if last is None or k <= last + 1:
+            return self.spec.dt
+        return min((k - last) * self.spec.dt, max(self._h_max, self.spec.dt))
+
     def rejoin(self, q: np.ndarray, dq: np.ndarray) -> None:
         """Start a restarted controller from the measured state of the tick it rejoins at.
 
@@ -167,6 +186,7 @@ class FollowerController:
         self.v_hat = np.array(dq, dtype=float)
         self.hist[:] = np.concatenate([np.asarray(q, dtype=float), self.v_hat, self.v_hat])
         self.tau_prev = np.zeros(self.d)
+        self._k_last = None
 
     def plant_held(self, tau_held: np.ndarray) -> None:
         """The torque the plant was driven by over the period that ends at the next step's measurement
@@ -181,14 +201,14 @@ class FollowerController:
         if self._law2 is not None:
             return self._step2(k, q, dq, inbox, obstacles)
         spec, g = self.spec, self.spec.gains
-        dt = spec.dt
-        t = k * dt
+        t = k * spec.dt
+        dt = self._period(k)
         d = self.d
         row = self.hist[k % HISTORY]
         row[:d] = q
         row[d : 2 * d] = dq
         row[2 * d :] = self.v_hat
-        self._receive(inbox)
+        self._receive(inbox, k)
         sums, stale = self._coupling(k)
         pos, vel, obs = sums[:d], sums[d : 2 * d], sums[2 * d :]
         vdot = -g.lam * obs  # observer (6)
@@ -209,11 +229,29 @@ class FollowerController:
         self.tau_prev = tau
         return StepOutput(tau, tau_bar, out.s, out.mode, out.qp_ns, stale)
 
-    def _receive(self, inbox: list[NeighborState]) -> None:
-        """Keep the newest delivered message of each in-neighbour (rows [q, dq, v])."""
+    def _receive(self, inbox: list[NeighborState], k: int) -> None:
+        """Keep the newest delivered message of each in-neighbour (rows [q, dq, v]) sent by tick ``k``.
+
+        A message stamped with a later tick than ``k`` is kept back until a step at or after its tick
+        (``_ahead``).  Only a real-time follower that is behind its neighbours gets one (its step for
+        tick k runs after the wall time of later ticks, and the delay line releases by wall time): its
+        own state of that tick does not exist yet, and pairing it with the history row of that index
+        -- the state of HISTORY ticks earlier -- fed a difference of tens of units into (7) and spun
+        the swarm up (a 300 s real-time run at 1.3x speed on a loaded host: 556 units/s).
+        """
         d = self.d
+        if self._ahead:
+            due = [m for m in self._ahead if m.seq <= k]
+            if due:
+                self._ahead = [m for m in self._ahead if m.seq > k]
+                inbox = due + list(inbox)
         for msg in inbox:
             r = self._nbr_row.get(msg.sender)
+            if r is not None and msg.seq > k:
+                if len(self._ahead) >= AHEAD_MAX:
+                    self._ahead.pop(0)  # the oldest: a newer one of the same sender supersedes it anyway
+                self._ahead.append(msg)
+                continue
             if r is not None and msg.seq > self._nbr_seq[r]:
                 self._nbr_seq[r] = msg.seq
                 nrow = self._nbr[r]
@@ -230,12 +268,12 @@ class FollowerController:
         ``tests/unit/agent/test_control_fast.py`` compares both paths (Hypothesis, 1e-12).
         """
         spec, g = self.spec, self.spec.gains
-        dt = spec.dt
+        dt = self._period(k)
         q1, q2 = q.tolist()
         d1, d2 = dq.tolist()
         v1, v2 = self.v_hat.tolist()
         self.hist[k % HISTORY] = (q1, q2, d1, d2, v1, v2)
-        self._receive(inbox)
+        self._receive(inbox, k)
         sums, stale = self._coupling(k)
         p1, p2, w1, w2, o1, o2 = sums.tolist()
         lam, sigma = -g.lam, g.sigma
@@ -248,9 +286,9 @@ class FollowerController:
         nk = -g.K
         tau_bar = np.array([nk * e1 + yt1, nk * e2 + yt2])  # (11)
         if self._pair_rows:
-            out = self.filter.apply(k * dt, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
+            out = self.filter.apply(k * spec.dt, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
         else:
-            out = self.filter.apply(k * dt, q, dq, tau_bar, obstacles, self.tau_prev)
+            out = self.filter.apply(k * spec.dt, q, dq, tau_bar, obstacles, self.tau_prev)
         gain = dt * g.Xi  # adaptive law (12), projected onto the box
         (l1, l2, l3), (h1, h2, h3) = self._box
         self.theta_hat = np.array([min(max(th[0] - gain * ye1, l1), h1), min(max(th[1] - gain * ye2, l2), h2),

@@ -155,6 +155,10 @@ class ObCbfFilter(QPFilter):
         #: the last step: (tick, torque sent, q, dq, the obstacle state its observer rows were built on)
         self._last_step: tuple[int, np.ndarray, np.ndarray, np.ndarray, ObstacleState] | None = None
         self._rows_ob: ObstacleState | None = None
+        #: the observer's eta before the last step (None: not started), for _catch_up
+        self._eta_before: np.ndarray | None = None
+        #: the time since the last step's state (one period unless ticks were skipped)
+        self._elapsed_s = spec.dt
         if self.derived is not None and self.derived.set_membership:
             self.membership = SetMembership(spec.model, spec.theta_bounds, spec.dt)
         sweep = None if self.derived is None else self.derived.sweep_s
@@ -231,13 +235,56 @@ class ObCbfFilter(QPFilter):
     def apply(self, t: float, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob: ObstacleState,
               tau_prev: np.ndarray, pairs: PairStates | None = None) -> FilterOutput:
         k = int(round(t / self.dt)) if math.isfinite(t) else None
-        if self.plant_tau is not None and k is not None:
+        last = self._last_step
+        gap = k - last[0] if k is not None and last is not None else 1
+        self._elapsed_s = self.dt
+        if gap > 1 and last is not None and k is not None and np.isfinite(q).all() and np.isfinite(dq).all():
+            # a real-time follower that skipped ticks: the last step's period was not one T
+            tau_prev = self._catch_up(gap, q, dq, ob, pairs, tau_prev)
+        elif self.plant_tau is not None and k is not None:
             tau_prev = self._held_by_plant(k, self.plant_tau, tau_prev)
         self._rows_ob = ob
+        eta0 = self.observer.eta.copy() if self.observer.started else None
         out = self._apply(t, q, dq, tau_bar, ob, tau_prev, pairs)
         if k is not None:
             self._last_step = (k, out.tau, q.copy(), dq.copy(), self._rows_ob)
+            self._eta_before = eta0
         return out
+
+    def _catch_up(self, gap: int, q: np.ndarray, dq: np.ndarray, ob: ObstacleState, pairs: PairStates | None,
+                  tau_prev: np.ndarray) -> np.ndarray:
+        """The observer's estimate after ``gap`` > 1 periods since the last step (ticks skipped in real time).
+
+        The observer (53) integrated the last step's period as one T; the plant ran ``h = gap T``. Its
+        continuous form ``Delta_hat' = k1 (Delta - Delta_hat)`` over h, with the measured mean model error
+        ``Delta_m = (psi - psi_0) / h - (f_0 + g_0 tau_held)``, is ``Delta_hat = Delta_hat_0 + min(1, k1 h)
+        (Delta_m - Delta_hat_0)``, which for h = T is the forward-Euler step the observer takes (so a step
+        after no gap is unchanged).  Without it the finite difference of psi over h divided by T read
+        (gap - 1) periods of motion as model error (a real-time soak on a starved host: theta_hat and the
+        rows bang against their bounds, the swarm leaves its hull).  The torque the plant held is the
+        world's last one (``TickMsg.tau_held``), else the one sent; the rows are linearised at it, and
+        the next acceleration error is measured over h (``_accel_error``)."""
+        last = self._last_step
+        assert last is not None
+        _, sent, q0, dq0, ob0 = last
+        held = self.plant_tau if self.plant_tau is not None and self.plant_tau.shape == sent.shape \
+            and np.isfinite(self.plant_tau).all() else sent
+        self._elapsed_s = h = gap * self.dt
+        obs = self.observer
+        if not obs.started or self._eta_before is None:
+            return held
+        bt0 = self.nominal(q0, dq0, ob0)[3]
+        ob_now = self._with_pairs(q, dq, ob, pairs)[0] if self.pairs is not None else ob
+        bt = self.nominal(q, dq, ob_now)[3]
+        if bt.psi.shape != bt0.psi.shape or bt.psi.shape != obs.eta.shape:
+            return held
+        k1 = obs.k1
+        delta0 = k1 * bt0.psi - self._eta_before
+        measured = (bt.psi - bt0.psi) / h - (bt0.f + bt0.g @ held)
+        delta = delta0 + min(1.0, k1 * h) * (measured - delta0)
+        if np.isfinite(delta).all():
+            obs.eta = k1 * bt.psi - delta
+        return held
 
     def _held_by_plant(self, k: int, held: np.ndarray, tau_prev: np.ndarray) -> np.ndarray:
         """The torque this step's model error is measured at: the one the plant held (the world said).
@@ -344,7 +391,7 @@ class ObCbfFilter(QPFilter):
         if prev is None:
             return np.zeros_like(dq)
         dq0, minv0, h0 = prev
-        return (dq - dq0) / self.dt - minv0 @ (tau_prev - h0)
+        return (dq - dq0) / self._elapsed_s - minv0 @ (tau_prev - h0)
 
     def _backup_rows(self, q: np.ndarray, dq: np.ndarray, minv: np.ndarray, hbar: np.ndarray, err: np.ndarray,
                      h: np.ndarray, ob: ObstacleState) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:

@@ -100,6 +100,15 @@ class Model:
         self.theta = np.array(spec.theta0, dtype=float)
         self.own: dict[int, np.ndarray] = {}
         self.newest: dict[int, NeighborState] = {}
+        self.k_prev: int | None = None
+
+    def period(self, k: int) -> float:
+        """(6) and (12) integrate over the time since the last step (ticks skipped in real time), capped
+        where forward Euler of (6) keeps a factor 2 of stability: lam * in-degree * h <= 1/2."""
+        dt, g = self.spec.dt, self.spec.gains
+        gap = 1 if self.k_prev is None else k - self.k_prev
+        self.k_prev = k
+        return dt if gap <= 1 else min(gap * dt, max(dt, 0.5 / (g.lam * len(self.spec.neighbors))))
 
     def step(self, k: int, q: np.ndarray, dq: np.ndarray, inbox: list[NeighborState]) -> tuple:
         spec, g, d = self.spec, self.spec.gains, self.spec.model.dof
@@ -119,8 +128,9 @@ class Model:
         tau_bar = -g.K * vartheta + dynamics(model, q, dq, zeta_dd, zeta_d, self.theta)  # (11)
         Y = regressor_by_columns(model, q, dq, zeta_dd, zeta_d)
         lo, hi = spec.theta_bounds[:, 0], spec.theta_bounds[:, 1]
-        self.theta = np.clip(self.theta - spec.dt * g.Xi * Y.T @ vartheta, lo, hi)  # (12) on the box
-        self.v_hat = self.v_hat + spec.dt * vdot
+        h = self.period(k)
+        self.theta = np.clip(self.theta - h * g.Xi * Y.T @ vartheta, lo, hi)  # (12) on the box
+        self.v_hat = self.v_hat + h * vdot
         return tau_bar, stale
 
 
@@ -309,3 +319,38 @@ def test_a_sample_from_tick_0_is_used_until_its_own_state_leaves_the_history(unh
         assert out.stale == n_stale
         stale.append(n_stale)
     assert stale == [0, 0, 0, len(senders), len(senders)]
+
+
+@LAW
+def test_a_message_stamped_after_the_tick_being_stepped_waits_for_its_tick(general: bool) -> None:
+    """A real-time follower behind its neighbours is handed samples of ticks it has not stepped: each is
+    used from the first step at or after its own tick, exactly as if it had been delivered then (its
+    own state of that tick does not exist before; the history row of that index is another tick's)."""
+    rng = np.random.default_rng(5)
+    spec = spec_with(rng.normal(size=2), general)
+    early, on_time = FollowerController(spec), FollowerController(spec)
+    early.filter, on_time.filter = Recorder(np.random.default_rng(1), 2), Recorder(np.random.default_rng(1), 2)
+    ob = ObstacleState(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+    nb = spec.neighbors
+    late_for: dict[int, list[NeighborState]] = {}
+    held_back: list[int] = []
+    ticks = [*range(0, 12), 15, 16, 20, 21, 22]  # with skipped ticks, as a real-time follower has
+    for k in ticks:
+        inbox_early = []
+        for j, sender in enumerate(nb):
+            # one sample per neighbour from tick k - 1 (on time) and one from tick k + 2 + j (ahead)
+            for seq in (k - 1, k + 2 + j):
+                if seq < 0:
+                    continue
+                m = NeighborState(sender, seq, rng.normal(size=2) * 30.0, rng.normal(size=2), rng.normal(size=2))
+                inbox_early.append(m)
+                late_for.setdefault(max(seq, k), []).append(m)
+        # the on-time controller gets each sample at its own tick (or the next one it steps)
+        due = [m for t in sorted(late_for) if t <= k for m in late_for.pop(t)]
+        q, dq = rng.normal(size=2), rng.normal(size=2)
+        a = early.step(k, q, dq, inbox_early, ob)
+        b = on_time.step(k, q, dq, due, ob)
+        np.testing.assert_array_equal(a.tau_bar, b.tau_bar)
+        np.testing.assert_array_equal(early.v_hat, on_time.v_hat)
+        held_back.append(len(early._ahead))
+    assert min(held_back) > 0  # the test does hand it samples ahead of its tick, at every step

@@ -104,3 +104,51 @@ def test_a_held_torque_after_a_skipped_tick_is_not_applied_to_the_wrong_period()
     eta = f.observer.eta.copy()
     assert f._held_by_plant(2, np.array([-3.0, 2.0]), out0.tau) is out0.tau and np.array_equal(f.observer.eta, eta)
     assert f._held_by_plant(1, np.array([-3.0, 2.0]), out0.tau) is not out0.tau
+
+
+def _model_error(f, theta, q, dq, ob, tau):  # noqa: ANN001, ANN202 -- (53)'s Delta per row, from the true model
+    minv_t, h_t = f.model.minv_h(q, dq, theta)
+    bt_true = f.rows.terms(q, dq, ob, minv_t, h_t)[1]
+    bt_nom = f.nominal(q, dq, ob)[3]
+    return (bt_true.f + bt_true.g @ tau) - (bt_nom.f + bt_nom.g @ tau)
+
+
+def test_after_skipped_ticks_the_observer_estimates_over_the_time_that_passed() -> None:
+    """A real-time follower that skipped ticks steps again 3 periods later (the world held a torque
+    meanwhile): Delta_hat is the model error over those 3 periods, not 3 periods of motion read as one."""
+    sc, spec, ob = _setup()
+    theta = np.array(sc.model.true_params, dtype=float)
+    T = spec.dt
+    q0, dq0 = np.array([40.0, 60.0]), np.array([0.4, -0.3])
+    tau_bar = np.array([30.0, -20.0])
+    tau_held = np.array([12.0, -7.0])
+    errors = {}
+    for gap_aware in (True, False):
+        ctrl = FollowerController(spec)
+        f = ctrl.filter
+        out0 = f.apply(0.0, q0, dq0, tau_bar, ob, np.zeros(2))
+        q1, dq1 = _period(spec.model, theta, q0, dq0, out0.tau, T)
+        ctrl.plant_held(out0.tau)
+        out1 = f.apply(T, q1, dq1, tau_bar, ob, out0.tau)
+        q4, dq4 = _period(spec.model, theta, q1, dq1, tau_held, 3 * T)  # ticks 2 and 3 skipped, tau_held held
+        qm, dqm = _period(spec.model, theta, q1, dq1, tau_held, 1.5 * T)  # the middle of the gap
+        truth = _model_error(f, theta, qm, dqm, ob, tau_held)
+        seen = {}
+        inner = f._apply
+
+        def spy(*args, **kw):  # noqa: ANN002, ANN003, ANN202
+            seen["eta"], seen["tau_prev"] = f.observer.eta.copy(), args[5]
+            return inner(*args, **kw)
+
+        f._apply = spy  # type: ignore[method-assign]
+        if not gap_aware:
+            f._last_step = (3, *f._last_step[1:])  # the filter believes the last step was one period ago
+        ctrl.plant_held(tau_held)
+        f.apply(4 * T, q4, dq4, tau_bar, ob, out1.tau)
+        delta_hat = f.observer.k1 * f.nominal(q4, dq4, ob)[3].psi - seen["eta"]
+        errors[gap_aware] = float(np.abs(delta_hat - truth).max())
+        if gap_aware:
+            np.testing.assert_array_equal(seen["tau_prev"], tau_held)  # the rows linearised at the held torque
+    scale = 1.0 + float(np.abs(truth).max())
+    assert errors[True] <= 0.02 * scale, errors
+    assert errors[False] > 10 * errors[True] and errors[False] > 0.1 * scale, errors  # the control
