@@ -22,7 +22,10 @@ waits.  A command published after ``t0 + (k + 1) P`` (when the world integrates
 tick k) is a deadline miss; a loop that falls behind takes the newest measurement
 and skips the ticks in between (each skipped tick is a miss; the controller's
 own-state history is held over the gap so neighbour samples are paired with the
-nearest own sample).  The loop jitter is the delay from ``t0 + k P`` to the step.
+nearest own sample; its observer (6), adaptive law (12) and the filter's observer
+(53) integrate over the time that passed, and neighbour samples stamped after the
+tick it steps wait for that tick: ``FollowerController._period`` / ``_receive``,
+``ObCbfFilter._catch_up``).  The loop jitter is the delay from ``t0 + k P`` to the step.
 """
 
 from __future__ import annotations

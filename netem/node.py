@@ -91,6 +91,8 @@ class DelayLine(Generic[T]):
         self.wall_clock = wall_clock
         self._wall: list[tuple[float, int, tuple[int, int, int, float, float, T]]] = []
         self._n = 0
+        #: realtime: messages whose wall time came before their due tick, by due tick (_pop_wall)
+        self._by_tick: list[tuple[int, int, tuple[int, int, int, float, float, T]]] = []
         self.inbox: Inbox[tuple[int, int, int, float, float, T]] = Inbox()
         self.watermark = {src: -1 for src in links}  # every seq <= watermark has arrived
         self._above: dict[int, set[int]] = {src: set() for src in links}
@@ -139,11 +141,25 @@ class DelayLine(Generic[T]):
                 self.inbox.push(due, entry)
         return True
 
-    def _pop_wall(self, now_wall: float) -> list[tuple[int, int, int, float, float, T]]:
+    def _pop_wall(self, now_wall: float, tick: int) -> list[tuple[int, int, int, float, float, T]]:
+        """Realtime: the messages whose wall-clock time has come *and* whose due tick ``tick`` has reached.
+
+        The wall clock alone is not enough: a world that slipped (simulated time paused while it was
+        late) or a receiver behind its schedule steps tick k after the wall time of later ticks, and
+        the delay in simulated time -- Assumption 2's T(t) -- would shrink by that much (a 300 s
+        realtime run on a loaded host: delivered up to 1.25 s before the delay stated).  A message
+        whose wall time has come before its tick waits for that tick (``_by_tick``), not counted late.
+        """
         out = []
+        held = self._by_tick
+        while held and held[0][0] <= tick:
+            out.append(heapq.heappop(held)[2])
         heap, period = self._wall, self.dt / self.speed
         while heap and heap[0][0] <= now_wall:
-            release, _, entry = heapq.heappop(heap)
+            release, n, entry = heapq.heappop(heap)
+            if entry[2] > tick:
+                heapq.heappush(held, (entry[2], n, entry))
+                continue
             if now_wall - release > period:  # released more than a period after its time
                 self.late += 1
             out.append(entry)
@@ -188,7 +204,7 @@ class DelayLine(Generic[T]):
         """Messages due by ``tick`` (in due order), recording the delay of each."""
         out: list[T] = []
         dt, speed, st = self.dt, self.speed, self.stats
-        entries = self._pop_wall(now_wall) if self.wall_clock else self.inbox.pop_due(tick)
+        entries = self._pop_wall(now_wall, tick) if self.wall_clock else self.inbox.pop_due(tick)
         for src, seq, due, configured, t_send, item in entries:
             tick_delay = (tick - seq) * dt
             wall_delay = (now_wall - t_send) * speed
@@ -216,6 +232,6 @@ class DelayLine(Generic[T]):
             "duplicated": self.duplicated,
             "unknown_sender": self.unknown,
             "late": self.late,
-            "pending": len(self.inbox) + len(self._wall),
+            "pending": len(self.inbox) + len(self._wall) + len(self._by_tick),
             **{f"detect_{k}": v for k, v in self.detect.counts.items()},
         }

@@ -107,4 +107,4 @@ def test_delay_line_counts_a_skewed_sender_in_both_clocks_and_releases_realtime_
         line.push(1, 0, "a", t_send_wall=995.0, now_wall=1000.0)  # the sender's clock 5 s behind
         assert line.detect.counts["clock"] == 1
         if wall:  # released 0.1 s after receipt, not 4.9 s early
-            assert line.pop_due(0, 1000.05) == [] and line.pop_due(0, 1000.11) == ["a"]
+            assert line.pop_due(5, 1000.05) == [] and line.pop_due(5, 1000.11) == ["a"]  # (tick 5: its due tick)

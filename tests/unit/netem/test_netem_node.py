@@ -96,7 +96,31 @@ def test_wall_clock_release_counts_from_the_actual_send_time(paper) -> None:
     t_send = 1000.0 + 0.123  # sent late: the release follows the actual send time
     line.push(src, 5, 5, t_send)
     release = t_send + (due - 5) * dt / speed
-    assert line.pop_due(10**6, release - 1e-6) == []  # the tick does not matter, the wall clock does
-    assert line.pop_due(0, release) == [5]
+    assert line.pop_due(10**6, release - 1e-6) == []  # any tick: the wall clock's time has not come
+    assert line.pop_due(due, release) == [5]
     _, _, configured, _, wall_delay = line.records[0]
     assert 0.0 <= wall_delay - configured < dt + 1e-9
+
+
+def test_wall_clock_release_also_waits_for_the_due_tick(paper) -> None:
+    """A receiver behind its schedule, or a world that slipped: the wall time of a message has come
+    before its due tick.  It waits for that tick -- the delay in simulated time is never shorter than
+    the link's T(t) -- and is then released, not counted late, in the order of the ticks."""
+    dt, speed = paper.run.control_period_s, 10.0
+    links = {ln.src: ln for _, ln in build_links(paper) if ln.dst == 1}
+    line: DelayLine[int] = DelayLine(links, dt, speed=speed, wall_clock=True)
+    src = next(iter(links))
+    dues = {seq: links[src].due_ticks(seq)[0] for seq in (5, 6)}
+    assert all(due > seq for seq, due in dues.items())
+    line.push(src, 5, 5, 1000.0)
+    line.push(src, 6, 6, 1000.0 + dt / speed)
+    late_wall = 1000.0 + 100.0  # long after both wall times
+    assert line.pop_due(5, late_wall) == []  # the receiver steps tick 5: neither message is due in ticks
+    assert line.pop_due(dues[5] - 1, late_wall) == []
+    got = line.pop_due(dues[5], late_wall)
+    assert got == ([5, 6] if dues[6] <= dues[5] else [5])
+    assert line.pop_due(max(dues.values()), late_wall) == ([] if dues[6] <= dues[5] else [6])
+    assert line.late == 0
+    assert line.counters()["pending"] == 0
+    for rec in line.records:  # in simulated time, every delay at least the configured one
+        assert rec[3] >= rec[2] - 1e-12
