@@ -43,5 +43,35 @@ def main(argv: list[str] | None = None) -> int:
     return int(module.main(rest) or 0)
 
 
+#: node processes that leave by ``os._exit`` once everything is written (see :func:`_leave`)
+HARD_EXIT = frozenset({"agent"})
+
+
+def _leave(code: int) -> None:
+    """Flush the logs and streams, then ``os._exit``: no interpreter finalisation.
+
+    An agent process holds a Zenoh session whose native threads call into Python.  When one of
+    them was waiting for the GIL as the interpreter finalised, CPython ended it with
+    ``pthread_exit``, the forced unwind met a frame that does not let it through, and glibc
+    aborted the process ("FATAL: exception not rethrown", SIGABRT) after the agent had written
+    its report and said "exit 0" (tests/integration/test_agent_group.py, about 1 run in 10 on
+    a loaded host).  Everything an agent writes is written before ``main`` returns (reports,
+    profiles, logs); nothing is left for ``atexit``.
+    """
+    import logging
+    import os
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    if sys.argv[1:2] and sys.argv[1] in HARD_EXIT:
+        _leave(status)
+    sys.exit(status)
