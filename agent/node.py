@@ -25,7 +25,9 @@ import time
 from typing import Callable
 
 from corral.runtime.bus import Bus
+from corral.runtime.clock import set_realtime_priority
 from corral.runtime.conf import (
+    BESIDE_RT_PRIORITY,
     NodeConf,
     add_node_arguments,
     load_node_scenario,
@@ -185,8 +187,12 @@ def main(argv: list[str] | None = None) -> int:
                 print("corral agent: --rejoin restarts one follower (one --id)", file=sys.stderr)
                 return 2
             return profiled(proc, lambda: run_agents(node_conf_from_args(args, env), ids, env), env)
-        return profiled(proc, lambda: run_agent(node_conf_from_args(args, env), ids[0], env, rejoin_t0=args.rejoin),
-                        env)
+        conf = node_conf_from_args(args, env)
+        if args.rejoin is not None and conf.options.rt_priority > 0:
+            # a restart into a running FIFO swarm: its start-up (margins, warm-up, session) below the loops but
+            # above the normal policy, or a saturated host starves it for tens of seconds (docs/soak.md, session 8)
+            set_realtime_priority(min(BESIDE_RT_PRIORITY, conf.options.rt_priority))
+        return profiled(proc, lambda: run_agent(conf, ids[0], env, rejoin_t0=args.rejoin), env)
     except Stop as stop:  # signal during setup
         log.info("%s", stop.reason)
         return stop.code

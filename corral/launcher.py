@@ -47,7 +47,8 @@ import msgspec
 
 from corral.runtime.acl import acl_config
 from corral.runtime.bus import BusConf, free_port, open_bus, tls_conf
-from corral.runtime.conf import NodeConf, RunOptions, add_run_arguments, node_args, run_options_from_args
+from corral.runtime.conf import (BESIDE_RT_PRIORITY, NodeConf, RunOptions, add_run_arguments, node_args,
+                                 run_options_from_args)
 from corral.runtime.node import Node
 from corral.runtime.settings import Settings, resolve
 from wire.derived import n_ticks
@@ -192,7 +193,9 @@ def _children(sc: Scenario, nconf: NodeConf, port: int, out: Path, conf: LaunchC
     rec_bus = (["--mode", "client"] if conf.bus == "router" else []) + _tls_args(pki, RECORDER)
     kids.append(Child(RECORDER, recorder_command(nconf.run_id, out, endpoint, conf.log_level,
                                                       decimate=conf.record_decimate) + rec_bus
-                      + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)], logs / f"{RECORDER}.log"))
+                      + ["--scenario", nconf.scenario, "--dt", repr(sc.run.control_period_s)]
+                      + (["--rt-priority", str(BESIDE_RT_PRIORITY)] if nconf.options.rt_priority else []),
+                      logs / f"{RECORDER}.log"))
     kids.append(Child("leaders", py + ["world", "--leaders", "all"] + base + node_bus + _tls_args(pki, "leaders"),
                       logs / "leaders.log", env=zenv))
     # realtime: the plant simulator (world) keeps its rate first; overloaded controllers degrade

@@ -272,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segment", type=int, default=0,
                    help="write recording.<N>.mcap (a restarted recorder: the earlier segments stay as they are)")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority for the recorder's threads when allowed (0: the normal policy; a "
+                        "realtime run with FIFO loops gives it one below them)")
     add_bus_arguments(p)
     return p
 
@@ -309,6 +312,10 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
     session = open_session(bus_conf_from_args(args))
+    if args.rt_priority > 0:  # after the session: its threads exist and get it too
+        from corral.runtime.clock import set_realtime_priority
+
+        set_realtime_priority(args.rt_priority)
     rec = BusRecorder(session, args.run, out, dt, sc, decimate=decimate, segment=args.segment)
     # corral soak's emulated full disk: SIGUSR1 the disk is full, SIGUSR2 the space is back
     disk = {"full": threading.Event(), "back": threading.Event()}

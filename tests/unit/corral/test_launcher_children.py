@@ -84,4 +84,7 @@ def test_rt_priority_reaches_nodes_and_router(tmp_path) -> None:
         assert a[a.index("--rt-priority") + 1] == "20"
     r = kids_["router"].argv
     assert r[r.index("--rt-priority") + 1] == "21"  # the hub above the followers
-    assert "--rt-priority" not in _children_of(LaunchConf(), tmp_path)["router"].argv
+    rec = kids_["recorder"].argv
+    assert rec[rec.index("--rt-priority") + 1] == "1"  # below every loop, above the normal policy
+    plain = _children_of(LaunchConf(), tmp_path)
+    assert "--rt-priority" not in plain["router"].argv and "--rt-priority" not in plain["recorder"].argv
