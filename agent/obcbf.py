@@ -36,8 +36,9 @@ from .margins import ModelBounds, RowMargins, end_of_period_bound
 from .membership import SetMembership
 from .obcbf_fast import certify_nominal, fast_path_applies
 from .pairs import PairStates, neighbour_discs
+from .pinch import PinchEscape
 from .qp import SafetyQP
-from .squeeze import stadium_points
+from .squeeze import ESCAPE_SHARE, stadium_points
 from .uncertainty import DisturbanceObserver, input_sensitivity, parameter_grid
 
 if TYPE_CHECKING:
@@ -74,6 +75,10 @@ class DerivedMargins:
     #: per time step of ``squeeze_step_s``: can a strip be active then (agent.squeeze.squeeze_times)
     squeeze_mask: np.ndarray | None = None
     squeeze_step_s: float = 0.1
+    #: per barrier row (obstacles, then half-planes): where the derived rows hold a follower at rest
+    #: (agent.margins.standoff); with ``pinch`` the escape from closing gaps (agent.pinch)
+    standoffs: np.ndarray | None = None
+    pinch: bool = False
     #: margins at the follower's own speed: speeds (k,) ascending and N, J per speed (k, nb); the row
     #: of the first speed >= |dq| is used (agent.margins.speed_table); None = the reference motion's
     speeds: np.ndarray | None = None
@@ -180,6 +185,7 @@ class ObCbfFilter(QPFilter):
             # the detour goes no faster than the margins cover (the speed table's top, or the reference speed)
             v_cap = float(self.derived.speeds[-1]) if self.derived.speeds is not None else self.derived.rows.speed
             self.escape = DeadlockEscape(spec.dt, self.derived.rows.speed, spec.geometry.n_obstacles, v_cap)
+        self.pinch = self._make_pinch(spec)
         self.pairs = None if self.derived is None else self.derived.pairs
         if self.pairs is not None and self.pairs.neighbours:
             self._setup_pairs(spec, params)
@@ -207,6 +213,20 @@ class ObCbfFilter(QPFilter):
         if self.fast:
             self.lo_f, self.hi_f, self._kJ_f, self._N_f = self.lo.tolist(), self.hi.tolist(), \
                 np.broadcast_to(self._kJ, (self.nb,)).tolist(), np.broadcast_to(self.N, (self.nb,)).tolist()
+
+    def _make_pinch(self, spec: FollowerSpec) -> PinchEscape | None:
+        """The pinch escape (agent.pinch) when it is on and some obstacle moves, else None."""
+        d = self.derived
+        if d is None or not d.pinch or d.standoffs is None or d.sweep_s is None or spec.model.dof != 2 \
+                or not np.any(d.sweep_s > 0):
+            return None
+        g = spec.geometry
+        norms = np.sqrt((g.con_a ** 2).sum(axis=1))
+        walls = [(float(a[0] / n), float(a[1] / n), float(b / n)) for a, b, n in zip(g.con_a, g.con_b, norms)]
+        # no faster than the margins cover, like the deadlock detour
+        v_cap = float(d.speeds[-1]) if d.speeds is not None else d.rows.speed
+        a_max = ESCAPE_SHARE * d.bounds.minv_min * spec.gains.tau_max
+        return PinchEscape(g.radii, d.sweep_s > 0, walls, d.standoffs, d.sweep_s, v_cap, a_max)
 
     def _setup_pairs(self, spec: FollowerSpec, params: ObCbfParams) -> None:
         """Rows for the neighbours as discs of radius 2 r: geometry [obstacles, pairs, half-planes]."""
@@ -317,6 +337,9 @@ class ObCbfFilter(QPFilter):
             # the box shrank: the grid models span the parameters still consistent with the plant
             # (here, once per step, so that the fast path below and every row path see the same box)
             self.vertices = parameter_grid(self.membership.box, GRID_POINTS)
+        if self.pinch is not None and (acc := self.pinch.accel(q, dq, ob.p, ob.v)) is not None:
+            # a closing pinch: leave along the gap (the nominal gets the tangential part; the rows filter it)
+            tau_bar = tau_bar + self.model.M(q, self.theta_nom) @ acc
         if self.pairs is not None:
             return self._apply_rows(t, q, dq, tau_bar, *self._with_pairs(q, dq, ob, pairs), tau_prev)
         strips = None
@@ -422,7 +445,7 @@ class ObCbfFilter(QPFilter):
         brake = -self.K * dq
         tau_nom = tau_bar
         ob_p = ob.p
-        if self.escape is not None and self.escape.active:
+        if self.escape is not None and self.escape.active and (self.pinch is None or self.pinch.pair is None):
             tau_bar = tau_bar + self.escape.bias(q, dq, ob_p, minv, tau_bar)
         N, J = self.N, self.J
         if self.N_tab is not None:

@@ -123,7 +123,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
             # part (Coriolis, dE/dq): with it the margins grow like |dq|^3 and feed the speed (docs/safety.md)
             at_speed = s.speed_margins and mb.B2 == 0.0 and mb.dB3 == 0.0 and mb.dE2 == 0.0
             speeds, N_tab, J_tab = speed_table(mb, sc, motion) if at_speed else (None, None, None)
-            sweep = needed = needed_ob = mask = None
+            sweep = needed = needed_ob = mask = so = None
             if s.squeeze and sc.obstacle:
                 so = standoff(rm, sc.run.control_period_s, *s.ecbf_alpha)
                 sweep = np.array([squeeze_horizon(ob.radius, float(so[k]), mb.minv_min * c.tau_max)
@@ -144,7 +144,8 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
             safety = dataclasses.replace(safety, derived=DerivedMargins(
                 mb, rm, sweep, needed, motion.speed, pairs, deadlock=s.deadlock, backup=backup,
                 squeeze_needed_ob=needed_ob, squeeze_mask=mask, squeeze_step_s=MASK_STEP_S,
-                speeds=speeds, N_table=N_tab, J_table=J_tab, set_membership=s.set_membership))
+                speeds=speeds, N_table=N_tab, J_table=J_tab, set_membership=s.set_membership,
+                standoffs=so, pinch=s.pinch))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

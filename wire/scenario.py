@@ -133,6 +133,8 @@ class Safety(_Base):
     #: strips also between a moving obstacle and another obstacle (pockets; agent/squeeze.py): opt-in,
     #: the 50-scenario campaign violated more with them on (docs/campaign.md)
     squeeze_obstacles: bool = False
+    #: leave sideways before a moving obstacle closes the gap a follower is in (agent/pinch.py)
+    pinch: bool = True
     #: backup-set rows: keep an escape open from pockets that moving obstacles close (agent/backup.py)
     backup: bool = False
     #: derived margins at the follower's own speed (a table over speeds), not only at the leaders' speed
