@@ -65,15 +65,16 @@ class PinchEscape:
         qx, qy = float(q[0]), float(q[1])
         no = len(self.radii)
         best = None
-        self.v_other = float(np.sqrt((v * v).sum(axis=1)).max()) if no else 0.0
+        pl, vl = p.tolist(), v.tolist()  # floats: this runs every step, numpy calls on 2-vectors cost more
+        self.v_other = max((math.hypot(vx, vy) for vx, vy in vl), default=0.0)
         for i in self.moving:
-            ex, ey = qx - float(p[i, 0]), qy - float(p[i, 1])
+            ex, ey = qx - pl[i][0], qy - pl[i][1]
             di = math.hypot(ex, ey)
             if di < 1e-12:
                 continue
             nix, niy = ex / di, ey / di
             hi = di - self.radii[i]
-            vi = nix * float(v[i, 0]) + niy * float(v[i, 1])  # obstacle i toward the follower
+            vi = nix * vl[i][0] + niy * vl[i][1]  # obstacle i toward the follower
             th = self.horizon[i]
             if hi - (abs(vi) + self.v_other) * th - self.so[i] - self.so_max > 0.0:
                 continue  # no barrier can close a gap this wide within the horizon
@@ -81,13 +82,13 @@ class PinchEscape:
                 if k == i:
                     continue
                 if k < no:
-                    fx, fy = qx - float(p[k, 0]), qy - float(p[k, 1])
+                    fx, fy = qx - pl[k][0], qy - pl[k][1]
                     dk = math.hypot(fx, fy)
                     if dk < 1e-12:
                         continue
                     nkx, nky = fx / dk, fy / dk
                     hk = dk - self.radii[k]
-                    vk = nkx * float(v[k, 0]) + nky * float(v[k, 1])
+                    vk = nkx * vl[k][0] + nky * vl[k][1]
                 else:
                     ux, uy, bu = self.walls[k - no]
                     nkx, nky = -ux, -uy
