@@ -19,6 +19,14 @@ from typing import Iterator
 import psutil
 import pytest
 
+
+def sigint_as_in_a_terminal() -> None:
+    """``preexec_fn``: SIGINT at its default disposition, as a terminal's Ctrl-C finds it.  A test run
+    started in the background of a non-interactive shell (``cmd &``, ``nohup``) inherits SIGINT
+    ignored, Python then installs no KeyboardInterrupt handler, and the run would go on to exit 0."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 ROOT = Path(__file__).resolve().parents[2]
 DEMO = ROOT / "deploy" / "netns_demo.py"
 
@@ -122,7 +130,7 @@ def test_ctrl_c_stops_every_node_and_deletes_the_namespaces(tmp_path: Path, run_
     _need_root()
     demo = subprocess.Popen([sys.executable, str(DEMO), "--duration", "300", "--run-id", run_id, "--out", str(tmp_path),
                              "--timeout", "150"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=sigint_as_in_a_terminal)
     try:
         world_log = tmp_path / "logs" / "world.log"
         deadline = time.monotonic() + 60

@@ -14,6 +14,14 @@ import pytest
 
 from corral.runtime.bus import free_port
 
+
+def sigint_as_in_a_terminal() -> None:
+    """``preexec_fn``: SIGINT at its default disposition, as a terminal's Ctrl-C finds it.  A test run
+    started in the background of a non-interactive shell (``cmd &``, ``nohup``) inherits SIGINT
+    ignored, Python then installs no KeyboardInterrupt handler, and the run would go on to exit 0."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper.toml"
 CLI = [sys.executable, "-m", "corral.cli"]
@@ -43,7 +51,7 @@ def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     out = tmp_path / "run"
     launcher = subprocess.Popen(CLI + ["run", str(PAPER), "--transport", "zenoh", "--duration", "120", "--out", str(out),
                                        "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=sigint_as_in_a_terminal)
     world_log = out / "logs" / "world.log"
     _wait_for(lambda: world_log.exists() and "start:" in world_log.read_text(), 60, "the world's start")
     children = [p for p in psutil.Process(launcher.pid).children(recursive=True)]
