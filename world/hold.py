@@ -22,7 +22,10 @@ the distance covered during the held period at the worst acceleration
 saturated (above v_s = tau_max / K) at the worst deceleration
 ``b = minv_min tau_max - minv_max (C2 |dq|^2 + G0)``, then in its linear part (speed
 decaying at the rate K minv_min at least; the velocity-quadratic and gravity drift is
-neglected there, where the speed is below v_s).  The sups and infs are those of
+neglected there, where the speed is below v_s -- which is not safe where gravity or a constant
+force G0 > 0 acts: under ``-K dq`` the plant then drifts at up to G0 / K instead of stopping;
+docs/transport.md, session 10, has a generated scenario where the brake, not the held command,
+put a follower into a rock).  The sups and infs are those of
 :func:`plant_bounds` over the scenario's parameter box; if b <= 0 the brake
 cannot be shown to stop the plant and a stale command is never held.  Far from every
 barrier the hold stays (a late command costs nothing there, up to the watchdog's bound);
