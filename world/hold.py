@@ -29,7 +29,8 @@ put a follower into a rock).  The sups and infs are those of
 :func:`plant_bounds` over the scenario's parameter box; if b <= 0 the brake
 cannot be shown to stop the plant and a stale command is never held.  Far from every
 barrier the hold stays (a late command costs nothing there, up to the watchdog's bound);
-near one the world brakes at the first missed period.  Only the true state the world
+near one the world brakes at the first missed period -- where the box has no gravity or constant
+force (G0 = 0); with G0 > 0 the brake does not stop the plant (below) and the guard holds.  Only the true state the world
 measures, the torque it applies and what the scenario states go in: no tuning.  It cannot
 help against an obstacle that runs into a braked plant (no fallback without a controller can).
 """
@@ -123,7 +124,13 @@ class HoldGuard:
     def may_hold(self, q: np.ndarray, dq: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray],
                  tau: np.ndarray) -> bool:
         """Whether the stale torque ``tau`` may drive the plant at (q, dq) for one more period."""
-        if self.geom.n_barriers == 0:
+        if self.geom.n_barriers == 0 or self.G0 > 0.0:
+            # with gravity or a constant force in the box the brake -K dq is not a stopping law: the plant
+            # drifts at up to G0 / K under it, pulled by the very force the follower's last torque was
+            # compensating (its observer measured it).  Neither is provably safe there; the held torque is
+            # the better one (docs/transport.md, session 10: two brake periods put a generated scenario's
+            # follower 0.015 into a rock, three held periods kept it out), and the watchdog still brakes
+            # after CMD_TIMEOUT_TICKS.
             return True
         h = distance_terms(q, dq, *ob, self.geom)[0]
         return bool(np.all(h > self.reach(q, dq, ob, tau)))

@@ -171,3 +171,32 @@ def test_the_next_tick_says_which_torque_drove_each_plant(tmp_path) -> None:
     brake = np.clip(-sc.control.K * dq0, -sc.control.tau_max, sc.control.tau_max)  # the documented brake
     assert np.array_equal(held[0], brake) and not np.array_equal(held[0], [-60.0, 0.0])
     assert np.array_equal(held[1:], np.zeros((len(sc.follower_ids) - 1, 2)))
+
+
+def test_with_a_constant_force_the_brake_drifts_and_the_guard_holds_instead() -> None:
+    """Point mass with an unknown constant force (G0 > 0): under -K dq the true plant does not stop,
+    its velocity tends to -G / K (closed form for M = m I), so braking is not the safe side there."""
+    from corral.generate import generate_toml
+    from wire.scenario import loads_scenario
+
+    sc = loads_scenario(generate_toml(1, 60.0), "gen-0001")
+    assert sc.model.kind == "pointmass"
+    geom = geometry_of(sc)
+    guard = HoldGuard(sc, geom)
+    assert guard.G0 > 0.0
+    w = World(sc)
+    w.dq[0] = 0.0
+    horizon_s = 3.0
+    for _ in range(int(round(horizon_s / w.dt))):
+        tau = np.zeros_like(w.q)
+        tau[0] = np.clip(-w.K * w.dq[0], -w.tau_max, w.tau_max)
+        w.advance(tau)
+    m, force = sc.model.true_params[0], np.array(sc.model.true_params[1:])
+    expected = -force / sc.control.K * (1.0 - np.exp(-sc.control.K * horizon_s / m))
+    assert np.allclose(w.dq[0], expected, rtol=1e-6, atol=1e-9)
+    assert float(np.linalg.norm(w.dq[0])) > 0.9 * float(np.linalg.norm(force)) / sc.control.K
+    # right at an obstacle, moving into it: the paper's guard would brake; this one holds
+    ob = static_obstacles(sc)
+    p0, r0 = ob[0][0], float(geom.radii[0])
+    q = p0 + np.array([r0 + 0.01, 0.0])
+    assert guard.may_hold(q, np.array([-0.5, 0.0]), ob, np.zeros(2))
