@@ -32,6 +32,7 @@ from .backup import BackupParams, BackupSet
 from .barriers import BarrierTerms, Geometry
 from .deadlock import DeadlockEscape
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
+from .haven import HavenEscape, HavenParams
 from .margins import ModelBounds, RowMargins, end_of_period_bound
 from .membership import SetMembership
 from .obcbf_fast import certify_nominal, fast_path_applies
@@ -79,6 +80,8 @@ class DerivedMargins:
     #: (agent.margins.standoff); with ``pinch`` the escape from closing gaps (agent.pinch)
     standoffs: np.ndarray | None = None
     pinch: bool = False
+    #: the haven search against pockets that close within seconds (agent.haven), None = off
+    haven: HavenParams | None = None
     #: margins at the follower's own speed: speeds (k,) ascending and N, J per speed (k, nb); the row
     #: of the first speed >= |dq| is used (agent.margins.speed_table); None = the reference motion's
     speeds: np.ndarray | None = None
@@ -186,6 +189,8 @@ class ObCbfFilter(QPFilter):
             v_cap = float(self.derived.speeds[-1]) if self.derived.speeds is not None else self.derived.rows.speed
             self.escape = DeadlockEscape(spec.dt, self.derived.rows.speed, spec.geometry.n_obstacles, v_cap)
         self.pinch = self._make_pinch(spec)
+        hp = None if self.derived is None else self.derived.haven
+        self.haven = HavenEscape(hp) if hp is not None and spec.model.dof == 2 else None
         self.pairs = None if self.derived is None else self.derived.pairs
         if self.pairs is not None and self.pairs.neighbours:
             self._setup_pairs(spec, params)
@@ -227,6 +232,11 @@ class ObCbfFilter(QPFilter):
         v_cap = float(d.speeds[-1]) if d.speeds is not None else d.rows.speed
         a_max = ESCAPE_SHARE * d.bounds.minv_min * spec.gains.tau_max
         return PinchEscape(g.radii, d.sweep_s > 0, walls, d.standoffs, d.sweep_s, v_cap, a_max)
+
+    def _nominal_accel(self, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray) -> np.ndarray:
+        """The acceleration the nominal model gives tau_bar (the haven's preferred direction)."""
+        minv, h = self.model.minv_h(q, dq, self.theta_nom)
+        return minv @ (tau_bar - h)
 
     def _setup_pairs(self, spec: FollowerSpec, params: ObCbfParams) -> None:
         """Rows for the neighbours as discs of radius 2 r: geometry [obstacles, pairs, half-planes]."""
@@ -337,6 +347,10 @@ class ObCbfFilter(QPFilter):
             # the box shrank: the grid models span the parameters still consistent with the plant
             # (here, once per step, so that the fast path below and every row path see the same box)
             self.vertices = parameter_grid(self.membership.box, GRID_POINTS)
+        if self.haven is not None and (acc := self.haven.accel(q, dq, ob.p, ob.v, ob.a,
+                                                                lambda: self._nominal_accel(q, dq, tau_bar))) is not None:
+            # a pocket closing within seconds: go to the planned haven and wait (the rows filter it)
+            tau_bar = self.model.M(q, self.theta_nom) @ acc + self.model.minv_h(q, dq, self.theta_nom)[1]
         if self.pinch is not None and (acc := self.pinch.accel(q, dq, ob.p, ob.v)) is not None:
             # a closing pinch: leave along the gap (the nominal gets the tangential part; the rows filter it)
             tau_bar = tau_bar + self.model.M(q, self.theta_nom) @ acc
@@ -445,7 +459,8 @@ class ObCbfFilter(QPFilter):
         brake = -self.K * dq
         tau_nom = tau_bar
         ob_p = ob.p
-        if self.escape is not None and self.escape.active and (self.pinch is None or self.pinch.pair is None):
+        if self.escape is not None and self.escape.active and (self.pinch is None or self.pinch.pair is None) \
+                and (self.haven is None or not self.haven.active):
             tau_bar = tau_bar + self.escape.bias(q, dq, ob_p, minv, tau_bar)
         N, J = self.N, self.J
         if self.N_tab is not None:

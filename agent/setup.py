@@ -18,6 +18,7 @@ from .backup import BACKUP_SHARE, BackupParams, backup_horizon
 from .barriers import geometry_of
 from .controller import FollowerSpec, Gains
 from .filters import params_from_safety
+from .haven import HavenParams, haven_horizon
 from .margins import (
     ModelBounds,
     MotionBounds,
@@ -30,7 +31,7 @@ from .margins import (
 )
 from .models import make_model
 from .obcbf import DerivedMargins, ObCbfParams, PairParams
-from .squeeze import squeeze_horizon, squeeze_times
+from .squeeze import ESCAPE_SHARE, squeeze_horizon, squeeze_times
 
 __all__ = ["nominal_parameters", "follower_specs"]
 
@@ -90,6 +91,21 @@ def _backup_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: Motion
                         accel_margin=float(rm.N[:no].max()))
 
 
+def _haven_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionBounds, so: np.ndarray | None,
+                  speeds: np.ndarray | None) -> HavenParams | None:
+    """The haven search's constants (agent.haven): None without moving obstacles or standoffs, or in 3-D."""
+    moving = motion.speed > 0.0
+    if so is None or sc.dof != 2 or not sc.obstacle or not moving.any():
+        return None
+    radii = np.array([ob.radius for ob in sc.obstacle])
+    v_cap = float(speeds[-1]) if speeds is not None else float(rm.speed)  # what the margins cover
+    if v_cap <= 0.0:
+        return None
+    return HavenParams(radii=radii, moving=moving, walls=tuple(_walls(sc)), standoffs=so, jerk=motion.jerk,
+                       v_cap=v_cap, a_max=ESCAPE_SHARE * mb.minv_min * sc.control.tau_max,
+                       horizon_s=haven_horizon(radii, moving, v_cap))
+
+
 def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
     """Every follower's spec, in scenario order; ``only``: just the follower at that index (a
     process that hosts one follower does not derive the others' margins)."""
@@ -145,7 +161,8 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
                 mb, rm, sweep, needed, motion.speed, pairs, deadlock=s.deadlock, backup=backup,
                 squeeze_needed_ob=needed_ob, squeeze_mask=mask, squeeze_step_s=MASK_STEP_S,
                 speeds=speeds, N_table=N_tab, J_table=J_tab, set_membership=s.set_membership,
-                standoffs=so, pinch=s.pinch))
+                standoffs=so, pinch=s.pinch, haven=_haven_params(sc, mb, rm, motion, so, speeds)
+                if s.haven else None))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,
