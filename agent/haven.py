@@ -154,7 +154,8 @@ class HavenEscape:
         away = x - pred[j, i]
         n = away / max(float(np.hypot(away[0], away[1])), 1e-12)
         pushed = x[None] + np.linspace(0.0, depth, PUSH_POINTS)[:, None] * n  # (k, 2) along the push
-        hk = self._clearances(pushed[:, None, :], pred[j:j + 1], self.grow[j:j + 1])[:, 0, :]  # (k, no + nc) at that time
+        # (k, no + nc): the pushed points' clearances at that time
+        hk = self._clearances(pushed[:, None, :], pred[j:j + 1], self.grow[j:j + 1])[:, 0, :]
         others = np.ones(hk.shape[1], dtype=bool)
         others[i] = False
         return bool((hk[:, others] < floor[others] - 1e-9).any())
