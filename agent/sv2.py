@@ -34,4 +34,7 @@ def singular_values(a: np.ndarray) -> np.ndarray:
     s_max = np.sqrt(0.5 * (f + disc))
     with np.errstate(invalid="ignore", divide="ignore"):
         s_min = np.where(s_max > 0, np.abs(d) / np.where(s_max > 0, s_max, 1.0), 0.0)
+    # two equal singular values (a scaled reflection such as [[-1.1, 1], [1, 1.1]]): the quotient can round one
+    # step above s_max; the order is part of the contract
+    s_min = np.minimum(s_min, s_max)
     return np.stack([s_max, s_min], axis=-1) * scale[..., None]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -14,6 +14,8 @@ finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
 @settings(max_examples=300, deadline=None)
 @given(arrays(np.float64, (7, 2, 2), elements=finite))
+# equal singular values: the quotient |det| / s_max rounded one step above s_max (found by Hypothesis)
+@example(np.array([[[-1.1, 1.0], [1.0, 1.1]]] * 7))
 def test_the_closed_form_agrees_with_lapack(a: np.ndarray) -> None:
     ours = singular_values(a)
     ref = np.linalg.svd(a, compute_uv=False)
