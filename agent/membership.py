@@ -151,8 +151,12 @@ def residual_bound(mb: MembershipBounds, T: float, speed0: float, tau_norm: floa
     # v = b + c v^2 with b = speed0 + T minv_max (|tau| + G0), c = T minv_max C2: the smaller root,
     # 2 b / (1 + sqrt(1 - 4 b c)), in closed form (an iteration from speed0 converges to it at the
     # rate 2 c v, too slowly near 4 b c = 1 to stop at a bound in a fixed number of steps)
-    b = speed0 + T * mb.minv_max * (tau_norm + mb.G0)
-    c = T * mb.minv_max * mb.C2
+    # (the bounds as locals and the jerk inline: this runs every step of every follower; the same
+    # operations in the same order as the formulas above)
+    minv_max, C2, G0, M_max = mb.minv_max, mb.C2, mb.G0, mb.M_max
+    Dm, Hq, Gq = mb.Dm, mb.Hq, mb.Gq
+    b = speed0 + T * minv_max * (tau_norm + G0)
+    c = T * minv_max * C2
     disc = 1.0 - 4.0 * b * c
     if not (math.isfinite(b) and disc >= 0.0):
         return math.inf
@@ -160,21 +164,17 @@ def residual_bound(mb: MembershipBounds, T: float, speed0: float, tau_norm: floa
     if not v_cap < 1e6:
         return math.inf
     v = v_cap
-    A_cap = mb.minv_max * (tau_norm + mb.C2 * v_cap * v_cap + mb.G0)
+    A_cap = minv_max * (tau_norm + C2 * v_cap * v_cap + G0)
     A = A_cap
-
-    def jerk(v: float, A: float) -> float:
-        return mb.Dm * v * mb.M_max * A + mb.minv_max * (mb.Hq * v ** 3 + 2.0 * mb.C2 * v * A + mb.Gq * v)
-
-    J = jerk(v, A)
+    # J = jerk(v, A) = Dm v M_max A + minv_max (Hq v^3 + 2 C2 v A + Gq v), iterated from the caps
     for _ in range(iters):
         v = min(v_cap, speed0 + T * A)
-        J = jerk(v, A)
+        J = Dm * v * M_max * A + minv_max * (Hq * v ** 3 + 2.0 * C2 * v * A + Gq * v)
         A = min(A_cap, accel_mean + T * J)
-    J = jerk(v, A)
+    J = Dm * v * M_max * A + minv_max * (Hq * v ** 3 + 2.0 * C2 * v * A + Gq * v)
     # rounding: a = (dq_{k+1} - dq_k) / T carries ~1e-16 |dq| / T (the point mass has J = 0)
-    fp = 1e-12 * (mb.M_max * (speed0 + v) / T + tau_norm + 1.0)
-    return mb.M_max * 0.5 * T * J + fp
+    fp = 1e-12 * (M_max * (speed0 + v) / T + tau_norm + 1.0)
+    return M_max * 0.5 * T * J + fp
 
 
 def shrink_box(box: np.ndarray, Y: np.ndarray, tau: np.ndarray, eps: float) -> np.ndarray:
@@ -183,17 +183,23 @@ def shrink_box(box: np.ndarray, Y: np.ndarray, tau: np.ndarray, eps: float) -> n
     For each joint j and parameter i: y_ji theta_i lies in tau_j +- eps minus the range of the
     other terms over the box, so theta_i's interval is cut to that; sound (no theta of the box
     inside the slabs is lost).  Returns a new (p, 2) array; lo > hi on some axis means the box
-    and the slabs do not meet (the measurement contradicts the box).  Python floats: p is 3.
+    and the slabs do not meet (the measurement contradicts the box).
     """
-    lo_b = [float(x) for x in box[:, 0]]
-    hi_b = [float(x) for x in box[:, 1]]
+    box = np.asarray(box, dtype=float)
+    lo_b, hi_b = box[:, 0].tolist(), box[:, 1].tolist()
+    _shrink(lo_b, hi_b, np.asarray(Y, dtype=float).tolist(), np.asarray(tau, dtype=float).tolist(), float(eps))
+    return np.array([lo_b, hi_b]).T
+
+
+def _shrink(lo_b: list[float], hi_b: list[float], Y: list[list[float]], tau: list[float], eps: float) -> bool:
+    """:func:`shrink_box` in place on the bounds, in Python floats (p is 3: numpy calls would cost more
+    than the arithmetic); False when the box and a slab do not meet (the bounds are then left crossed)."""
     p = len(lo_b)
-    for j in range(Y.shape[0]):
-        y = [float(x) for x in Y[j]]
-        lo_t = [min(y[i] * lo_b[i], y[i] * hi_b[i]) for i in range(p)]
-        hi_t = [max(y[i] * lo_b[i], y[i] * hi_b[i]) for i in range(p)]
-        tj = float(tau[j])
-        for i in range(p):
+    rng = range(p)
+    for y, tj in zip(Y, tau):
+        lo_t = [min(y[i] * lo_b[i], y[i] * hi_b[i]) for i in rng]  # the range of y_i theta_i over the box
+        hi_t = [max(y[i] * lo_b[i], y[i] * hi_b[i]) for i in rng]
+        for i in rng:
             yi = y[i]
             if abs(yi) < 1e-12:
                 continue
@@ -208,10 +214,10 @@ def shrink_box(box: np.ndarray, Y: np.ndarray, tau: np.ndarray, eps: float) -> n
             if x2 < hi_b[i]:
                 hi_b[i] = x2
             if lo_b[i] > hi_b[i]:
-                return np.array([lo_b, hi_b]).T
+                return False
             lo_t[i] = min(yi * lo_b[i], yi * hi_b[i])
             hi_t[i] = max(yi * lo_b[i], yi * hi_b[i])
-    return np.array([lo_b, hi_b]).T
+    return True
 
 
 class SetMembership:
@@ -228,15 +234,23 @@ class SetMembership:
     def __init__(self, model: ELModel, box: np.ndarray, T: float, rebuild: float = 0.02) -> None:
         self.model = model
         self.box0 = np.array(box, dtype=float)
-        self.box = self.box0.copy()
         self.T = float(T)
         self.bounds = membership_bounds(model, self.box0)
         self.width0 = np.maximum(self.box0[:, 1] - self.box0[:, 0], 1e-300)
         self.rebuild = float(rebuild)
-        self._built = self.box.copy()
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # the box as Python floats (lo, hi per axis): update runs every step, p is 3
+        self._lo0, self._hi0 = self.box0[:, 0].tolist(), self.box0[:, 1].tolist()
+        self._lo, self._hi = list(self._lo0), list(self._hi0)
+        self._tol = (self.rebuild * self.width0).tolist()  # how far a bound moves before a rebuild
+        self._built = (list(self._lo), list(self._hi))
+        self._last: tuple[list[float], list[float]] | None = None
         self._last_k: int | None = None
         self.resets = 0
+
+    @property
+    def box(self) -> np.ndarray:
+        """The current box (p, 2): [lo, hi] per parameter (a new array)."""
+        return np.array([self._lo, self._hi]).T
 
     def update(self, q: np.ndarray, dq: np.ndarray, tau_held: np.ndarray, k: int | None = None) -> bool:
         """Close the last period: ``tau_held`` was held since the last call's state; (q, dq) now.
@@ -246,27 +260,55 @@ class SetMembership:
         period: the slab is derived for one period T under one held torque.
 
         Returns True when the box moved by more than ``rebuild`` of a width since the last
-        True (the caller's grid is then out of date)."""
-        last, self._last = self._last, (np.array(q, float), np.array(dq, float))
+        True (the caller's grid is then out of date).
+
+        Python floats throughout (the numpy version's operations in its order: elementwise
+        differences and quotients, norms as the in-order sums of squares numpy's dot of a
+        2-vector computes); every follower calls this every step."""
+        dq_l = np.asarray(dq, dtype=float).tolist()
+        last, self._last = self._last, (np.asarray(q, dtype=float).tolist(), dq_l)
         last_k, self._last_k = self._last_k, k
-        if last is None or not (np.all(np.isfinite(dq)) and np.all(np.isfinite(tau_held))):
+        if last is None:
+            return False
+        tau_l = np.asarray(tau_held, dtype=float).tolist()
+        if not (_finite(dq_l) and _finite(tau_l)):
             return False
         if k is not None and last_k is not None and k != last_k + 1:
             return False
         q0, dq0 = last
-        a = (self._last[1] - dq0) / self.T
-        eps = residual_bound(self.bounds, self.T, float(math.sqrt(dq0 @ dq0)), float(math.sqrt(tau_held @ tau_held)),
-                             float(math.sqrt(a @ a)))
+        T = self.T
+        a = [(x - x0) / T for x, x0 in zip(dq_l, dq0)]
+        eps = residual_bound(self.bounds, T, math.sqrt(_sq(dq0)), math.sqrt(_sq(tau_l)), math.sqrt(_sq(a)))
         if not math.isfinite(eps):
             return False
-        Y = self.model.regressor(q0, dq0, a, dq0)
-        nb = shrink_box(self.box, Y, tau_held, eps)
-        if np.any(nb[:, 0] > nb[:, 1]):
-            self.box = self.box0.copy()
-            self.resets += 1
+        lo, hi = list(self._lo), list(self._hi)
+        if _shrink(lo, hi, self.model.regressor_rows(q0, dq0, a, dq0), tau_l, eps):
+            self._lo, self._hi = lo, hi
         else:
-            self.box = nb
-        moved = bool(np.any(np.abs(self._built - self.box) > self.rebuild * self.width0[:, None]))
+            self._lo, self._hi = list(self._lo0), list(self._hi0)
+            self.resets += 1
+            lo, hi = self._lo, self._hi
+        blo, bhi = self._built
+        moved = False
+        for i, tol in enumerate(self._tol):
+            if abs(blo[i] - lo[i]) > tol or abs(bhi[i] - hi[i]) > tol:
+                moved = True
+                break
         if moved:
-            self._built = self.box.copy()
+            self._built = (list(lo), list(hi))
         return moved
+
+
+def _finite(xs: list[float]) -> bool:
+    for x in xs:
+        if not math.isfinite(x):
+            return False
+    return True
+
+
+def _sq(xs: list[float]) -> float:
+    """x . x summed in order (what numpy's dot of a 2-vector gives, bit for bit)."""
+    s = 0.0
+    for x in xs:
+        s += x * x
+    return s

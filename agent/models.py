@@ -26,6 +26,7 @@ them as misprints of the arm above (see docs/model.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -47,6 +48,9 @@ class ELModel(Protocol):
     def G(self, q: np.ndarray, theta: np.ndarray) -> np.ndarray: ...
 
     def regressor(self, q: np.ndarray, dq: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray: ...
+
+    def regressor_rows(self, q: Sequence[float], dq: Sequence[float], x: Sequence[float],
+                       y: Sequence[float]) -> list[list[float]]: ...
 
     def minv_h(self, q: np.ndarray, dq: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -75,16 +79,19 @@ class Planar2:
         return np.zeros(2)
 
     def regressor(self, q: np.ndarray, dq: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.array(self.regressor_rows(q, dq, x, y))
+
+    def regressor_rows(self, q: Sequence[float], dq: Sequence[float], x: Sequence[float],
+                       y: Sequence[float]) -> list[list[float]]:
+        """:meth:`regressor` as rows of Python floats (set-membership's every step: no array round trip)."""
         c, s = math.cos(q[1]), math.sin(q[1])
         x1, x2 = float(x[0]), float(x[1])
         y1, y2 = float(y[0]), float(y[1])
         dq1, dq2 = float(dq[0]), float(dq[1])
-        return np.array(
-            [
-                [x1, 2.0 * c * x1 + c * x2 - s * dq2 * y1 - s * (dq1 + dq2) * y2, x2],
-                [0.0, c * x1 + s * dq1 * y1, x1 + x2],
-            ]
-        )
+        return [
+            [x1, 2.0 * c * x1 + c * x2 - s * dq2 * y1 - s * (dq1 + dq2) * y2, x2],
+            [0.0, c * x1 + s * dq1 * y1, x1 + x2],
+        ]
 
     def regress2(self, q2: float, d1: float, d2: float, x1: float, x2: float, y1: float, y2: float,
                  theta: list[float], e1: float, e2: float) -> tuple[float, float, float, float, float]:
@@ -161,7 +168,11 @@ class PointMass:
         return np.array([float(theta[1]), float(theta[2])])
 
     def regressor(self, q: np.ndarray, dq: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        return np.array([[float(x[0]), 1.0, 0.0], [float(x[1]), 0.0, 1.0]])
+        return np.array(self.regressor_rows(q, dq, x, y))
+
+    def regressor_rows(self, q: Sequence[float], dq: Sequence[float], x: Sequence[float],
+                       y: Sequence[float]) -> list[list[float]]:
+        return [[float(x[0]), 1.0, 0.0], [float(x[1]), 0.0, 1.0]]
 
     def regress2(self, q2: float, d1: float, d2: float, x1: float, x2: float, y1: float, y2: float,
                  theta: list[float], e1: float, e2: float) -> tuple[float, float, float, float, float]:
