@@ -32,7 +32,8 @@ from .models import ELModel
 from .sv2 import singular_values
 
 __all__ = [
-    "ModelBounds", "model_bounds", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel", "delay_bound",
+    "ModelBounds", "model_bounds", "model_bounds_each", "MotionBounds", "obstacle_motion", "leader_speed", "leader_accel",
+    "delay_bound",
     "RowMargins", "row_margins", "speed_table", "standoff", "end_of_period_bound",
     "state_rate", "sampling_margin", "Passage", "ScenarioCheck",
 ]
@@ -103,13 +104,31 @@ def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> Mo
     models (M is affine in theta), and ``tests/test_margins.py`` checks the bounds
     against random samples off the grid.
     """
+    each = model_bounds_each(model, bounds, nominals)
+    return ModelBounds(**{f: (min if f == "minv_min" else max)(getattr(mb, f) for mb in each)
+                          for f in ModelBounds.__dataclass_fields__})
+
+
+def model_bounds_each(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> list[ModelBounds]:
+    """:func:`model_bounds` of each nominal vector of ``nominals`` (m, p) on its own, in one pass.
+
+    The box's grid part (M^{-1}, G, C(q, u) u of every grid model at every configuration) is the
+    same for every nominal model: one pass over the configurations serves every follower of a
+    scenario (their nominal-dependent sups reduced per nominal), where one call per follower
+    recomputed the grid part each time (most of the in-process run's start-up).  Element by
+    element the same arithmetic as one call per nominal.
+    """
+    nominals = np.atleast_2d(np.asarray(nominals, float))
+    m = nominals.shape[0]
     grid = _box_grid(np.asarray(bounds, float), _PARAM_POINTS)
     angles = np.linspace(0.0, 2.0 * np.pi, _DIRS, endpoint=False)
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (K, 2)
     qs = np.linspace(0.0, 2.0 * np.pi, _Q_GRID, endpoint=False) if model.name == "planar2" else np.zeros(1)
     dq_eps = 1e-5
-    W = E2 = dE2 = B2 = dB3 = B0 = C2 = G0 = 0.0
+    C2 = G0 = 0.0
     minv_max, minv_min = 0.0, math.inf
+    # the nominal-dependent sups, one entry per nominal
+    W, E2, dE2, B2, dB3, B0 = (np.zeros(m) for _ in range(6))
     u1, u2 = dirs[:, 0], dirs[:, 1]
 
     def parts(q: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -130,7 +149,7 @@ def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> Mo
         q = np.array([0.0, q2])
         qp = np.array([0.0, q2 + dq_eps])
         minv_t, h0_t, hC_t = parts(q, grid)  # (G, 2, 2), (G, 2): G only, (G, K, 2): velocity-quadratic
-        minv_tp, h0_tp, hC_tp = parts(qp, grid)
+        minv_tp, _, hC_tp = parts(qp, grid)
         sv = singular_values(minv_t)
         minv_max = max(minv_max, float(sv.max()))
         minv_min = min(minv_min, float(sv.min()))
@@ -139,22 +158,23 @@ def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> Mo
         bC_t = hC_t @ minv_t.transpose(0, 2, 1)  # (G, K, 2): M^{-1} C(q, u) u
         bC_tp = hC_tp @ minv_tp.transpose(0, 2, 1)
         bG_t = np.einsum("gde,ge->gd", minv_t, h0_t)
-        # every nominal model at once: (m, ...) stacks
+        # every nominal model at once: (m, ...) stacks, each sup reduced per nominal
         mn, g0n, hCn = parts(q, nominals)
         mnp, _, hCnp = parts(qp, nominals)
         E = minv_t[None] - mn[:, None]  # (m, G, 2, 2)
         Ep = minv_tp[None] - mnp[:, None]
-        W = max(W, float(np.abs(np.einsum("kd,mgde->mgke", dirs, E)).sum(axis=3).max()))
-        E2 = max(E2, float(singular_values(E.reshape(-1, 2, 2)).max()))
-        dE2 = max(dE2, float(singular_values(((Ep - E) / dq_eps).reshape(-1, 2, 2)).max()))
+        W = np.maximum(W, np.abs(np.einsum("kd,mgde->mgke", dirs, E)).sum(axis=3).max(axis=(1, 2)))
+        E2 = np.maximum(E2, singular_values(E).max(axis=(1, 2)))
+        dE2 = np.maximum(dE2, singular_values((Ep - E) / dq_eps).max(axis=(1, 2)))
         bC = bC_t[None] - (hCn @ mn.transpose(0, 2, 1))[:, None]  # (m, G, K, 2)
         bCp = bC_tp[None] - (hCnp @ mnp.transpose(0, 2, 1))[:, None]
-        B2 = max(B2, float(np.linalg.norm(bC, axis=3).max()))
-        dB3 = max(dB3, float(np.linalg.norm((bCp - bC) / dq_eps, axis=3).max()))
-        B0 = max(B0, float(np.linalg.norm(bG_t[None] - np.einsum("mde,me->md", mn, g0n)[:, None], axis=2).max()))
+        B2 = np.maximum(B2, np.linalg.norm(bC, axis=3).max(axis=(1, 2)))
+        dB3 = np.maximum(dB3, np.linalg.norm((bCp - bC) / dq_eps, axis=3).max(axis=(1, 2)))
+        B0 = np.maximum(B0, np.linalg.norm(bG_t[None] - np.einsum("mde,me->md", mn, g0n)[:, None], axis=2).max(axis=1))
     if model.name != "planar2":
-        dE2 = dB3 = 0.0  # M, C independent of q
-    return ModelBounds(W=W, E2=E2, dE2=dE2, B2=B2, dB3=dB3, B0=B0, minv_max=minv_max, minv_min=minv_min, C2=C2, G0=G0)
+        dE2 = dB3 = np.zeros(m)  # M, C independent of q
+    return [ModelBounds(W=float(W[i]), E2=float(E2[i]), dE2=float(dE2[i]), B2=float(B2[i]), dB3=float(dB3[i]),
+                        B0=float(B0[i]), minv_max=minv_max, minv_min=minv_min, C2=C2, G0=G0) for i in range(m)]
 
 
 # -- the environment ---------------------------------------------------------------------

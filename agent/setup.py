@@ -23,6 +23,7 @@ from .margins import (
     MotionBounds,
     RowMargins,
     model_bounds,
+    model_bounds_each,
     obstacle_motion,
     row_margins,
     speed_table,
@@ -109,6 +110,12 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
     paths = _paths(sc) if derive and s.squeeze and sc.obstacle and sc.dof == 2 else None
     if derive and sc.safety.k1 is None:
         safety = dataclasses.replace(safety, k1=1.0 / sc.run.control_period_s)  # deadbeat observer
+    each: dict[int, ModelBounds] = {}
+    if derive and sc.model.param_bounds is not None:
+        # one box for every follower: the grid sups of all the nominal models in one pass (the same
+        # numbers as one model_bounds call per follower, at a fraction of the start-up)
+        idx = list(range(len(sc.follower))) if only is None else [only]
+        each = dict(zip(idx, model_bounds_each(model, _bounds(sc, thetas[0]), thetas[idx])))
     specs = []
     for i, fo in enumerate(sc.follower):
         if only is not None and i != only:
@@ -116,7 +123,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
         theta0 = thetas[i]
         if derive:
             # each follower's own nominal model against the known box: what it may know
-            mb = model_bounds(model, _bounds(sc, theta0), theta0[None, :])
+            mb = each[i] if i in each else model_bounds(model, _bounds(sc, theta0), theta0[None, :])
             assert motion is not None
             rm = row_margins(mb, sc, motion)
             # margins at the follower's own speed only where the model error has no velocity-dependent
