@@ -214,9 +214,12 @@ class SafetyQP:
 
     def _feasible(self, tau: np.ndarray, G: np.ndarray, h: np.ndarray, W: np.ndarray | None, tau_ref: np.ndarray | None,
                   lo: np.ndarray, hi: np.ndarray) -> bool:
-        if not np.all(np.isfinite(tau)) or np.any(tau < lo - _FEAS_TOL) or np.any(tau > hi + _FEAS_TOL):
-            return False
-        return bool(np.all(self._lhs(tau, G, W, tau_ref) <= h + _FEAS_TOL))
+        # the box test on the d entries in Python floats, the rows with array methods (np.all / np.any
+        # cost several times more on these small arrays)
+        for x, lo_j, hi_j in zip(tau.tolist(), lo.tolist(), hi.tolist()):
+            if not math.isfinite(x) or x < lo_j - _FEAS_TOL or x > hi_j + _FEAS_TOL:
+                return False
+        return bool((self._lhs(tau, G, W, tau_ref) <= h + _FEAS_TOL).all())
 
     def weights(self, urgency: np.ndarray) -> np.ndarray:
         """Slack weights w_k in [min_weight, 1] from priorities (smaller = more urgent)."""
@@ -267,12 +270,18 @@ class SafetyQP:
         rowmat = G if W is None else np.hstack([G, W])
         norms = np.sqrt(np.einsum("ij,ij->i", rowmat, rowmat))
         live = np.isfinite(norms) & np.isfinite(h) & (norms > 1e-300)
-        # a row that tau cannot influence (g = 0) or that is not finite drops out of the QP
-        scale = np.where(live, 1.0 / np.where(live, norms, 1.0), 0.0)
-        Gn = np.where(live[:, None], rowmat, 0.0) * scale[:, None]
         # unit rows with |tau| <= tau_max: a bound beyond this can never bind (and PIQP treats huge
         # bounds as infinite, with a warning), so cap it
-        hn = np.minimum(np.where(live, np.where(live, h, 0.0) * scale, 1.0), _H_CAP * (1.0 + self.tau_max))
+        cap = _H_CAP * (1.0 + self.tau_max)
+        if live.all():  # the common case: the same values as the masked expressions below, fewer calls
+            scale = 1.0 / norms
+            Gn = rowmat * scale[:, None]
+            hn = np.minimum(h * scale, cap)
+        else:
+            # a row that tau cannot influence (g = 0) or that is not finite drops out of the QP
+            scale = np.where(live, 1.0 / np.where(live, norms, 1.0), 0.0)
+            Gn = np.where(live[:, None], rowmat, 0.0) * scale[:, None]
+            hn = np.minimum(np.where(live, np.where(live, h, 0.0) * scale, 1.0), cap)
         self._c[:d] = -2.0 * tau_bar
         self._G[:nb, : Gn.shape[1]] = Gn
         self._h[:nb] = hn
