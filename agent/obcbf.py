@@ -118,7 +118,13 @@ def vertex_rows(c: np.ndarray, g: np.ndarray, minv_nom: np.ndarray, minv_v: np.n
     error at a new torque under vertex v's model is Delta_hat + c E_v (tau - tau_prev).
     Shapes: c, g (nb, d), minv_v (V, d, d), rhs (nb,) -> (V nb, d), (V nb,).
     """
-    cE = np.einsum("kd,vde->vke", c, minv_v - minv_nom[None])  # (V, nb, d)
+    E = minv_v - minv_nom[None]
+    if c.shape[1] == 2:
+        # d = 2: c_k0 E_v[0, :] + c_k1 E_v[1, :] by broadcasting, + 0 as einsum sums from zero (a sum of
+        # -0 is +0): the einsum's values (NaN payloads aside) at half its cost on these small stacks
+        cE = (c[None, :, 0:1] * E[:, None, 0, :] + c[None, :, 1:2] * E[:, None, 1, :]) + 0.0
+    else:
+        cE = np.einsum("kd,vde->vke", c, E)  # (V, nb, d)
     return (g[None] + cE).reshape(-1, c.shape[1]), (rhs[None, :] + cE @ tau_prev).reshape(-1)
 
 
