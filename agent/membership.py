@@ -155,6 +155,7 @@ def residual_bound(mb: MembershipBounds, T: float, speed0: float, tau_norm: floa
     # operations in the same order as the formulas above)
     minv_max, C2, G0, M_max = mb.minv_max, mb.C2, mb.G0, mb.M_max
     Dm, Hq, Gq = mb.Dm, mb.Hq, mb.Gq
+    C2x2 = 2.0 * C2  # the first product of 2 C2 v A, evaluated left to right
     b = speed0 + T * minv_max * (tau_norm + G0)
     c = T * minv_max * C2
     disc = 1.0 - 4.0 * b * c
@@ -169,9 +170,9 @@ def residual_bound(mb: MembershipBounds, T: float, speed0: float, tau_norm: floa
     # J = jerk(v, A) = Dm v M_max A + minv_max (Hq v^3 + 2 C2 v A + Gq v), iterated from the caps
     for _ in range(iters):
         v = min(v_cap, speed0 + T * A)
-        J = Dm * v * M_max * A + minv_max * (Hq * v ** 3 + 2.0 * C2 * v * A + Gq * v)
+        J = Dm * v * M_max * A + minv_max * (Hq * v ** 3 + C2x2 * v * A + Gq * v)
         A = min(A_cap, accel_mean + T * J)
-    J = Dm * v * M_max * A + minv_max * (Hq * v ** 3 + 2.0 * C2 * v * A + Gq * v)
+    J = Dm * v * M_max * A + minv_max * (Hq * v ** 3 + C2x2 * v * A + Gq * v)
     # rounding: a = (dq_{k+1} - dq_k) / T carries ~1e-16 |dq| / T (the point mass has J = 0)
     fp = 1e-12 * (M_max * (speed0 + v) / T + tau_norm + 1.0)
     return M_max * 0.5 * T * J + fp

@@ -66,7 +66,7 @@ class PinchEscape:
         no = len(self.radii)
         best = None
         pl, vl = p.tolist(), v.tolist()  # floats: this runs every step, numpy calls on 2-vectors cost more
-        self.v_other = max((math.hypot(vx, vy) for vx, vy in vl), default=0.0)
+        self.v_other = max([math.hypot(vx, vy) for vx, vy in vl]) if vl else 0.0  # (a list: no generator frames)
         for i in self.moving:
             ex, ey = qx - pl[i][0], qy - pl[i][1]
             di = math.hypot(ex, ey)
