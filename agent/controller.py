@@ -107,6 +107,8 @@ class FollowerController:
         # follower-follower rows: the rows of _nbr that are followers, in the filter's order
         pp = getattr(self.filter, "pairs", None)
         self._pair_rows = [self._nbr_row[n] for n in pp.neighbours] if pp is not None else []
+        # a filter that tracks its own nominal at times (agent.haven) compensates with the adaptive estimate
+        self._wants_estimate = getattr(self.filter, "haven", None) is not None
         # the scalar law of d = 2 (_step2) when the model offers its regressor products in floats
         law2 = getattr(spec.model, "regress2", None)
         self._law2 = law2 if d == 2 and self.lo.size == 3 and law2 is not None else None
@@ -218,6 +220,8 @@ class FollowerController:
         model = spec.model
         Y = model.regressor(q, dq, zeta_dd, zeta_d)  # Y(q, dq, x = zeta'', y = zeta') of (9)
         tau_bar = -g.K * theta_err + Y @ self.theta_hat  # (11)
+        if self._wants_estimate:
+            self.filter.theta_est = self.theta_hat  # type: ignore[union-attr]
         if self._pair_rows:
             out = self.filter.apply(t, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
         else:
@@ -285,6 +289,8 @@ class FollowerController:
         yt1, yt2, ye1, ye2, ye3 = self._law2(q2, d1, d2, zz1, zz2, z1, z2, th, e1, e2)
         nk = -g.K
         tau_bar = np.array([nk * e1 + yt1, nk * e2 + yt2])  # (11)
+        if self._wants_estimate:
+            self.filter.theta_est = self.theta_hat  # type: ignore[union-attr]
         if self._pair_rows:
             out = self.filter.apply(k * spec.dt, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
         else:

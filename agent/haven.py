@@ -56,6 +56,7 @@ DIRECTIONS = 16
 LENGTH_SHARES = (0.125, 0.25, 0.5, 0.75, 1.0)  # candidate lengths, in shares of v_cap H
 ESCAPE_GAIN = 2.0  # 1/s: the velocity loop (as agent.pinch)
 PUSH_POINTS = 8  # points along a mover's push checked against the other barriers
+INTEGRAL_GAIN = ESCAPE_GAIN ** 2 / 4.0  # 1/s^2: with ESCAPE_GAIN, a critically damped velocity loop
 POSITION_GAIN = 1.0  # 1/s: the speed toward the haven is min(v_cap, POSITION_GAIN * distance)
 
 
@@ -71,6 +72,12 @@ class HavenParams:
     v_cap: float  # the speed the margins cover
     a_max: float  # the largest acceleration the haven may ask for
     horizon_s: float
+    period_s: float = 0.02  # the control period (the velocity loop's integrator)
+
+
+def _clip(x: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.hypot(x[0], x[1]))
+    return x * (limit / n) if n > limit else x
 
 
 def haven_horizon(radii: np.ndarray, moving: np.ndarray, v_cap: float) -> float:
@@ -107,10 +114,13 @@ class HavenEscape:
         self.haven: np.ndarray | None = None  # the point being tracked
         self.threat: np.ndarray | None = None  # where the follower was when the pocket was seen
         self.count = 0  # havens planned (diagnostics)
+        self.integral = np.zeros(2)  # the velocity loop's integral term
+        self.returning = False  # back from a haven, a barrier still near: the nominal's way at v_cap
 
     @property
     def active(self) -> bool:
-        return self.haven is not None
+        """A haven is held or the follower is on its way back from one (the nominal is replaced)."""
+        return self.haven is not None or self.returning
 
     # -- prediction ---------------------------------------------------------------------
     def _predicted(self, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -191,19 +201,29 @@ class HavenEscape:
         self.steps += 1
         if check:
             self._check(q, p, v, a, a_nom)
-        if self.haven is None:
+        if self.haven is None and not self.returning:
             return None
-        gap = self.haven - q
-        dist = float(np.hypot(gap[0], gap[1]))
-        speed = min(self.p.v_cap, POSITION_GAIN * dist)
-        v_des = gap * (speed / dist) if dist > 1e-12 else np.zeros(2)
-        acc = ESCAPE_GAIN * (v_des - dq)
-        na = float(np.hypot(acc[0], acc[1]))
-        return acc * (self.p.a_max / na) if na > self.p.a_max else acc
+        if self.haven is not None:
+            gap = self.haven - q
+            dist = float(np.hypot(gap[0], gap[1]))
+            speed = min(self.p.v_cap, POSITION_GAIN * dist)
+            v_des = gap * (speed / dist) if dist > 1e-12 else np.zeros(2)
+        else:
+            # back from a haven while a barrier is near: the nominal's way, at the speed the margins cover
+            # (a follower held back has a large error, and its nominal would catch up at many times v_cap
+            # along the barrier: the campaign's gen-0047 at 2.3 units/s with margins for 0.11)
+            v_des = _clip(dq + a_nom() / ESCAPE_GAIN, self.p.v_cap)
+        err = v_des - dq
+        # PI: the nominal model's constant force can be wrong up to the box's edge (a point mass's unknown
+        # force): the integral takes it out, within a_max (no wind-up beyond what the loop may ask for)
+        self.integral = _clip(self.integral + self.p.period_s * INTEGRAL_GAIN * err, self.p.a_max)
+        return _clip(ESCAPE_GAIN * err + self.integral, self.p.a_max)
 
     def _check(self, q: np.ndarray, p: np.ndarray, v: np.ndarray, a: np.ndarray,
                a_nom: Callable[[], np.ndarray]) -> None:
         h_now = self._now(q, p)
+        if self.returning and not (h_now < 2.0 * self.buffer).any():
+            self.returning = False  # clear of every barrier: the nominal as it is
         if self.haven is None:
             # near a barrier that the follower cannot simply be pushed off: a static one, a wall, or two
             near = h_now < 2.0 * self.buffer
@@ -216,14 +236,17 @@ class HavenEscape:
                 return
             haven = self.plan(q, h_now, pred, a_nom())
             if haven is not None:
-                self.haven, self.threat = haven, q.copy()
+                if not self.returning:
+                    self.integral = np.zeros(2)
+                self.haven, self.threat, self.returning = haven, q.copy(), False
                 self.count += 1
             return
         pred = self._predicted(p, v, a)
         assert self.threat is not None
         h_threat = self._now(self.threat, p)
         if not self.pocket(self.threat, h_threat, pred) and not self.pocket(q, h_now, pred):
-            self.haven = self.threat = None  # the pocket is gone: back to the nominal
+            self.haven = self.threat = None  # the pocket is gone: back to the nominal (capped while near)
+            self.returning = True
             return
         if not self._path_safe(q, self.haven, h_now, pred):
             haven = self.plan(q, h_now, pred, a_nom())

@@ -197,6 +197,9 @@ class ObCbfFilter(QPFilter):
         self.pinch = self._make_pinch(spec)
         hp = None if self.derived is None else self.derived.haven
         self.haven = HavenEscape(hp) if hp is not None and spec.model.dof == 2 else None
+        #: the controller's adaptive estimate theta_hat (set before each step while a haven may be held):
+        #: the haven's torque compensates with it, not with the nominal model
+        self.theta_est: np.ndarray = self.theta_nom
         self.pairs = None if self.derived is None else self.derived.pairs
         if self.pairs is not None and self.pairs.neighbours:
             self._setup_pairs(spec, params)
@@ -356,7 +359,7 @@ class ObCbfFilter(QPFilter):
         if self.haven is not None and (acc := self.haven.accel(q, dq, ob.p, ob.v, ob.a,
                                                                 lambda: self._nominal_accel(q, dq, tau_bar))) is not None:
             # a pocket closing within seconds: go to the planned haven and wait (the rows filter it)
-            tau_bar = self.model.M(q, self.theta_nom) @ acc + self.model.minv_h(q, dq, self.theta_nom)[1]
+            tau_bar = self.model.M(q, self.theta_est) @ acc + self.model.minv_h(q, dq, self.theta_est)[1]
         if self.pinch is not None and (acc := self.pinch.accel(q, dq, ob.p, ob.v)) is not None:
             # a closing pinch: leave along the gap (the nominal gets the tangential part; the rows filter it)
             tau_bar = tau_bar + self.model.M(q, self.theta_nom) @ acc

@@ -104,7 +104,7 @@ def _haven_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionB
         return None
     return HavenParams(radii=radii, moving=moving, walls=tuple(_walls(sc)), standoffs=so, jerk=motion.jerk,
                        v_cap=v_cap, a_max=ESCAPE_SHARE * mb.minv_min * sc.control.tau_max,
-                       horizon_s=haven_horizon(radii, moving, v_cap))
+                       horizon_s=haven_horizon(radii, moving, v_cap), period_s=sc.run.control_period_s)
 
 
 def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:

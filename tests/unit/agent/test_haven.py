@@ -93,6 +93,21 @@ def test_the_haven_is_held_until_the_pocket_has_passed_then_the_nominal_is_back(
     assert not held[-1] and hv.count >= 1  # released once the mover is past
 
 
+def test_back_from_a_haven_near_a_barrier_the_nominal_is_followed_at_the_speed_cap_only() -> None:
+    hv = _haven([2.0, 1.0], [False, True])
+    hv.returning = True  # as after a release (the pocket passed), the follower still on the rock
+    fast = np.array([1.0, 0.0])  # five times v_cap along the rock, the nominal pushing on
+    acc = hv.accel(Q_ON_ROCK, fast, np.array([ROCK, [30.0, 30.0]]), np.zeros((2, 2)), A0, lambda: np.array([5.0, 0.0]))
+    assert acc is not None and float(acc @ fast) < 0.0  # braked toward v_cap, not pushed on
+    slow = hv.accel(Q_ON_ROCK, np.zeros(2), np.array([ROCK, [30.0, 30.0]]), np.zeros((2, 2)), A0,
+                    lambda: np.array([0.0, 5.0]))
+    assert slow is not None and float(slow[1]) > 0.0  # at rest: the nominal's way (off the rock)
+    for _ in range(CHECK_STEPS):  # clear of every barrier: the nominal as it is
+        out = hv.accel(np.array([0.0, 10.0]), np.zeros(2), np.array([ROCK, [30.0, 30.0]]), np.zeros((2, 2)), A0,
+                       _nothing)
+    assert out is None and not hv.active
+
+
 def test_a_wall_counts_as_the_other_side_of_a_pocket() -> None:
     wall = (0.0, 1.0, 10.0)  # y <= 10: a follower just under it, a mover rising toward it
     hv = _haven([1.5], [True], (wall,))
@@ -163,3 +178,13 @@ def test_generated_three_obstacle_pocket_is_safe_with_the_haven(tmp_path: Path) 
     off = run_inproc(_gen(35, haven=False)).summary  # type: ignore[arg-type]
     assert on["violations"] == 0 and on["min_s"]["overall"] > 0.0
     assert off["violations"] > 0
+
+
+@pytest.mark.slow
+def test_back_from_a_haven_a_point_mass_with_an_unknown_force_stays_safe(tmp_path: Path) -> None:
+    """gen-0047: a point mass whose constant force is far from the nominal one (true (-1.81, 1.01),
+    nominal 0): the haven's torque compensates with the adaptive estimate, and back from the haven
+    the follower goes no faster than its margins cover (it had gone 2.3 units/s along rock2, to
+    s = -0.022, when the nominal took over at once)."""
+    on = run_inproc(_gen(47, haven=True)).summary  # type: ignore[arg-type]
+    assert on["violations"] == 0 and on["min_s"]["overall"] > 0.0
