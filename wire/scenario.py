@@ -136,7 +136,7 @@ class Safety(_Base):
     #: leave sideways before a moving obstacle closes the gap a follower is in (agent/pinch.py)
     pinch: bool = True
     #: plan a way out of a pocket that moving obstacles will close, before it closes (agent/haven.py)
-    haven: bool = False
+    haven: bool = True
     #: backup-set rows: keep an escape open from pockets that moving obstacles close (agent/backup.py)
     backup: bool = False
     #: derived margins at the follower's own speed (a table over speeds), not only at the leaders' speed
