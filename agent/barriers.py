@@ -22,6 +22,27 @@ dB/dt terms of moving obstacles).  With the nominal model
 ``ecbf``    psi = -h',  u = alpha1 h' + alpha0 h, i.e. h'' + alpha1 h' + alpha0 h >= 0,
             the exponential CBF of refs. [67], [68] on the signed clearance h
             (:func:`distance_terms`), whose zero set is the same as s = 0.
+
+Outside the ECBF's inner set
+----------------------------
+The ECBF keeps h > 0 only from states with h' + p h >= 0, p the larger root of
+x^2 - alpha1 x + alpha0 (the condition factors as (d/dt + p')(h' + p h) >= 0).  A state
+outside it -- the world's brake ``-K dq`` turned a follower's velocity towards a barrier,
+a restarted follower, a late command -- is only driven back to that set at the rate p',
+and h crosses zero on the way: paper.toml's alpha (1, 0.25), a follower 0.085 from ob1
+moving in at 0.115 after one braked period, reaches h = 0 after 1.2 s (seen in a realtime
+run on an overloaded machine: three followers inside ob1, every QP feasible).  There
+:func:`ecbf_bound` asks for the kinematic bound instead::
+
+    h'' >= h'^2 / h      (h > 0, h' < -p h),   i.e.  u = -h'^2 / h,
+
+under which h'/h cannot decrease: h >= h(0) exp(-|h'(0)| t / h(0)) > 0, the approach
+speed falling with the clearance (the peak deceleration h'(0)^2 / h(0) is asked at once:
+twice what stopping exactly at the barrier takes).  On the boundary h' = -p h the two
+bounds on h'' are equal (p^2 h, p being a root) and beyond it the kinematic one is the
+larger ((h'/h)^2 - alpha1 (h'/h) ... = (|h'|/h - p)(|h'|/h - p') > 0), so the rows change
+only outside the set, and continuously.  ``docs/safety.md`` ("Outside the
+inner set") has the run and the test.
 """
 
 from __future__ import annotations
@@ -34,12 +55,30 @@ import numpy as np
 from wire.scenario import Scenario
 
 __all__ = [
-    "geometry_of",
+    "geometry_of", "ecbf_switch_rate", "ecbf_bound",
     "Geometry", "safety_terms", "distance_terms", "BarrierTerms", "barrier_terms", "PlanarECBF", "robust_term", "S_FLOOR",
 ]
 
 #: s is floored here before the log barrier is evaluated (it is undefined for s <= 0)
 S_FLOOR = 1e-12
+
+
+def ecbf_switch_rate(alpha1: float, alpha0: float) -> float:
+    """p: the ECBF's inner set is h' + p h >= 0 (the larger root of x^2 - alpha1 x + alpha0; its real
+    part alpha1 / 2 when the roots are complex, where the ECBF has no such set and the bounds meet
+    nowhere: the kinematic bound then takes over beyond h' = -alpha1 h / 2)."""
+    disc = alpha1 * alpha1 - 4.0 * alpha0
+    return 0.5 * (alpha1 + math.sqrt(disc)) if disc >= 0.0 else 0.5 * alpha1
+
+
+def ecbf_bound(hd: np.ndarray, h: np.ndarray, alpha1: float, alpha0: float) -> np.ndarray:
+    """u of the ECBF rows (``-h'' <= u``): ``alpha1 h' + alpha0 h`` in the inner set, ``-h'^2 / h``
+    outside it (module docstring, "Outside the ECBF's inner set")."""
+    u = alpha1 * hd + alpha0 * h
+    out = (h > 0.0) & (hd < -ecbf_switch_rate(alpha1, alpha0) * h)
+    if out.any():
+        u = np.where(out, -(hd * hd) / np.where(out, h, 1.0), u)
+    return u
 
 
 @dataclass(frozen=True)
@@ -155,14 +194,16 @@ def barrier_terms(
     iota: float,
     alpha1: float,
     alpha0: float,
+    recover: bool = False,
 ) -> BarrierTerms:
-    """Barrier quantities for the nominal model (Mbar^{-1} = ``minv``, hbar = ``h``)."""
+    """Barrier quantities for the nominal model (Mbar^{-1} = ``minv``, hbar = ``h``); ``recover``: the ECBF
+    rows take the kinematic bound outside the inner set (module docstring)."""
     drift = alpha - beta @ (minv @ h)  # s'' at tau = 0 under the nominal model
     if kind == "ecbf":
         psi = -sd
         f = -drift
         c = -beta
-        u = alpha1 * sd + alpha0 * s
+        u = ecbf_bound(sd, s, alpha1, alpha0) if recover else alpha1 * sd + alpha0 * s
     elif kind == "paper":
         sp = np.maximum(s, S_FLOOR)
         B = -np.log(sp / (1.0 + sp)) + xi * np.arctan(delta * sd * sd)
@@ -213,6 +254,7 @@ class PlanarECBF:
         h: np.ndarray,
         alpha1: float,
         alpha0: float,
+        recover: bool = False,
     ) -> tuple[np.ndarray, BarrierTerms]:
         """(paper s_k, ECBF terms on the clearances); same meaning as the reference pair."""
         q1, q2 = q.tolist()
@@ -221,6 +263,7 @@ class PlanarECBF:
         h1, h2 = h.tolist()
         acc1 = m11 * h1 + m12 * h2  # Mbar^{-1} hbar: the drift acceleration at tau = 0
         acc2 = m21 * h1 + m22 * h2
+        p = ecbf_switch_rate(alpha1, alpha0) if recover else math.inf
         out: list[float] = []
         for (px, py), (vx, vy), (ax, ay), r in zip(obs_p.tolist(), obs_v.tolist(), obs_a.tolist(), self.radii):
             ex, ey = q1 - px, q2 - py
@@ -232,15 +275,17 @@ class PlanarECBF:
             nw = nx * wx + ny * wy
             alpha = (wx * wx + wy * wy - nw * nw) / dn - (nx * ax + ny * ay)
             hv = dist - r
+            u = -nw * nw / hv if hv > 0.0 and nw < -p * hv else alpha1 * nw + alpha0 * hv  # ecbf_bound
             # psi = -h', f = -(alpha - n . Mbar^{-1} hbar), c = -n, g = c Mbar^{-1}
             out += (hv, nw, -nw, nx * acc1 + ny * acc2 - alpha, -nx, -ny,
-                    -(nx * m11 + ny * m21), -(nx * m12 + ny * m22), alpha1 * nw + alpha0 * hv, hv * (hv + 2.0 * r))
+                    -(nx * m11 + ny * m21), -(nx * m12 + ny * m22), u, hv * (hv + 2.0 * r))
         for ux, uy, bu, norm in self.cons:
             hv = bu - ux * q1 - uy * q2
             hd = -(ux * d1 + uy * d2)
+            u = -hd * hd / hv if hv > 0.0 and hd < -p * hv else alpha1 * hd + alpha0 * hv  # ecbf_bound
             # beta = -a_u, alpha = 0: f = -(0 + a_u . Mbar^{-1} hbar), c = a_u
             out += (hv, hd, -hd, -(ux * acc1 + uy * acc2), ux, uy,
-                    ux * m11 + uy * m21, ux * m12 + uy * m22, alpha1 * hd + alpha0 * hv, hv * norm)
+                    ux * m11 + uy * m21, ux * m12 + uy * m22, u, hv * norm)
         a = np.array(out).reshape(self.n_barriers, 10)
         bt = BarrierTerms(s=a[:, 0], sd=a[:, 1], psi=a[:, 2], f=a[:, 3], c=a[:, 4:6], g=a[:, 6:8], u=a[:, 8])
         return a[:, 9], bt

@@ -32,6 +32,8 @@ class BarrierParams:
     xi: float
     delta: float
     iota: float
+    #: ECBF rows outside the inner set ask for the kinematic bound (agent.barriers): ob-cbf's, not the baselines'
+    recover: bool = False
 
 
 @dataclass(frozen=True)
@@ -71,17 +73,19 @@ class BarrierRows:
     def terms(self, q: np.ndarray, dq: np.ndarray, ob: ObstacleState, minv: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, BarrierTerms]:
         bp, geom = self.bp, self.geom
         if self.planar is not None:
-            return self.planar.terms(q, dq, ob.p, ob.v, ob.a, minv, h, bp.alpha1, bp.alpha0)
+            return self.planar.terms(q, dq, ob.p, ob.v, ob.a, minv, h, bp.alpha1, bp.alpha0, bp.recover)
         if bp.kind == "ecbf":
             # the ECBF works on the clearances h; the paper's s_k follow from them exactly:
             # s = h (h + 2r) for obstacles, s = h |a| for half-planes
             hval, sd, alpha, beta = distance_terms(q, dq, ob.p, ob.v, ob.a, geom)
             no = geom.n_obstacles
             s = np.concatenate([hval[:no] * (hval[:no] + 2.0 * geom.radii), hval[no:] * self.con_norms])
-            bt = barrier_terms(bp.kind, hval, sd, alpha, beta, minv, h, bp.xi, bp.delta, bp.iota, bp.alpha1, bp.alpha0)
+            bt = barrier_terms(bp.kind, hval, sd, alpha, beta, minv, h, bp.xi, bp.delta, bp.iota, bp.alpha1, bp.alpha0,
+                              bp.recover)
             return s, bt
         s, sd, alpha, beta = safety_terms(q, dq, ob.p, ob.v, ob.a, geom)
-        return s, barrier_terms(bp.kind, s, sd, alpha, beta, minv, h, bp.xi, bp.delta, bp.iota, bp.alpha1, bp.alpha0)
+        return s, barrier_terms(bp.kind, s, sd, alpha, beta, minv, h, bp.xi, bp.delta, bp.iota, bp.alpha1, bp.alpha0,
+                              bp.recover)
 
 
 def clip_box(tau: np.ndarray, tau_max: float) -> np.ndarray:

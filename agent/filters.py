@@ -19,7 +19,7 @@ shared; the default variant lives in ``agent.obcbf``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
@@ -92,7 +92,7 @@ def params_from_safety(s: object) -> FilterParams:
         # unset k1: the paper's 5 (fixed margins); agent.setup makes it 1/T with the derived margins,
         # which it adds per follower
         k1 = 5.0 if s.k1 is None else s.k1  # type: ignore[attr-defined]
-        return ObCbfParams(bp, qp, k1=k1, l_delta=s.l_delta, eps0=s.eps0, input_robust=s.input_robust)  # type: ignore[attr-defined]
+        return ObCbfParams(replace(bp, recover=True), qp, k1=k1, l_delta=s.l_delta, eps0=s.eps0, input_robust=s.input_robust)  # type: ignore[attr-defined]
     if name == "n-cbf":
         return NCbfParams(bp, qp)
     if name == "r-cbf":

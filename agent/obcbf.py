@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .backup import BackupParams, BackupSet
-from .barriers import BarrierTerms, Geometry
+from .barriers import BarrierTerms, Geometry, ecbf_bound
 from .deadlock import DeadlockEscape
 from .filter_base import BarrierParams, BarrierRows, FilterOutput, QPFilter, QPParams
 from .haven import HavenEscape, HavenParams
@@ -497,7 +497,7 @@ class ObCbfFilter(QPFilter):
                 hs, hds = bs.s[idx], bs.sd[idx]
                 uTs = end_of_period_bound(hds, hs, a1s, a0s, self.dt, J[idx])
                 cs = bs.c[idx]
-                extra.append((cs, bs.g[idx], np.minimum(a1s * hds + a0s * hs, uTs) - N[idx] - bs.f[idx] - cs @ err))
+                extra.append((cs, bs.g[idx], np.minimum(ecbf_bound(hds, hs, a1s, a0s), uTs) - N[idx] - bs.f[idx] - cs @ err))
             if self.backup is not None:
                 back = self._backup_rows(q, dq, minv, hbar, err, bt.s, ob)
                 if back is not None:

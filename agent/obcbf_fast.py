@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .barriers import ecbf_switch_rate
 from .filter_base import FilterOutput
 
 if TYPE_CHECKING:
@@ -70,6 +71,7 @@ def certify_nominal(f: ObCbfFilter, q: np.ndarray, dq: np.ndarray, tau_bar: np.n
     acc1 = m11 * h1 + m12 * h2  # Mbar^{-1} hbar, as PlanarECBF
     acc2 = m21 * h1 + m22 * h2
     a1, a0 = f.rows.bp.alpha1, f.rows.bp.alpha0
+    p_in = ecbf_switch_rate(a1, a0) if f.rows.bp.recover else math.inf
     k1 = obs.k1
     kd, kh = f._kd, f._kh
     kJ, N = f._kJ_f, f._N_f
@@ -92,7 +94,7 @@ def certify_nominal(f: ObCbfFilter, q: np.ndarray, dq: np.ndarray, tau_bar: np.n
         hv = dist - r
         fk = nx * acc1 + ny * acc2 - alpha
         g1, g2 = -(nx * m11 + ny * m21), -(nx * m12 + ny * m22)
-        u = a1 * nw + a0 * hv
+        u = -nw * nw / hv if hv > 0.0 and nw < -p_in * hv else a1 * nw + a0 * hv  # barriers.ecbf_bound
         dh = k1 * -nw - eta[k]  # psi = -h'
         uT = kd * nw + kh * hv - kJ[k]
         bound = (u if u <= uT else uT) - N[k]
@@ -111,7 +113,7 @@ def certify_nominal(f: ObCbfFilter, q: np.ndarray, dq: np.ndarray, tau_bar: np.n
         hd = -(ux * d1 + uy * d2)
         fk = -(ux * acc1 + uy * acc2)
         g1, g2 = ux * m11 + uy * m21, ux * m12 + uy * m22
-        u = a1 * hd + a0 * hv
+        u = -hd * hd / hv if hv > 0.0 and hd < -p_in * hv else a1 * hd + a0 * hv
         dh = k1 * -hd - eta[k]
         uT = kd * hd + kh * hv - kJ[k]
         bound = (u if u <= uT else uT) - N[k]

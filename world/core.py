@@ -14,6 +14,8 @@ from agent.models import make_model
 from wire.paths import PathSet
 from wire.scenario import Scenario
 
+from .brake import Brake
+
 __all__ = ["World"]
 
 
@@ -30,6 +32,8 @@ class World:
         self.substeps = sc.run.plant_substeps
         self.tau_max = float(sc.control.tau_max)
         self.K = float(sc.control.K)
+        self.sc = sc
+        self._brake: Brake | None = None  # built when first needed (a non-finite torque)
         #: followers whose plant was not integrated on at least once (a non-finite torque or state)
         self.faulted = np.zeros(m, dtype=bool)
         self.fault_ticks = 0
@@ -45,14 +49,17 @@ class World:
 
         The actuators saturate at ``tau_max`` whatever the command says (a controller within its
         limits is unaffected, bit for bit).  A row with a non-finite torque gets the brake
-        ``clip(-K dq)`` instead; a row whose integrated state is not finite keeps its previous state
+        (:class:`world.brake.Brake`) instead; a row whose integrated state is not finite keeps its previous state
         (it is never integrated on).  Both are flagged in :attr:`faulted` and counted in :attr:`fault_ticks`.
         """
         tau = np.clip(tau, -self.tau_max, self.tau_max)
         bad_tau = ~np.isfinite(tau).all(axis=1)
         if bad_tau.any():
             tau = tau.copy()
-            tau[bad_tau] = np.clip(-self.K * self.dq[bad_tau], -self.tau_max, self.tau_max)
+            if self._brake is None:
+                self._brake = Brake(self.sc)
+            for i in np.nonzero(bad_tau)[0]:
+                tau[i] = self._brake.torque(self.q[i], self.dq[i])
         h = self.dt / self.substeps
         q, dq = self.q, self.dq
         for _ in range(self.substeps):

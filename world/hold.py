@@ -46,6 +46,8 @@ from agent.margins import obstacle_motion
 from agent.models import ELModel, make_model
 from wire.scenario import Scenario
 
+from .brake import Brake
+
 __all__ = ["HoldGuard", "plant_bounds"]
 
 _Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only), as agent.margins
@@ -88,7 +90,7 @@ class HoldGuard:
         The barriers (obstacles, then half-planes).
     """
 
-    def __init__(self, sc: Scenario, geom: Geometry) -> None:
+    def __init__(self, sc: Scenario, geom: Geometry, brake: Brake | None = None) -> None:
         model = make_model(sc.model.kind)
         truth = np.asarray(sc.model.true_params, dtype=float)
         box = np.asarray(sc.model.param_bounds, dtype=float) if sc.model.param_bounds is not None \
@@ -101,6 +103,7 @@ class HoldGuard:
         nc = geom.n_barriers - geom.radii.shape[0]
         self.ob_accel = np.concatenate([obstacle_motion(sc).accel, np.zeros(nc)]) if sc.obstacle else np.zeros(nc)
         self.period_s = sc.run.control_period_s
+        self.brake = brake if brake is not None else Brake(sc)
 
     def reach(self, q: np.ndarray, dq: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray],
               tau: np.ndarray) -> np.ndarray:
@@ -117,6 +120,8 @@ class HoldGuard:
         if b <= 0.0 or self.K <= 0.0:
             return np.full_like(v, np.inf)
         v1 = math.sqrt(v2) + a * H  # the speed when the brake takes over (its path bounds the normal motion)
+        if self.brake.inertial:  # world.brake: the energy bound of the brake along the velocity
+            return v * H + 0.5 * a * H * H + self.brake.stopping_distance(float(np.max(v1)))
         v_s = self.tau_max / self.K  # below it the brake -K dq is not saturated
         return (v * H + 0.5 * a * H * H + np.maximum(v1 * v1 - v_s * v_s, 0.0) / (2.0 * b)
                 + np.minimum(v1, v_s) / (self.K * self.minv_min))

@@ -100,7 +100,7 @@ class WorldLoop(NodeLoop):
         self.sup = Supervision(node, sc, expect, expect_alive)
         self.sup.wall_tick = self.schedule_tick
         # a stale command near a barrier: brake at the first missed period, not after the watchdog's bound
-        self.hold = HoldGuard(sc, self.geom)
+        self.hold = HoldGuard(sc, self.geom, self.sup.brake_law)
         self.hold_brakes = 0
         self.cmds: dict[int, CmdMsg] = {}
         self.taus_held: np.ndarray | None = None  # what drove each plant over the last period (the next tick says)
@@ -222,7 +222,7 @@ class WorldLoop(NodeLoop):
             why = self.sup.override(fid, cmd, k, exact)
             if why is not None:  # lost, or silent too long: the safe behaviour drives the plant
                 self.per_s["brake"][int(k * self.dt)] += 1
-                taus[i] = self.sup.brake(w.dq[i])
+                taus[i] = self.sup.brake(w.q[i], w.dq[i])
                 modes.append("brake")
                 if exact:  # no controller s for this follower: compute it from the true state
                     s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
@@ -236,7 +236,7 @@ class WorldLoop(NodeLoop):
                 self.stale_cmds += 1
                 self.per_s["brake"][int(k * self.dt)] += 1
                 self.per_s["stale"][int(k * self.dt)] += 1
-                taus[i] = self.sup.brake(w.dq[i])
+                taus[i] = self.sup.brake(w.q[i], w.dq[i])
                 modes.append("brake")
                 continue
             if cmd.hdr.seq != k:

@@ -15,9 +15,10 @@ liveliness token; :meth:`Supervision.all_ready` says when.
 Safe behaviour of a lost follower
 ---------------------------------
 When a follower's liveliness token disappears (process killed or crashed) the
-world drives its plant with the braking torque ``tau = clip(-K dq, -tau_max,
-tau_max)`` (K and tau_max of the scenario's ``[control]``): the plant stops
-without any information from the lost controller.  With the realtime clock the
+world drives its plant with the brake of :mod:`world.brake`, ``tau = -sigma K Mhat(q) dq``
+scaled into ``+-tau_max`` (K and tau_max of the scenario's ``[control]``, ``Mhat`` the inertia of
+the centre of the parameter box): the plant stops along its own velocity, without any
+information from the lost controller.  With the realtime clock the
 run goes on like that; with the lockstep clock the world applies the brake for
 the tick it was waiting on, then aborts the run (exit status 3) with a message
 naming the follower -- a lockstep run cannot be the in-process run any more and
@@ -48,7 +49,9 @@ from wire.keys import agent_proc
 from wire.messages import CmdMsg
 from wire.scenario import Scenario
 
-__all__ = ["Supervision", "ABORTED_LOST", "CMD_TIMEOUT_TICKS", "BRAKE_LAW"]
+from .brake import Brake
+
+__all__ = ["Supervision", "ABORTED_LOST", "CMD_TIMEOUT_TICKS"]
 
 # the world's logger: these lines belong to the world process's log, next to its tick loop
 log = logging.getLogger("world.node")
@@ -57,8 +60,6 @@ ABORTED_LOST = 3  # exit status: lockstep run ended because a follower was lost
 #: realtime command watchdog: a follower's last command is held at most this many ticks, then the brake
 CMD_TIMEOUT_TICKS = 5
 TIMELINE_MAX = 20000  # supervision changes kept for the report
-#: the safe behaviour, as the summary states it
-BRAKE_LAW = "tau = clip(-K dq, -tau_max, tau_max)"
 
 #: why a follower's plant gets the brake instead of its command
 Override = Literal["lost", "watchdog"]
@@ -82,6 +83,7 @@ class Supervision:
     def __init__(self, node: Node, sc: Scenario, expect: Iterable[str], expect_alive: Iterable[str] = ()) -> None:
         self.node = node
         self.control = sc.control
+        self.brake_law = Brake(sc)
         self.dt = sc.run.control_period_s
         self.followers = set(sc.follower_ids)
         self.expect = set(expect)
@@ -126,7 +128,7 @@ class Supervision:
             fid = int(proc[6:])
             self.dead[fid] = k
             why = f"{proc} lost (liveliness token gone) at tick {k} (t = {k * self.dt:.2f} s); " \
-                  f"braking its plant: tau = clip(-K dq, +-tau_max)"
+                  f"braking its plant: {self.brake_law.law}"
             log.error("%s", why)
             self.events.append(why)
             self.note(k, "lost", fid)
@@ -160,10 +162,9 @@ class Supervision:
         return bool(self.alive & self.expect)
 
     # -- per tick ------------------------------------------------------------------------------
-    def brake(self, dq: np.ndarray) -> np.ndarray:
-        """The safe behaviour's torque for a plant moving at ``dq``."""
-        c = self.control
-        return np.clip(-c.K * dq, -c.tau_max, c.tau_max)
+    def brake(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """The safe behaviour's torque for a plant at ``(q, dq)`` (:class:`world.brake.Brake`)."""
+        return self.brake_law.torque(q, dq)
 
     def override(self, fid: int, cmd: CmdMsg | None, k: int, exact: bool) -> Override | None:
         """Whether follower ``fid``'s plant gets the brake at tick ``k`` rather than ``cmd``, and why.
@@ -205,4 +206,4 @@ class Supervision:
     def summary(self) -> dict:
         """``summary["safe_behaviour"]`` of the run."""
         return {"lost": {str(f): k for f, k in self.dead.items()}, "brake_ticks": self.brake_ticks,
-                "law": BRAKE_LAW, "rejoins": self.rejoins, "watchdog_ticks": self.watchdog_ticks}
+                "law": self.brake_law.law, "rejoins": self.rejoins, "watchdog_ticks": self.watchdog_ticks}

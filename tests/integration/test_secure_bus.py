@@ -166,7 +166,7 @@ def _reference(sc, loop: WorldLoop) -> tuple[np.ndarray, np.ndarray]:
     """One tick of the true plants with agent-5's genuine zero torque and every other follower braked
     (what the world does without a command in lockstep), computed apart from the loop."""
     ref = World(sc)
-    taus = np.array([np.zeros(sc.dof) if fid == 5 else loop.sup.brake(ref.dq[i])
+    taus = np.array([np.zeros(sc.dof) if fid == 5 else loop.sup.brake(ref.q[i], ref.dq[i])
                      for i, fid in enumerate(sc.follower_ids)])
     ref.advance(taus)
     return ref.q, ref.dq

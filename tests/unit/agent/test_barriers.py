@@ -172,18 +172,20 @@ def test_distance_terms_derivatives(t: float) -> None:
     obs=arrays(np.float64, (3, 3, 2), elements=st.floats(-50, 50)),
     theta=st.tuples(st.floats(0.9, 1.5), st.floats(0.0, 0.2), st.floats(0.2, 0.6)),
     alphas=st.tuples(st.floats(0.1, 5.0), st.floats(0.01, 5.0)),
+    recover=st.booleans(),
 )
-def test_planar_ecbf_matches_vectorised_reference(q, dq, obs, theta, alphas) -> None:
-    """The fused scalar kernel equals distance_terms + barrier_terms("ecbf") and the paper's s."""
+def test_planar_ecbf_matches_vectorised_reference(q, dq, obs, theta, alphas, recover) -> None:
+    """The fused scalar kernel equals distance_terms + barrier_terms("ecbf") and the paper's s (with the
+    kinematic rows outside the inner set, ``recover``, and without)."""
     p, v, a = obs
     assume(np.all(np.linalg.norm(q - p, axis=1) > 1e-3))
     geom = Geometry(radii=np.array([2.0, 1.5, 0.5]), con_a=np.array([[1.0, 0.0], [1.0, 1.0], [-0.3, 2.0]]),
                     con_b=np.array([20.0, 30.0, -4.0]))
     minv, hh = Planar2().minv_h(q, dq, np.array(theta))
     hv, hd, al, be = distance_terms(q, dq, p, v, a, geom)
-    ref = barrier_terms("ecbf", hv, hd, al, be, minv, hh, 0.0, 0.0, 0.0, *alphas)
+    ref = barrier_terms("ecbf", hv, hd, al, be, minv, hh, 0.0, 0.0, 0.0, *alphas, recover)
     s_ref = safety_terms(q, dq, p, v, a, geom)[0]
-    s_fast, fast = PlanarECBF(geom).terms(q, dq, p, v, a, minv, hh, *alphas)
+    s_fast, fast = PlanarECBF(geom).terms(q, dq, p, v, a, minv, hh, *alphas, recover)
     for name in ("s", "sd", "psi", "f", "c", "g", "u"):
         np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-12, atol=1e-9, err_msg=name)
     np.testing.assert_allclose(s_fast, s_ref, rtol=1e-9, atol=1e-7)

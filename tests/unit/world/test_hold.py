@@ -22,6 +22,7 @@ from corral.runtime.memory import MemoryHub
 from corral.runtime.node import Node
 from wire.messages import CmdMsg, Header
 from wire.scenario import load_scenario
+from world.brake import Brake
 from world.core import World
 from world.hold import HoldGuard
 from world.loop import WorldLoop
@@ -34,6 +35,15 @@ def paper():
     sc = load_scenario(PAPER)
     geom = geometry_of(sc)
     return sc, geom, HoldGuard(sc, geom)
+
+
+_BRAKES: dict[int, Brake] = {}
+
+
+def BRAKE(sc) -> Brake:  # noqa: N802 -- the world's brake of a scenario (cached: a grid over the box)
+    if id(sc) not in _BRAKES:
+        _BRAKES[id(sc)] = Brake(sc)
+    return _BRAKES[id(sc)]
 
 
 def static_obstacles(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -50,7 +60,7 @@ def worst_clearance(sc, geom, q0, dq0, tau_hold, ob, hold_ticks: int, brake_s: f
     for k in range(hold_ticks + int(brake_s / w.dt)):
         lo = min(lo, float(distance_terms(w.q[0], w.dq[0], *ob, geom)[0].min()))
         tau = np.zeros_like(w.q)
-        tau[0] = tau_hold if k < hold_ticks else np.clip(-w.K * w.dq[0], -w.tau_max, w.tau_max)
+        tau[0] = tau_hold if k < hold_ticks else BRAKE(sc).torque(w.q[0], w.dq[0])
         w.advance(tau)
     return min(lo, float(distance_terms(w.q[0], w.dq[0], *ob, geom)[0].min()))
 
@@ -164,11 +174,11 @@ def test_the_next_tick_says_which_torque_drove_each_plant(tmp_path) -> None:
     for i, fid in enumerate(sc.follower_ids):
         loop.cmds[fid] = CmdMsg(Header(f"agent-{fid}", 1, k - 1, 0.0), fid, [-60.0, 0.0] if i == 0 else [0.0, 0.0],
                                 "qp", [1.0] * len(loop.names), 0, 0, 0)
-    dq0 = loop.world.dq[0].copy()
+    q0, dq0 = loop.world.q[0].copy(), loop.world.dq[0].copy()
     loop.close_tick(k, lp, ob, exact=False)
     loop.publish_tick(k + 1)
     held = np.array(codec.decode(got[-1], (TickMsg,), "tick").tau_held)
-    brake = np.clip(-sc.control.K * dq0, -sc.control.tau_max, sc.control.tau_max)  # the documented brake
+    brake = Brake(sc).torque(q0, dq0)  # the documented brake
     assert np.array_equal(held[0], brake) and not np.array_equal(held[0], [-60.0, 0.0])
     assert np.array_equal(held[1:], np.zeros((len(sc.follower_ids) - 1, 2)))
 

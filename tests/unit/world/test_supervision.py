@@ -67,9 +67,18 @@ def test_lost_follower_is_braked_announced_once_and_lockstep_aborts(sup) -> None
     with pytest.raises(Stop) as exc:
         s.check_lockstep(8)
     assert exc.value.code == ABORTED_LOST and "agent-1" in exc.value.reason
-    dq = np.array([3.0, -1000.0])
     c = s.control
-    assert np.allclose(s.brake(dq), [-c.K * 3.0, c.tau_max])  # -K dq, clipped to the actuator box
+    q = np.array([40.0, 1.0])
+    # the box centre's inertia, written out (planar2, theta = (a1, a2, a3)): M = [[a1 + 2 a2 c, a3 + a2 c], [a3 + a2 c, a3]]
+    a1, a2, a3 = np.asarray(load_scenario(PAPER).model.param_bounds, dtype=float).mean(axis=1)
+    cs = np.cos(q[1])
+    Mhat = np.array([[a1 + 2 * a2 * cs, a3 + a2 * cs], [a3 + a2 * cs, a3]])
+    slow = np.array([0.3, -0.1])
+    assert np.allclose(s.brake(q, slow), -c.K * Mhat @ slow, rtol=1e-12)  # linear below saturation
+    fast = np.array([3.0, -1000.0])
+    tau = s.brake(q, fast)
+    assert np.isclose(np.abs(tau).max(), c.tau_max)  # scaled into the actuator box as a whole ...
+    assert np.allclose(tau / np.linalg.norm(tau), -(Mhat @ fast) / np.linalg.norm(Mhat @ fast))  # ... not turned
 
 
 def test_tokens_leaving_after_the_stop_are_not_losses(sup) -> None:

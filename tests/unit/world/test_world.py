@@ -123,9 +123,10 @@ def test_time_counts_control_periods() -> None:
     assert w.k == 7 and w.t == 7 * 0.05
 
 
-def test_a_non_finite_torque_gets_exactly_the_clipped_brake() -> None:
-    """Follower 0 commands NaN: it is integrated with clip(-K dq, +-tau_max) (K = 10, dq = (9, -7):
-    -K dq = (-90, 70), the brake (-60, 60) after the clip), the same as commanding that torque."""
+def test_a_non_finite_torque_gets_exactly_the_brake() -> None:
+    """Follower 0 commands NaN: it is integrated with the world's brake -sigma K Mhat(q) dq (K = 10,
+    dq = (9, -7), Mhat the box centre's inertia written out here; scaled as a whole to |tau|_inf = 60),
+    the same as commanding that torque."""
     sc = load_scenario(PAPER)
     a, b = World(sc), World(sc)
     for w in (a, b):
@@ -133,7 +134,10 @@ def test_a_non_finite_torque_gets_exactly_the_clipped_brake() -> None:
     tau = np.zeros_like(a.q)
     tau[0] = [np.nan, 1.0]
     a.advance(tau)
-    tau[0] = [-60.0, 60.0]
+    a1, a2, a3 = np.asarray(sc.model.param_bounds, dtype=float).mean(axis=1)
+    c = np.cos(b.q[0][1])
+    brake = -10.0 * np.array([[a1 + 2 * a2 * c, a3 + a2 * c], [a3 + a2 * c, a3]]) @ np.array([9.0, -7.0])
+    tau[0] = brake * 60.0 / np.abs(brake).max()
     b.advance(tau)
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.dq, b.dq)
