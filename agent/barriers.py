@@ -29,9 +29,10 @@ The ECBF keeps h > 0 only from states with h' + p h >= 0, p the larger root of
 x^2 - alpha1 x + alpha0 (the condition factors as (d/dt + p')(h' + p h) >= 0).  A state
 outside it -- the world's brake ``-K dq`` turned a follower's velocity towards a barrier,
 a restarted follower, a late command -- is only driven back to that set at the rate p',
-and h crosses zero on the way: paper.toml's alpha (1, 0.25), a follower 0.085 from ob1
-moving in at 0.115 after one braked period, reaches h = 0 after 1.2 s (seen in a realtime
-run on an overloaded machine: three followers inside ob1, every QP feasible).  There
+and h crosses zero on the way: with paper.toml's alpha (2, 1), a follower 0.085 from ob1
+moving in at 0.116 after one braked period reaches h = 0 after 2.7 s on the least the rows
+allow (seen in a realtime run on an overloaded machine, with more brakes on the way: three
+followers inside ob1, every QP feasible).  There
 :func:`ecbf_bound` asks for the kinematic bound instead::
 
     h'' >= h'^2 / h      (h > 0, h' < -p h),   i.e.  u = -h'^2 / h,

@@ -4,7 +4,7 @@ The world brakes a follower's plant when its controller is lost, silent or late 
 barrier (:mod:`world.supervision`, :mod:`world.hold`).  The brake used to be the joint
 damper ``clip(-K dq, +-tau_max)``.  It takes energy out, but with an anisotropic inertia it
 also turns the velocity: ``ddq = -K M^{-1} dq`` is not parallel to ``dq``.  A planar2 arm
-sliding along ob1 at 0.33 units/s (``M`` has a condition number of about 8 on paper.toml's
+sliding along ob1 at 0.33 units/s (the eigenvalues of ``M`` span 0.07-2.3 over paper.toml's
 box) came out of one braked period moving at 0.116 units/s *towards* it (it had no normal
 speed before), and followers braked every few periods near ob1 ended up inside it (a
 realtime run on an overloaded machine; docs/transport.md, session 12).
@@ -27,15 +27,35 @@ guarantees (``m_min, m_max``: the extreme eigenvalues of ``M`` over the box).  T
 covered is then at most ``beta (E - E_s) / (tau_max lam_hat)`` saturated and
 ``sqrt(2 E_s / m_min) / (K gamma)`` linear (:meth:`Brake.stopping_distance`).  Where the
 box centre's inertia is not positive definite the joint damper is kept (``Mhat = I``).
+
+Near a barrier
+--------------
+``Mhat`` is not the true inertia, so the damper alone still turns the velocity: by a quarter
+of the joint damper's turn on that follower, and braking every second period of an overloaded
+run still drove followers into ob1.  Near a barrier -- one within the damper's stopping
+distance plus what the clearance's own approach covers, ``max(-h', 0) / K`` -- the damper
+is therefore filtered like a command (PIQP, :class:`agent.qp.SafetyQP`) by the rows::
+
+    h'' = alpha + n . M_v^{-1} (tau - h_v)  >=  -K h'      for every vertex v of the box
+
+which make the approach decay at least as fast as a damper's: h' >= h'(0) e^{-K t}, so h
+falls by at most ``max(-h'(0), 0) / K``, and a clearance not approached is never turned
+into one that is.  Where the box's torque cannot keep them (the slack QP) nothing more is
+claimed (counted in :attr:`Brake.unkept`).  The hold guard's reach still bounds the plain
+damper.  The filter only pushes along the near barriers' outward normals, so it never
+shortens their clearance, but its path near another barrier is not in that bound.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 
+from agent.barriers import distance_terms, geometry_of
 from agent.models import ELModel, make_model
+from agent.qp import SafetyQP
 from wire.scenario import Scenario
 
 __all__ = ["Brake", "inertia_bounds"]
@@ -87,6 +107,15 @@ class Brake:
         self.bounds = inertia_bounds(self.model, box, self.theta_hat)
         #: whether the brake uses the box centre's inertia (else the joint damper, Mhat = I)
         self.inertial = self.bounds["lam_hat"] > 0.0 and self.bounds["gamma"] > 0.0
+        self.geom = geometry_of(sc)
+        # the box's vertices: the rows below hold for each (as the filter's vertex rows)
+        self.vertices = np.array(list(itertools.product(*[sorted({lo, hi}) for lo, hi in box])), dtype=float)
+        nb, nv = self.geom.n_barriers, self.vertices.shape[0]
+        self.qp = SafetyQP(self.model.dof, nb * nv, self.tau_max, 1e6) if nb else None
+        self.lo, self.hi = -self.tau_max * np.ones(self.model.dof), self.tau_max * np.ones(self.model.dof)
+        #: brake calls whose barrier rows were active / could not all be kept (the slack QP or the fallback)
+        self.guarded = 0
+        self.unkept = 0
 
     @property
     def law(self) -> str:
@@ -94,13 +123,40 @@ class Brake:
         inertia = "Mhat(q) " if self.inertial else ""
         return f"tau = -sigma K {inertia}dq, sigma = min(1, tau_max / |K {inertia}dq|_inf)"
 
-    def torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """The brake for a plant at (q, dq); a non-finite state gets zero torque (nothing to brake with)."""
+    def damper(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """``-sigma K Mhat(q) dq`` alone; a non-finite state gets zero torque (nothing to brake with)."""
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             return np.zeros_like(dq)
         tau = -self.K * (self.model.M(q, self.theta_hat) @ dq if self.inertial else dq)
         peak = float(np.abs(tau).max()) if tau.size else 0.0
         return tau * (self.tau_max / peak) if peak > self.tau_max else tau
+
+    def torque(self, q: np.ndarray, dq: np.ndarray, ob: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+               ) -> np.ndarray:
+        """The brake for a plant at (q, dq) among the obstacles ``ob`` (p, v, a; None: the damper alone).
+
+        Near a barrier the damper is filtered so that the clearance's approach decays at least as fast
+        as a damper's, for every vertex of the box: ``h'' >= -K h'`` (module docstring, "Near a barrier").
+        """
+        tau = self.damper(q, dq)
+        if ob is None or self.qp is None or not (np.isfinite(q).all() and np.isfinite(dq).all()):
+            return tau
+        h, hd, alpha, n = distance_terms(q, dq, *ob, self.geom)
+        # a barrier the damper's path and the approach itself cannot reach needs no row
+        near = h <= self.stopping_distance(float(np.linalg.norm(dq))) + np.maximum(-hd, 0.0) / self.K
+        if not near.any():
+            return tau
+        self.guarded += 1
+        minv_v, h_v = self.model.minv_h_many(q, dq, self.vertices)  # (V, d, d), (V, d)
+        # alpha + n . M_v^{-1} (tau - h_v) >= -K h'   <=>   -n M_v^{-1} tau <= alpha + K h' - n M_v^{-1} h_v
+        nm = np.einsum("jd,vde->jve", n, minv_v)
+        G = -nm
+        rhs = alpha[:, None] + self.K * hd[:, None] - np.einsum("jve,ve->jv", nm, h_v)
+        G[~near], rhs[~near] = np.nan, np.nan  # non-finite rows drop out of the QP
+        res = self.qp.solve(tau, G.reshape(-1, self.model.dof), rhs.ravel(), tau, lo=self.lo, hi=self.hi)
+        if res.mode != "qp" and res.mode != "nominal":
+            self.unkept += 1
+        return res.tau
 
     def stopping_distance(self, speed: float) -> float:
         """An upper bound on the distance the brake lets a plant moving at ``speed`` cover (G = 0;

@@ -59,7 +59,7 @@ class World:
             if self._brake is None:
                 self._brake = Brake(self.sc)
             for i in np.nonzero(bad_tau)[0]:
-                tau[i] = self._brake.torque(self.q[i], self.dq[i])
+                tau[i] = self._brake.torque(self.q[i], self.dq[i], self.obstacles.at_tick(self.k))
         h = self.dt / self.substeps
         q, dq = self.q, self.dq
         for _ in range(self.substeps):

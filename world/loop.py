@@ -222,7 +222,7 @@ class WorldLoop(NodeLoop):
             why = self.sup.override(fid, cmd, k, exact)
             if why is not None:  # lost, or silent too long: the safe behaviour drives the plant
                 self.per_s["brake"][int(k * self.dt)] += 1
-                taus[i] = self.sup.brake(w.q[i], w.dq[i])
+                taus[i] = self.sup.brake(w.q[i], w.dq[i], ob)
                 modes.append("brake")
                 if exact:  # no controller s for this follower: compute it from the true state
                     s_all[i] = safety_terms(w.q[i], w.dq[i], *ob, self.geom)[0]
@@ -236,7 +236,7 @@ class WorldLoop(NodeLoop):
                 self.stale_cmds += 1
                 self.per_s["brake"][int(k * self.dt)] += 1
                 self.per_s["stale"][int(k * self.dt)] += 1
-                taus[i] = self.sup.brake(w.q[i], w.dq[i])
+                taus[i] = self.sup.brake(w.q[i], w.dq[i], ob)
                 modes.append("brake")
                 continue
             if cmd.hdr.seq != k:

@@ -162,9 +162,11 @@ class Supervision:
         return bool(self.alive & self.expect)
 
     # -- per tick ------------------------------------------------------------------------------
-    def brake(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """The safe behaviour's torque for a plant at ``(q, dq)`` (:class:`world.brake.Brake`)."""
-        return self.brake_law.torque(q, dq)
+    def brake(self, q: np.ndarray, dq: np.ndarray,
+              ob: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """The safe behaviour's torque for a plant at ``(q, dq)`` among the obstacles ``ob``
+        (:class:`world.brake.Brake`)."""
+        return self.brake_law.torque(q, dq, ob)
 
     def override(self, fid: int, cmd: CmdMsg | None, k: int, exact: bool) -> Override | None:
         """Whether follower ``fid``'s plant gets the brake at tick ``k`` rather than ``cmd``, and why.

@@ -113,7 +113,7 @@ def _braked_run(sc, every: int, world_brake: bool) -> float:  # noqa: ANN001
             taus = taus.copy()
             for i in range(len(taus)):
                 if distance_terms(w.q[i], w.dq[i], *ob, geom)[0].min() < 0.3:
-                    taus[i] = brake.torque(w.q[i], w.dq[i]) if world_brake else np.clip(-K * w.dq[i], -tau_max, tau_max)
+                    taus[i] = brake.damper(w.q[i], w.dq[i]) if world_brake else np.clip(-K * w.dq[i], -tau_max, tau_max)
                     held[i] = taus[i].copy()
         advance(taus)
 

@@ -52,11 +52,47 @@ def test_a_braked_period_does_not_turn_a_follower_into_the_obstacle_it_slides_al
     q_b, dq_b = _one_period(sc, q, dq, brake.torque(q, dq))
     n_j, n_b = (q_j - p1) / np.linalg.norm(q_j - p1), (q_b - p1) / np.linalg.norm(q_b - p1)
     assert n_j @ dq_j < -0.08  # the control: the joint damper turns it in (the run: -0.116)
-    # the box centre's inertia is not the true one: it turns too, a quarter as much at most here
-    assert 0.25 * (n_j @ dq_j) < n_b @ dq_b
+    # the box centre's inertia is not the true one: the damper alone turns it too, a quarter as much at most
+    assert 0.25 * (n_j @ dq_j) < n_b @ dq_b < -0.01
     turn = np.degrees(np.arccos(dq_b @ dq / np.linalg.norm(dq_b) / np.linalg.norm(dq)))
     turn_j = np.degrees(np.arccos(dq_j @ dq / np.linalg.norm(dq_j) / np.linalg.norm(dq)))
     assert turn < 0.25 * turn_j and np.linalg.norm(dq_b) < np.linalg.norm(dq)
+    # with the obstacles (what the world passes), the barrier rows: no approach from none
+    ob = World(sc).obstacles.at_tick(4004)
+    tau = brake.torque(q, dq, ob)
+    q_r, dq_r = _one_period(sc, q, dq, tau)
+    n_r = (q_r - p1) / np.linalg.norm(q_r - p1)
+    assert n_r @ dq_r > -1e-3 and np.linalg.norm(dq_r) < np.linalg.norm(dq)
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_near_a_barrier_the_approach_decays_like_a_damper_for_every_vertex(paper, data) -> None:
+    """h'' >= -K h' for every vertex plant of the box (what the rows state), from states near an obstacle."""
+    from agent.barriers import distance_terms, geometry_of
+
+    sc, brake = paper
+    geom = geometry_of(sc)
+    ob = World(sc).obstacles.at_tick(data.draw(st.integers(0, 40000)))
+    j = data.draw(st.integers(0, len(sc.obstacle) - 1))
+    ang = data.draw(st.floats(0, 2 * np.pi))
+    q = ob[0][j] + (sc.obstacle[j].radius + data.draw(st.floats(0.001, 0.3))) * np.array([np.cos(ang), np.sin(ang)])
+    heading = data.draw(st.floats(0, 2 * np.pi))
+    dq = data.draw(st.floats(0.0, 2.0)) * np.array([np.cos(heading), np.sin(heading)])
+    tau = brake.torque(q, dq, ob)
+    assert np.abs(tau).max() <= sc.control.tau_max + 1e-9
+    h, hd, alpha, n = distance_terms(q, dq, *ob, geom)
+    near = h <= brake.stopping_distance(float(np.linalg.norm(dq))) + np.maximum(-hd, 0.0) / sc.control.K
+    if not near.any():  # out of every barrier's reach: the damper alone
+        np.testing.assert_array_equal(tau, brake.damper(q, dq))
+        return
+    if brake.unkept:  # the box's torque could not keep every row: nothing is claimed for this state
+        brake.unkept = 0
+        return
+    for theta in brake.vertices:
+        ddq = brake.model.accel_batch(q[None], dq[None], tau[None], theta[None])[0]
+        hdd = alpha + n @ ddq
+        assert (hdd[near] >= -sc.control.K * hd[near] - 1e-6 * (1 + np.abs(hd[near]))).all()
 
 
 def _theta_in_box(data, sc) -> np.ndarray:  # noqa: ANN001

@@ -60,7 +60,7 @@ def worst_clearance(sc, geom, q0, dq0, tau_hold, ob, hold_ticks: int, brake_s: f
     for k in range(hold_ticks + int(brake_s / w.dt)):
         lo = min(lo, float(distance_terms(w.q[0], w.dq[0], *ob, geom)[0].min()))
         tau = np.zeros_like(w.q)
-        tau[0] = tau_hold if k < hold_ticks else BRAKE(sc).torque(w.q[0], w.dq[0])
+        tau[0] = tau_hold if k < hold_ticks else BRAKE(sc).torque(w.q[0], w.dq[0], ob)
         w.advance(tau)
     return min(lo, float(distance_terms(w.q[0], w.dq[0], *ob, geom)[0].min()))
 
@@ -178,7 +178,7 @@ def test_the_next_tick_says_which_torque_drove_each_plant(tmp_path) -> None:
     loop.close_tick(k, lp, ob, exact=False)
     loop.publish_tick(k + 1)
     held = np.array(codec.decode(got[-1], (TickMsg,), "tick").tau_held)
-    brake = Brake(sc).torque(q0, dq0)  # the documented brake
+    brake = Brake(sc).torque(q0, dq0, ob)  # the documented brake (the obstacles of the tick closed)
     assert np.array_equal(held[0], brake) and not np.array_equal(held[0], [-60.0, 0.0])
     assert np.array_equal(held[1:], np.zeros((len(sc.follower_ids) - 1, 2)))
 

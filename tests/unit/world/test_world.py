@@ -124,12 +124,14 @@ def test_time_counts_control_periods() -> None:
 
 
 def test_a_non_finite_torque_gets_exactly_the_brake() -> None:
-    """Follower 0 commands NaN: it is integrated with the world's brake -sigma K Mhat(q) dq (K = 10,
-    dq = (9, -7), Mhat the box centre's inertia written out here; scaled as a whole to |tau|_inf = 60),
-    the same as commanding that torque."""
+    """Follower 0 commands NaN: it is integrated with the world's brake, the same as commanding that torque.
+
+    Far from every barrier the brake is the damper -sigma K Mhat(q) dq (K = 10, dq = (9, -7), Mhat the
+    box centre's inertia written out here; scaled as a whole to |tau|_inf = 60)."""
     sc = load_scenario(PAPER)
     a, b = World(sc), World(sc)
     for w in (a, b):
+        w.q[0] = [45.0, 35.0]  # 25 from every barrier: beyond the brake's reach bound at this speed (19.7)
         w.dq[0] = [9.0, -7.0]
     tau = np.zeros_like(a.q)
     tau[0] = [np.nan, 1.0]
@@ -139,8 +141,8 @@ def test_a_non_finite_torque_gets_exactly_the_brake() -> None:
     brake = -10.0 * np.array([[a1 + 2 * a2 * c, a3 + a2 * c], [a3 + a2 * c, a3]]) @ np.array([9.0, -7.0])
     tau[0] = brake * 60.0 / np.abs(brake).max()
     b.advance(tau)
-    np.testing.assert_array_equal(a.q, b.q)
-    np.testing.assert_array_equal(a.dq, b.dq)
+    np.testing.assert_allclose(a.q, b.q, rtol=1e-14, atol=1e-14)  # to rounding: Mhat is written out here
+    np.testing.assert_allclose(a.dq, b.dq, rtol=1e-14, atol=1e-14)
     assert a.faulted[0] and a.fault_ticks == 1 and b.fault_ticks == 0
 
 
