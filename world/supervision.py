@@ -208,4 +208,6 @@ class Supervision:
     def summary(self) -> dict:
         """``summary["safe_behaviour"]`` of the run."""
         return {"lost": {str(f): k for f, k in self.dead.items()}, "brake_ticks": self.brake_ticks,
-                "law": self.brake_law.law, "rejoins": self.rejoins, "watchdog_ticks": self.watchdog_ticks}
+                "law": self.brake_law.law, "rejoins": self.rejoins, "watchdog_ticks": self.watchdog_ticks,
+                # brake calls near a barrier (the barrier rows active) / those whose rows the box could not keep
+                "brakes_near_barriers": self.brake_law.guarded, "brakes_rows_not_kept": self.brake_law.unkept}
