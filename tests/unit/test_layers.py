@@ -17,8 +17,9 @@ PACKAGES = ("wire", "netem", "agent", "world", "corral")
 #: layer rank of a module (lower layers never import higher ones)
 RANKS = (("wire", 0), ("netem", 1), ("corral.runtime", 2), ("agent", 3), ("world", 4), ("corral", 5))
 #: what the world may take from the agent package: the model structure and the geometry of the truth,
-#: and the bounds the scenario states (agent.margins: the obstacles' accelerations, for world.hold)
-WORLD_MAY_IMPORT_FROM_AGENT = {"agent.models", "agent.barriers", "agent.graph", "agent.margins"}
+#: the bounds the scenario states (agent.margins: the obstacles' accelerations, for world.hold), and the
+#: PIQP wrapper (agent.qp: a solver interface, no controller state) its brake filters itself with
+WORLD_MAY_IMPORT_FROM_AGENT = {"agent.models", "agent.barriers", "agent.graph", "agent.margins", "agent.qp"}
 
 
 def rank(module: str) -> int:
