@@ -159,11 +159,15 @@ class Brake:
         return res.tau
 
     def stopping_distance(self, speed: float) -> float:
-        """An upper bound on the distance the brake lets a plant moving at ``speed`` cover (G = 0;
-        the inertial brake only: :class:`world.hold.HoldGuard` has the joint damper's own bound)."""
+        """An upper bound on the distance the damper lets a plant moving at ``speed`` cover (G = 0, the
+        Coriolis drift neglected for the joint damper, as :class:`world.hold.HoldGuard` does)."""
         b = self.bounds
         if self.K <= 0.0:
             return math.inf
+        if not self.inertial:  # the joint damper: |dq| decays at the rate K / m_max at least
+            v_s = self.tau_max / self.K
+            return (max(speed * speed - v_s * v_s, 0.0) * b["m_max"] / (2.0 * self.tau_max)
+                    + min(speed, v_s) * b["m_max"] / self.K)
         e1 = 0.5 * b["m_max"] * speed * speed
         v_s = self.tau_max / (self.K * b["beta"])
         e_s = 0.5 * b["m_min"] * v_s * v_s

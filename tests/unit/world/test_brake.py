@@ -143,3 +143,19 @@ def test_the_bound_is_not_vacuous(paper) -> None:
         w.advance(taus)
         path += float(np.linalg.norm(w.q[0] - q_prev))
     assert path < brake.stopping_distance(float(np.linalg.norm(dq))) < 20 * path
+
+
+def test_the_joint_damper_fallback_bound_covers_a_point_mass_closed_form() -> None:
+    """Where the box centre's inertia is unusable the brake is the joint damper: for a point mass of mass m
+    below saturation dq(t) = dq0 e^{-K t / m}, so it covers exactly m |dq0| / K; the bound must not be less."""
+    from corral.generate import generate_toml
+    from wire.scenario import loads_scenario
+
+    sc = loads_scenario(generate_toml(1, 60.0), "gen-0001")
+    assert sc.model.kind == "pointmass"
+    brake = Brake(sc)
+    brake.inertial = False
+    m_hi = max(hi for hi in np.asarray(sc.model.param_bounds, dtype=float)[0])
+    for speed in (0.1, 1.0, 0.5 * sc.control.tau_max / sc.control.K):
+        assert brake.stopping_distance(speed) >= m_hi * speed / sc.control.K * (1 - 1e-12)
+        assert brake.stopping_distance(speed) <= 1.5 * m_hi * speed / sc.control.K  # and not vacuous
