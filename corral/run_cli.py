@@ -48,10 +48,12 @@ def run_inproc_cli(sc: Scenario, args: argparse.Namespace, env: Settings) -> dic
 
 
 def open_viewer_sink(sc: Scenario, args: argparse.Namespace, env: Settings):  # -> CompositeSink
-    """The Rerun/MCAP sink for this run (always saves DIR/run.rrd; --viewer spawn|connect URL|none)."""
+    """The Rerun/MCAP sink for this run (always saves DIR/run.rrd; --viewer spawn|connect URL|none), in a
+    process of its own (:class:`corral.viz.ProcessSink`: the loop pays a pickle per frame, not GIL hand-offs)."""
     from .viz import open_sink
 
-    return open_sink(sc, Path(args.out), args.viewer, args.viewer_url, recording_id=env.recording_id)
+    return open_sink(sc, Path(args.out), args.viewer, args.viewer_url, recording_id=env.recording_id,
+                     child_process=True)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,10 +14,12 @@ __all__ = ["main", "open_world_sink"]
 
 
 def open_world_sink(sc: Scenario, out: Path, args: argparse.Namespace, env: Settings) -> Sink:
-    """DIR/run.rrd (and DIR/recording.mcap unless ``--no-mcap``: a bus recorder writes it)."""
+    """DIR/run.rrd (and DIR/recording.mcap unless ``--no-mcap``: a bus recorder writes it), logged by a child
+    process (:class:`corral.viz.ProcessSink`): no logging thread shares the world's loop and its GIL."""
     from .viz import open_sink
 
-    return open_sink(sc, out, args.viewer, args.viewer_url, recording_id=env.recording_id, mcap=not args.no_mcap)
+    return open_sink(sc, out, args.viewer, args.viewer_url, recording_id=env.recording_id, mcap=not args.no_mcap,
+                     child_process=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,9 +15,10 @@ from typing import Any, Protocol
 
 from wire.scenario import Scenario
 
+from .process_sink import ProcessSink
 from .rerun_sink import APPLICATION_ID, TIMELINE, RerunSink, make_blueprint, recording_id_for
 
-__all__ = ["open_sink", "FrameSink", "CompositeSink", "RerunSink", "recording_id_for", "make_blueprint",
+__all__ = ["open_sink", "FrameSink", "CompositeSink", "ProcessSink", "RerunSink", "recording_id_for", "make_blueprint",
            "APPLICATION_ID", "TIMELINE"]
 
 log = logging.getLogger("corral.viz")
@@ -90,7 +91,8 @@ def open_sink(
     rerun: bool = True,
     mcap: bool = True,
     threaded: bool = True,
-) -> CompositeSink:
+    child_process: bool = False,
+) -> CompositeSink | ProcessSink:
     """The observability sink of one run.
 
     Parameters
@@ -107,14 +109,20 @@ def open_sink(
         Which sinks to open.
     threaded : bool
         Log from background threads (default).
+    child_process : bool
+        Run the sinks in a child process (:class:`~corral.viz.process_sink.ProcessSink`): what the
+        command lines use, so that the control loop's process pays a pickle per frame and no GIL
+        hand-offs to logging threads.
 
     Returns
     -------
-    CompositeSink
+    CompositeSink or ProcessSink
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rid = recording_id or recording_id_for(out_dir)
+    if child_process:
+        return ProcessSink(sc, out_dir, viewer, url, recording_id=rid, rerun=rerun, mcap=mcap)
     sinks: list[Any] = []
     if rerun:
         try:

@@ -51,6 +51,25 @@ __all__ = ["RerunSink", "recording_id_for", "barrier_labels", "APPLICATION_ID", 
 log = logging.getLogger("corral.viz")
 
 _STOP = object()
+def strips_arrow(strips: list[np.ndarray], rr: Any) -> Any:
+    """Line strips ((n_i, 2) arrays) as the Arrow array (``pa.ListArray``) of ``LineStrip2D`` components.
+
+    rerun-sdk converts a list of strips one strip at a time in Python (``Vec2DBatch`` per strip); the
+    trails, hull and danger circles were a quarter of the in-process run's CPU that way (session 13,
+    py-spy).  One float32 buffer and one offsets array give the same component (rerun takes an Arrow
+    array of its exact type as it is)."""
+    import pyarrow as pa
+
+    batch = rr.components.LineStrip2DBatch
+    flat = np.concatenate([np.asarray(st, dtype=np.float32).reshape(-1, 2) for st in strips]) if strips \
+        else np.zeros((0, 2), dtype=np.float32)
+    offsets = np.zeros(len(strips) + 1, dtype=np.int32)
+    np.cumsum([len(st) for st in strips], out=offsets[1:])
+    item_type = batch._ARROW_DATATYPE.value_type
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel(), type=pa.float32()), type=item_type)
+    return pa.ListArray.from_arrays(pa.array(offsets), points, type=batch._ARROW_DATATYPE)
+
+
 class RerunSink:
     """Logs the frames of one run into one Rerun recording (and ``DIR/run.rrd``).
 
@@ -328,7 +347,8 @@ class RerunSink:
             elif kind == "points":
                 cols = rr.Points2D.columns(positions=np.concatenate(rows)).partition([len(r) for r in rows])
             else:
-                cols = rr.LineStrips2D.columns(strips=[st for r in rows for st in r]).partition([len(r) for r in rows])
+                strips = [st for r in rows for st in r]
+                cols = rr.LineStrips2D.columns(strips=strips_arrow(strips, rr)).partition([len(r) for r in rows])
             self.rec.send_columns(entity, indexes=[times], columns=cols)
             ts.clear()
             rows.clear()
@@ -352,7 +372,7 @@ class RerunSink:
             hull = convex_hull(lp)
             if len(hull) >= 2:
                 self._push("world/hull", t, [np.vstack([hull, hull[:1]])], "strips")
-        if self.frames_logged % self.trail_stride == 0:
+        if self.frames_logged % self.trail_stride == 0:  # the trails change (and are sent) once per stride
             for i, tr in enumerate(self.trails):
                 tr.append(q[i].copy())
             if len(self.trails[0]) >= 2:

@@ -260,3 +260,17 @@ def test_without_segments_one_file(sc, tmp_path: Path) -> None:
     sink.close()
     assert sink.segment_paths == [tmp_path / "run.rrd"] and not (tmp_path / "run.1.rrd").exists()
     assert rows(read_rrd(tmp_path / "run.rrd")[1], "/metrics/err") == 40
+
+
+@pytest.mark.parametrize("lengths", [[], [2], [5, 3, 41], [1, 0, 7, 2] * 5])
+def test_strips_arrow_is_reruns_own_conversion(lengths: list[int]) -> None:
+    """The sink's one-buffer strips equal what rerun builds strip by strip (type and every value)."""
+    from corral.viz.rerun_sink import strips_arrow
+
+    rng = np.random.default_rng(len(lengths))
+    strips = [rng.normal(scale=50.0, size=(n, 2)) for n in lengths]
+    ours = rr.components.LineStrip2DBatch(strips_arrow(strips, rr)).as_arrow_array()
+    theirs = rr.components.LineStrip2DBatch(strips).as_arrow_array() if strips else \
+        rr.components.LineStrip2DBatch([]).as_arrow_array()
+    assert ours.type == theirs.type
+    assert ours.to_pylist() == theirs.to_pylist()
