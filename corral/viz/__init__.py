@@ -8,13 +8,12 @@ a viewer) and ``DIR/recording.mcap``.
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
-from typing import Any, Protocol
 
 from wire.scenario import Scenario
 
+from .composite import CompositeSink, FrameSink, local_sinks
 from .process_sink import ProcessSink
 from .rerun_sink import APPLICATION_ID, TIMELINE, RerunSink, make_blueprint, recording_id_for
 
@@ -22,64 +21,6 @@ __all__ = ["open_sink", "FrameSink", "CompositeSink", "ProcessSink", "RerunSink"
            "APPLICATION_ID", "TIMELINE"]
 
 log = logging.getLogger("corral.viz")
-
-#: environment override of the shared recording id (the launcher can export it to every process)
-
-
-class FrameSink(Protocol):
-    """Anything that accepts the recorded frames of a run."""
-
-    def frame(self, frame: dict) -> None: ...
-
-    def close(self) -> None: ...
-
-
-class CompositeSink:
-    """Fan a frame out to several sinks; one failing sink never stops the others or the run.
-
-    Parameters
-    ----------
-    sinks : list
-        Objects with ``frame(dict)`` and ``close()``.
-    out_dir : Path or None
-        When given, :meth:`close` writes ``out_dir / "observability.json"`` with the sink counters.
-    """
-
-    def __init__(self, sinks: list[Any], out_dir: Path | None = None) -> None:
-        self.sinks = list(sinks)
-        self.out_dir = out_dir
-        self.errors = 0
-
-    def frame(self, frame: dict) -> None:
-        for s in self.sinks:
-            try:
-                s.frame(frame)
-            except Exception:
-                self.errors += 1
-                if self.errors <= 3:
-                    log.exception("sink %s failed on a frame", type(s).__name__)
-
-    def close(self) -> None:
-        for s in self.sinks:
-            try:
-                s.close()
-            except Exception:
-                log.exception("closing sink %s failed", type(s).__name__)
-        if self.out_dir is not None:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            (self.out_dir / "observability.json").write_text(json.dumps(self.stats(), indent=2, sort_keys=True))
-
-    def stats(self) -> dict:
-        """Counters of every sink (frames, drops, messages written)."""
-        out: dict[str, Any] = {"sink_errors": self.errors}
-        for s in self.sinks:
-            if isinstance(s, RerunSink):
-                out["rerun"] = {"path": str(s.path), "recording_id": s.recording_id, "frames_in": s.frames_in,
-                                "frames_logged": s.frames_logged, "dropped": s.dropped}
-            elif hasattr(s, "recorder"):
-                out["mcap"] = {"path": str(s.recorder.path), **s.recorder.stats.as_dict()}
-        return out
-
 
 def open_sink(
     sc: Scenario,
@@ -123,14 +64,4 @@ def open_sink(
     rid = recording_id or recording_id_for(out_dir)
     if child_process:
         return ProcessSink(sc, out_dir, viewer, url, recording_id=rid, rerun=rerun, mcap=mcap)
-    sinks: list[Any] = []
-    if rerun:
-        try:
-            sinks.append(RerunSink(sc, out_dir, viewer, url, recording_id=rid, threaded=threaded))
-        except ImportError as exc:
-            log.warning("rerun-sdk unavailable (%s): no run.rrd", exc)
-    if mcap:
-        from corral.record.frames import McapFrameSink
-
-        sinks.append(McapFrameSink(sc, out_dir, rid))
-    return CompositeSink(sinks, out_dir)
+    return local_sinks(sc, out_dir, viewer, url, rid, rerun=rerun, mcap=mcap, threaded=threaded)

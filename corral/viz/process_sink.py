@@ -39,6 +39,9 @@ import msgspec
 
 from wire.scenario import Scenario
 
+from .composite import local_sinks
+from .layout import recording_id_for
+
 __all__ = ["ProcessSink", "serve"]
 
 log = logging.getLogger("corral.viz")
@@ -155,16 +158,15 @@ class ProcessSink:
 # ---------------------------------------------------------------------- the child's side
 def serve(sock: socket.socket) -> int:
     """Read the configuration, log frames until ``STOP`` or end-of-file, close, reply; exit status."""
-    from . import open_sink
-
     first = sock.recv(_RECV_BYTES)
     if not first:
         return 1
     conf = msgspec.msgpack.decode(first, type=_Config)
     logging.basicConfig(level=conf.log_level, format="%(asctime)s %(levelname)s sink %(name)s: %(message)s")
     sc = msgspec.msgpack.decode(conf.scenario, type=Scenario)
-    sink = open_sink(sc, Path(conf.out_dir), conf.viewer, conf.url, recording_id=conf.recording_id,
-                     rerun=conf.rerun, mcap=conf.mcap, threaded=False)
+    out_dir = Path(conf.out_dir)
+    sink = local_sinks(sc, out_dir, conf.viewer, conf.url, conf.recording_id or recording_id_for(out_dir),
+                       rerun=conf.rerun, mcap=conf.mcap, threaded=False)
     stopped = False
     buf = bytearray(_RECV_BYTES)  # one buffer: recv(n) would allocate n bytes per packet
     view = memoryview(buf)
