@@ -2,7 +2,8 @@
 
 1. Wall time of the control loop of a short in-process run of the paper scenario
    (``summary['wall_s']``: the loop only) with no sink, the Rerun sink, the MCAP
-   sink and both (what ``corral run`` uses); variants are interleaved, repeated,
+   sink and both on logging threads, both inline on the control thread, and both in
+   a child process (``process``: what ``corral run`` uses); variants are interleaved, repeated,
    and reported as min / median with the ratio to "no sink".  The time spent
    inside ``frame()`` on the control thread, the control thread's CPU time
    (``time.thread_time``, robust to other load on the machine) and the whole
@@ -38,7 +39,8 @@ from corral.record.mcap_recorder import McapRecorder  # noqa: E402
 from corral.viz import open_sink  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
-VARIANTS = ("none", "rerun", "mcap", "rerun+mcap")
+#: "inline": both sinks on the control thread; "process": both in a child process (what the CLIs use, session 13)
+VARIANTS = ("none", "rerun", "mcap", "rerun+mcap", "inline", "process")
 
 
 class Timed:
@@ -60,7 +62,9 @@ def one_run(sc, variant: str) -> tuple[float, float, float, float, float]:
     """(loop wall s, close s, mean us per frame() call, control-thread CPU s, process CPU s) of one run."""
     with tempfile.TemporaryDirectory() as d:
         sink = None
-        if variant != "none":
+        if variant in ("inline", "process"):
+            sink = Timed(open_sink(sc, Path(d), "none", None, threaded=False, child_process=variant == "process"))
+        elif variant != "none":
             sink = Timed(open_sink(sc, Path(d), "none", None, rerun="rerun" in variant, mcap="mcap" in variant))
         th0, pr0 = time.thread_time(), time.process_time()
         res = run_inproc(sc, on_frame=sink.frame if sink else None)
