@@ -190,14 +190,19 @@ def serve(sock: socket.socket) -> int:
     return 0
 
 
+def _parent_decides(signum: int, frame: object) -> None:
+    log.debug("sink process: %s left to the parent (it sends STOP or goes away)", signal.Signals(signum).name)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="corral sink process")
     p.add_argument("--fd", type=int, required=True, help="the socket (SOCK_SEQPACKET) its parent passed")
     args = p.parse_args(argv)
     # the parent stops it (STOP, or end-of-file when it dies): a Ctrl-C or the launcher's SIGTERM to the
-    # process group must not cut the recording short while the parent, which got them too, closes it
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # process group must not cut the recording short while the parent, which got them too, closes it.
+    # A handler, not SIG_IGN: an ignored signal stays ignored across exec, in the viewer it may spawn
+    signal.signal(signal.SIGINT, _parent_decides)
+    signal.signal(signal.SIGTERM, _parent_decides)
     try:
         os.nice(5)  # below the control loops: the sink is an observer
     except OSError:

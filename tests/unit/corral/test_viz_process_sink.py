@@ -114,3 +114,32 @@ def test_a_killed_run_keeps_what_it_recorded(sc, tmp_path: Path) -> None:
     assert rows(read_rrd(tmp_path / "run.rrd")[1], "/world/followers") == 17
     assert mcap_topics(tmp_path / "recording.mcap"), "the MCAP file was closed and is readable"
     assert json.loads((tmp_path / "observability.json").read_text())["rerun"]["frames_logged"] == 17
+
+
+def _sigmask(pid: int, field: str) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1], 16)
+    raise AssertionError(f"no {field} in /proc/{pid}/status")
+
+
+def test_the_group_signals_leave_the_recording_to_the_parent(sc, tmp_path: Path) -> None:
+    """SIGINT / SIGTERM to the process group (Ctrl-C, the launcher) do not end the child: the parent
+    closes it.  They are caught, not ignored: an ignored signal would stay ignored in a viewer it spawns."""
+    sink = ProcessSink(sc, tmp_path, mcap=False)
+    frames = synthetic_frames(sc, n=10)
+    for f in frames[:5]:
+        sink.frame(f)
+    pid = sink._proc.pid
+    deadline = time.monotonic() + 30
+    while not _sigmask(pid, "SigCgt") & (1 << (signal.SIGTERM - 1)) and time.monotonic() < deadline:
+        time.sleep(0.05)  # until the child has installed its handlers
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        bit = 1 << (sig - 1)
+        assert _sigmask(pid, "SigCgt") & bit and not _sigmask(pid, "SigIgn") & bit, sig.name
+        os.kill(pid, sig)
+    for f in frames[5:]:
+        sink.frame(f)
+    sink.close()
+    assert sink.stats()["process"]["exit"] == 0
+    assert json.loads((tmp_path / "observability.json").read_text())["rerun"]["frames_logged"] == len(frames)
