@@ -132,9 +132,9 @@ class ProcessSink:
             self._sock.close()
         try:
             self._proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            log.warning("sink process: still closing after %.0f s: terminated", self.close_timeout_s)
-            self._proc.terminate()
+        except subprocess.TimeoutExpired:  # SIGKILL: it leaves SIGTERM to its parent, which is this process
+            log.warning("sink process: still closing after %.0f s: killed", self.close_timeout_s)
+            self._proc.kill()
             self._proc.wait(timeout=10)
         if self.dropped:
             log.warning("sink process: %d of %d frames dropped (the sink process was behind)", self.dropped,
@@ -148,6 +148,11 @@ class ProcessSink:
 
     def _write_stats(self) -> None:
         path = self.out_dir / "observability.json"
+        if not self.child_stats:  # no reply (the child failed or was killed): keep what it wrote itself
+            try:
+                self.child_stats = json.loads(path.read_text())
+            except (OSError, ValueError):
+                pass
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(self.stats(), indent=2, sort_keys=True, default=str))

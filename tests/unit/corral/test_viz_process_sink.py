@@ -143,3 +143,21 @@ def test_the_group_signals_leave_the_recording_to_the_parent(sc, tmp_path: Path)
     sink.close()
     assert sink.stats()["process"]["exit"] == 0
     assert json.loads((tmp_path / "observability.json").read_text())["rerun"]["frames_logged"] == len(frames)
+
+
+def test_a_dead_child_costs_the_loop_nothing_and_is_reported(sc, tmp_path: Path) -> None:
+    """The child killed mid-run: frames after it are dropped (counted), close() returns, the exit is recorded."""
+    sink = ProcessSink(sc, tmp_path, mcap=False, close_timeout_s=10.0)
+    frames = synthetic_frames(sc, n=6)
+    for f in frames[:3]:
+        sink.frame(f)
+    sink._proc.kill()
+    sink._proc.wait(timeout=30)
+    for f in frames[3:]:
+        sink.frame(f)
+    t0 = time.monotonic()
+    sink.close()
+    assert time.monotonic() - t0 < 10.0
+    stats = json.loads((tmp_path / "observability.json").read_text())
+    assert stats["process"]["exit"] == -signal.SIGKILL
+    assert stats["process"]["dropped"] == 3 and stats["process"]["sent"] == 3
