@@ -55,7 +55,9 @@ def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     world_log = out / "logs" / "world.log"
     _wait_for(lambda: world_log.exists() and "start:" in world_log.read_text(), 60, "the world's start")
     children = [p for p in psutil.Process(launcher.pid).children(recursive=True)]
-    assert len(children) == 14  # router, world, leaders, 10 agents, bus recorder
+    # router, world, leaders, 10 agents, bus recorder, and the world's sink process (a child of the world)
+    assert len(children) == 15, [" ".join(p.cmdline())[-80:] for p in children]
+    assert sum("corral.viz.process_sink" in " ".join(p.cmdline()) for p in children) == 1
     launcher.send_signal(signal.SIGINT)  # what Ctrl-C in the terminal does to the launcher
     _, err = launcher.communicate(timeout=100)  # ~15 s normally; a loaded machine once took over 60 s
     assert launcher.returncode == 1
