@@ -30,7 +30,6 @@ tick it steps wait for that tick: ``FollowerController._period`` / ``_receive``,
 
 from __future__ import annotations
 
-import gc
 import json
 import logging
 import os
@@ -140,8 +139,12 @@ class AgentLoop(NodeLoop):
         self.ctrl = FollowerController(spec)
         _warm_up(spec, sc)
         self.dt = sc.run.control_period_s
-        #: ticks between checkpoints of what this incarnation detected (5 simulated seconds)
+        #: ticks between checkpoints of what this incarnation detected (5 simulated seconds), each follower
+        #: at its own offset in that interval: ten followers writing their files in the same tick delayed
+        #: the last slots of the period by up to 30 ms (docs/transport.md, session 14)
         self._checkpoint_every = max(1, round(CHECKPOINT_S / self.dt))
+        self._checkpoint_offset = self.index * self._checkpoint_every // len(sc.follower_ids)
+        self._checkpointed: tuple[dict, list] | None = None  # what the last checkpoint wrote
         self.n = n_ticks(sc)
         self.dof = sc.dof
         links = build_links(sc, conf.impairments())
@@ -357,24 +360,30 @@ class AgentLoop(NodeLoop):
                 if clock.late_s(k + 1) > 0:
                     self.c.deadline_misses += 1
                 last = k
-                if k % self._checkpoint_every == 0:
+                if k % self._checkpoint_every == self._checkpoint_offset:
                     self.checkpoint()
                 collect_in_slack(clock.deadline(k + 1) + phase)
         finally:
-            gc.enable()
+            self.leave_realtime()
 
-    def checkpoint(self) -> None:
-        """What this incarnation has detected so far, to ``report_dir/<proc>.<incarnation>.detect.json``.
+    def checkpoint(self) -> bool:
+        """What this incarnation has detected so far, to ``report_dir/<proc>.<incarnation>.detect.json``;
+        True if the file was written.
 
         A SIGKILLed process never sends its report: without this, every fault only a killed
-        follower saw (corral soak's kill comes after the others) would count as undetected."""
+        follower saw (corral soak's kill comes after the others) would count as undetected.  The
+        file is written again only when what it says changed (a file write costs a realtime loop
+        several milliseconds); ``tick`` is the tick of the last write."""
         rd = self.node.report_dir
         if not rd:
-            return
+            return False
+        detections = self.inbox.line.detect.buckets()
+        rejected = sorted([k, n] for k, n in self.rejected_at.items())
+        if self._checkpointed == (detections, rejected):
+            return False
         path = os.path.join(rd, f"{agent_proc(self.id)}.{self.node.incarnation}.detect.json")
         body = {"proc": agent_proc(self.id), "incarnation": self.node.incarnation, "tick": self.k,
-                "detections": self.inbox.line.detect.buckets(),
-                "rejected_at": sorted([k, n] for k, n in self.rejected_at.items())}
+                "detections": detections, "rejected_at": rejected}
         try:
             os.makedirs(rd, exist_ok=True)
             with open(path + ".tmp", "w") as fh:
@@ -382,6 +391,9 @@ class AgentLoop(NodeLoop):
             os.replace(path + ".tmp", path)
         except OSError as exc:  # a full disk must not stop a controller
             log.warning("agent %d: checkpoint not written: %s", self.id, exc)
+            return False
+        self._checkpointed = (detections, rejected)
+        return True
 
     def phase_s(self, period_s: float) -> float:
         """This follower's slot after the world's tick: the followers spread over [0.2, 0.7] P."""

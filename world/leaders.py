@@ -12,7 +12,6 @@ arrives, in realtime at ``t0 + k P`` by its own wall clock.
 
 from __future__ import annotations
 
-import gc
 import logging
 import time
 
@@ -123,7 +122,7 @@ class LeaderLoop(NodeLoop):
                         k = max(k, clock.tick_now() + 1)
                     collect_in_slack(clock.deadline(k))
             finally:
-                gc.enable()
+                self.leave_realtime()
         # stay until the world stops the run (agents may still need our last states)
         self.linger_until_stop(self.conf.wait_timeout_s)
 

@@ -24,7 +24,6 @@ brake, the realtime command watchdog, the lockstep abort) are
 
 from __future__ import annotations
 
-import gc
 import logging
 import time
 from collections import Counter
@@ -310,7 +309,7 @@ class WorldLoop(NodeLoop):
                     lp, ob = self.publish_tick(k)
                     collect_in_slack(clock.deadline(k + 1))
         finally:
-            gc.enable()
+            self.leave_realtime()
 
     # -- the end -------------------------------------------------------------------------
     def linger(self, timeout_s: float = 10.0) -> None:

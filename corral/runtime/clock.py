@@ -95,6 +95,24 @@ def collect_in_slack(deadline_mono: float) -> bool:
     return True
 
 
+def drop_realtime_priority() -> None:
+    """Every thread of the process back to the normal policy (``SCHED_OTHER``), after a realtime loop.
+
+    What a process does after its last tick (its report, the collector catching up, closing its
+    session) is not periodic work: under SCHED_FIFO it ran ahead of the followers whose slots come
+    later in the same period, and made them miss their last tick (docs/transport.md, session 14).
+    """
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
+    except (AttributeError, PermissionError, OSError) as exc:  # pragma: no cover - a system without the call
+        log.warning("could not leave SCHED_FIFO (%s)", exc)
+
+
 def set_realtime_priority(priority: int) -> str:
     """Ask for ``SCHED_FIFO`` at ``priority`` (0: leave the policy alone); returns what the process got.
 

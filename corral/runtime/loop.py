@@ -9,6 +9,7 @@ subscriptions.
 
 from __future__ import annotations
 
+import gc
 import logging
 import resource
 import time
@@ -17,7 +18,7 @@ from typing import Callable
 
 from wire.messages import CtlMsg
 
-from .clock import TickClock, pause_gc, set_realtime_priority
+from .clock import TickClock, drop_realtime_priority, pause_gc, set_realtime_priority
 from .node import Node, Stop
 
 __all__ = ["NodeLoop", "outcome", "WORLD_GONE_GRACE_S"]
@@ -36,6 +37,7 @@ class NodeLoop:
         self.k = 0  # the tick this loop is at (reports, control messages)
         self._ru_start: resource.struct_rusage | None = None
         self.rt_priority = 0  # the SCHED_FIFO priority the loop got (0: the normal policy)
+        self._fifo = False  # the process's threads are under SCHED_FIFO now (enter_realtime .. leave_realtime)
         #: codec rejections per block of 10 ticks (when, not only how many: ``corral soak`` attributes them)
         self.rejected_at: Counter[int] = Counter()
         #: realtime: the run's wall-clock schedule (tick k due at t0 + k P); None in lockstep
@@ -59,6 +61,15 @@ class NodeLoop:
         pause_gc()
         policy = set_realtime_priority(priority)
         self.rt_priority = priority if policy.startswith("SCHED_FIFO") else 0
+        self._fifo = self.rt_priority > 0
+
+    def leave_realtime(self) -> None:
+        """After a realtime loop's last tick: the normal policy again (if the loop had SCHED_FIFO) and the
+        collector back on, so that the end-of-run work runs behind the loops still at their last ticks."""
+        if self._fifo:
+            drop_realtime_priority()
+            self._fifo = False
+        gc.enable()
 
     def _on_reject(self, _reason: str) -> None:
         k = self.schedule_tick()

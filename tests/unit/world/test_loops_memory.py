@@ -237,3 +237,44 @@ def test_a_follower_failing_in_a_running_realtime_run_leaves_it_alone(tmp_path, 
     assert world.body["ticks_done"] == round(3.0 / sc.run.control_period_s)
     assert str(victim_id) in world.body["safe_behaviour"]["lost"]  # its plant was braked
     assert all(c == 0 for n, c in swarm.codes.items() if n != victim), swarm.codes
+
+
+def test_every_realtime_loop_leaves_sched_fifo_after_its_last_tick(tmp_path, monkeypatch) -> None:
+    """After its last tick a process works on its report, the collector and its session; under SCHED_FIFO
+    that work ran ahead of the followers still at their last tick and made them miss it (session 14:
+    the misses of a 120 s rt50 run were almost all the last tick, up to 86 ms late).  Every loop goes
+    back to the normal policy once its last tick is done, and its report still says what it ran at.
+    The policy calls are faked: this test process must not run under SCHED_FIFO."""
+    import corral.runtime.loop as rt_loop
+    from agent.loop import AgentLoop
+
+    monkeypatch.setattr(rt_loop, "set_realtime_priority", lambda p: f"SCHED_FIFO:{p}" if p > 0 else "SCHED_OTHER")
+    dropped: list[str] = []
+    monkeypatch.setattr(rt_loop, "drop_realtime_priority", lambda: dropped.append(threading.current_thread().name))
+    left: dict[str, int] = {}
+    leave = rt_loop.NodeLoop.leave_realtime
+
+    def recording_leave(self: rt_loop.NodeLoop) -> None:
+        left[threading.current_thread().name] = self.k
+        leave(self)
+
+    monkeypatch.setattr(rt_loop.NodeLoop, "leave_realtime", recording_leave)
+    checkpoints: list[tuple[int, int]] = []
+    monkeypatch.setattr(AgentLoop, "checkpoint", lambda self: checkpoints.append((self.id, self.k)) or True)
+    sc = small(3.0)
+    n = round(3.0 / sc.run.control_period_s)
+    swarm = Swarm(sc, tmp_path, RunOptions(clock="realtime", rt_priority=5, wait_timeout_s=20.0))
+    swarm.start()
+    swarm.join()
+    assert all(c == 0 for c in swarm.codes.values()), swarm.codes
+    agents = [agent_proc(f) for f in sc.follower_ids]
+    assert sorted(dropped) == sorted(["world", "leaders", *agents])  # each once, and only after its loop
+    assert left["world"] == n and left["leaders"] == n - 1 and all(left[a] == n - 1 for a in agents)
+    reps = swarm.reports()
+    assert reps["world"].stats["rt_priority"] == 6.0  # the clock above the followers
+    assert all(reps[a].stats["rt_priority"] == 5.0 for a in agents)
+    # the followers' checkpoints spread over the 5 s between two (250 ticks): one each in these 150 ticks
+    every = round(5.0 / sc.run.control_period_s)
+    offsets = {f: i * every // len(sc.follower_ids) for i, f in enumerate(sc.follower_ids)}
+    assert sorted(checkpoints) == sorted((f, o) for f, o in offsets.items() if o < n)
+    assert len({k for _, k in checkpoints}) == len(checkpoints)
