@@ -12,6 +12,7 @@ from __future__ import annotations
 import gc
 import logging
 import resource
+import threading
 import time
 from collections import Counter
 from typing import Callable
@@ -25,6 +26,12 @@ __all__ = ["NodeLoop", "outcome", "WORLD_GONE_GRACE_S"]
 
 log = logging.getLogger("corral.runtime")
 
+#: the loops of this process between enter_realtime and leave_realtime, and how many of them got
+#: SCHED_FIFO: the policy and the collector are the process's, so the last loop to leave restores them
+_REALTIME_LOCK = threading.Lock()
+_realtime_loops = 0
+_fifo_loops = 0
+
 #: after the world's token vanished: how long a stop/abort queued behind it (on another subscription) may take
 WORLD_GONE_GRACE_S = 1.0
 
@@ -37,7 +44,8 @@ class NodeLoop:
         self.k = 0  # the tick this loop is at (reports, control messages)
         self._ru_start: resource.struct_rusage | None = None
         self.rt_priority = 0  # the SCHED_FIFO priority the loop got (0: the normal policy)
-        self._fifo = False  # the process's threads are under SCHED_FIFO now (enter_realtime .. leave_realtime)
+        self._fifo = False  # this loop asked for SCHED_FIFO and got it (enter_realtime .. leave_realtime)
+        self._in_realtime = False
         #: codec rejections per block of 10 ticks (when, not only how many: ``corral soak`` attributes them)
         self.rejected_at: Counter[int] = Counter()
         #: realtime: the run's wall-clock schedule (tick k due at t0 + k P); None in lockstep
@@ -58,18 +66,34 @@ class NodeLoop:
     def enter_realtime(self, priority: int) -> None:
         """Before a realtime loop's first tick: the collector out of the loop (:func:`pause_gc`) and, if
         ``priority`` > 0, SCHED_FIFO for every thread when the process may have it (a warning if not)."""
+        global _realtime_loops, _fifo_loops
         pause_gc()
         policy = set_realtime_priority(priority)
         self.rt_priority = priority if policy.startswith("SCHED_FIFO") else 0
-        self._fifo = self.rt_priority > 0
+        with _REALTIME_LOCK:
+            _realtime_loops += 1
+            self._fifo = self.rt_priority > 0
+            _fifo_loops += self._fifo
+            self._in_realtime = True
 
     def leave_realtime(self) -> None:
         """After a realtime loop's last tick: the normal policy again (if the loop had SCHED_FIFO) and the
-        collector back on, so that the end-of-run work runs behind the loops still at their last ticks."""
-        if self._fifo:
-            drop_realtime_priority()
+        collector back on, so that the end-of-run work runs behind the loops still at their last ticks.
+
+        Both are the whole process's: with several loops in one process (``--agents-per-process``) the
+        last one to leave does it, not the first (the others are still at their last tick)."""
+        global _realtime_loops, _fifo_loops
+        with _REALTIME_LOCK:
+            if not self._in_realtime:
+                return
+            self._in_realtime = False
+            _realtime_loops -= 1
+            _fifo_loops -= self._fifo
+            if self._fifo and _fifo_loops == 0:
+                drop_realtime_priority()
             self._fifo = False
-        gc.enable()
+            if _realtime_loops == 0:
+                gc.enable()
 
     def _on_reject(self, _reason: str) -> None:
         k = self.schedule_tick()
