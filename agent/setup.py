@@ -12,48 +12,31 @@ import math
 
 import numpy as np
 
-from wire.scenario import Scenario
-
-from .backup import BACKUP_SHARE, BackupParams, backup_horizon
-from .barriers import geometry_of
-from .controller import FollowerSpec, Gains
-from .filters import params_from_safety
-from .haven import HavenParams, haven_horizon
-from .margins import (
+from agent.safety.backup import BACKUP_SHARE, BackupParams, backup_horizon
+from agent.safety.filters import params_from_safety
+from agent.safety.haven import HavenParams, haven_horizon
+from agent.safety.margins import (
     ModelBounds,
-    MotionBounds,
     RowMargins,
     model_bounds,
     model_bounds_each,
-    obstacle_motion,
     row_margins,
     speed_table,
     standoff,
 )
-from .models import make_model
-from .obcbf import DerivedMargins, ObCbfParams, PairParams
-from .squeeze import ESCAPE_SHARE, squeeze_horizon, squeeze_times
+from agent.safety.obcbf import DerivedMargins, ObCbfParams, PairParams
+from agent.safety.squeeze import ESCAPE_SHARE, squeeze_horizon, squeeze_times
+from agent.spec import FollowerSpec, Gains
+from plant.barriers import geometry_of
+from plant.models import make_model
+from plant.motion import MotionBounds, obstacle_motion
+from plant.params import nominal_parameters, parameter_box
+from wire.scenario import Scenario
 
-__all__ = ["nominal_parameters", "follower_specs"]
-
-
-def nominal_parameters(sc: Scenario) -> np.ndarray:
-    """Nominal theta per follower: nominal_params + U(-noise, noise), seeded by run.seed."""
-    rng = np.random.default_rng([int(sc.run.seed) & 0xFFFFFFFF, 0xA11CE])
-    base = np.asarray(sc.model.nominal_params, dtype=float)
-    noise = rng.uniform(-sc.model.nominal_noise, sc.model.nominal_noise, size=(len(sc.follower), base.size))
-    # Section V adds the same delta_m to every parameter of one model: one draw per follower
-    return base[None, :] + noise[:, :1]
+__all__ = ["follower_specs"]
 
 
-def _bounds(sc: Scenario, theta0: np.ndarray) -> np.ndarray:
-    if sc.model.param_bounds is not None:
-        return np.asarray(sc.model.param_bounds, dtype=float)
-    # without known bounds the projection is a loose box around the nominal model
-    return np.stack([theta0 - 10.0 * np.abs(theta0) - 1.0, theta0 + 10.0 * np.abs(theta0) + 1.0], axis=1)
-
-
-#: grid step of the squeeze mask (agent.squeeze.squeeze_times)
+#: grid step of the squeeze mask (agent.safety.squeeze.squeeze_times)
 MASK_STEP_S = 0.1
 
 
@@ -74,7 +57,7 @@ def _walls(sc: Scenario) -> list[tuple[float, float, float]]:
 
 
 def _backup_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionBounds) -> BackupParams | None:
-    """The backup rows' constants (agent.backup): acceleration, horizon, gain, the obstacles' bounds."""
+    """The backup rows' constants (agent.safety.backup): acceleration, horizon, gain, the obstacles' bounds."""
     moving = motion.speed > 0.0
     if not moving.any():
         return None
@@ -94,7 +77,7 @@ def _backup_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: Motion
 
 def _haven_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionBounds, so: np.ndarray | None,
                   speeds: np.ndarray | None) -> HavenParams | None:
-    """The haven search's constants (agent.haven): None without moving obstacles or standoffs, or in 3-D."""
+    """The haven search's constants (agent.safety.haven): None without moving obstacles or standoffs, or in 3-D."""
     moving = motion.speed > 0.0
     if so is None or sc.dof != 2 or not sc.obstacle or not moving.any():
         return None
@@ -131,7 +114,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
         # one box for every follower: the grid sups of all the nominal models in one pass (the same
         # numbers as one model_bounds call per follower, at a fraction of the start-up)
         idx = list(range(len(sc.follower))) if only is None else [only]
-        each = dict(zip(idx, model_bounds_each(model, _bounds(sc, thetas[0]), thetas[idx])))
+        each = dict(zip(idx, model_bounds_each(model, parameter_box(sc, thetas[0]), thetas[idx])))
     specs = []
     for i, fo in enumerate(sc.follower):
         if only is not None and i != only:
@@ -139,7 +122,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
         theta0 = thetas[i]
         if derive:
             # each follower's own nominal model against the known box: what it may know
-            mb = each[i] if i in each else model_bounds(model, _bounds(sc, theta0), theta0[None, :])
+            mb = each[i] if i in each else model_bounds(model, parameter_box(sc, theta0), theta0[None, :])
             assert motion is not None
             rm = row_margins(mb, sc, motion)
             # margins at the follower's own speed only where the model error has no velocity-dependent
@@ -175,7 +158,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
                 agent_id=fo.id,
                 model=model,
                 theta0=theta0,
-                theta_bounds=_bounds(sc, theta0),
+                theta_bounds=parameter_box(sc, theta0),
                 neighbors=tuple(sorted(inn[fo.id])),
                 leader_ids=leaders,
                 gains=gains,

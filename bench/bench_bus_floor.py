@@ -5,7 +5,7 @@
 
 One process per follower, a world, a leaders process, a bus recorder and the router, as
 ``corral run`` starts them (the same router command, the same client sessions, publishers and
-polled subscriptions of :mod:`corral.runtime.bus`, the same Zenoh runtime sizes), exchanging the
+polled subscriptions of :mod:`runtime.bus`, the same Zenoh runtime sizes), exchanging the
 scenario's messages at the control rate: the world puts a tick message (the size of a
 ``TickMsg`` of this swarm) at ``t0 + k P``; the leaders put one state each; every follower, in
 its slot of the period (as ``--agent-phase spread``), takes what its polled subscriptions hold
@@ -47,8 +47,8 @@ from rich.console import Console
 from rich.table import Table
 
 from corral.launcher import NODE_ZENOH_RUNTIME
-from corral.runtime.bus import BusConf, free_port, open_bus
-from corral.runtime.clock import pause_gc
+from runtime.bus import BusConf, free_port, open_bus
+from runtime.clock import pause_gc
 from wire.scenario import load_scenario
 
 STATE_BYTES, CMD_BYTES = 120, 230  # a StateMsg and a CmdMsg of the paper run (recording.mcap)

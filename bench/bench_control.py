@@ -80,7 +80,7 @@ def clarabel_solve(tau_bar: np.ndarray, G: np.ndarray, h: np.ndarray, tau_max: f
 
 
 def compare_solvers(trace: list, tau_max: float, limit: int = 3000) -> tuple[np.ndarray, np.ndarray, float, int]:
-    from agent.qp import SafetyQP
+    from plant.qp import SafetyQP
 
     if not trace:
         return np.array([]), np.array([]), 0.0, 0

@@ -46,11 +46,11 @@ def random_classes(m: int, n_leaders: int, X: int, extra: int, seed: int) -> lis
 
 def conservatism(rtol: float = 1e-2) -> None:
     """Certified k*phi of scenarios/paper.toml vs where the spectrum / the simulation go unstable."""
-    from agent.graph import build_graph
     from corral.design.delays import delay_bounds
     from corral.design.simulate import delay_grid, simulate_delayed
     from corral.design.spectral import rightmost_root
     from netem.schedule import DelaySchedule
+    from plant.graph import build_graph
     from wire.expr import Expr
     from wire.scenario import load_scenario
 

@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from corral.runtime.clock import set_realtime_priority  # noqa: E402
+from runtime.clock import set_realtime_priority  # noqa: E402
 
 
 def run(duration_s: float, rate_hz: float) -> tuple[list[float], list[tuple[float, float]]]:

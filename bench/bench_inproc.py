@@ -7,7 +7,7 @@ with the reference paths (``FollowerController._law2 = None``, ``ObCbfFilter.fas
 the numpy code every d runs) and with the fast paths (the default), alternating, so that
 both see the same machine load.  Prints per-tick wall time min / median / p99 (all ticks
 of all rounds), the total wall and CPU time per variant, and the ratios fast / reference.
-The two variants agree to rounding (``tests/unit/agent/test_control_fast.py``); the table
+The two variants agree to rounding (``tests/unit/agent/law/test_control_fast.py``); the table
 also prints each variant's digest and filter modes.
 """
 

@@ -200,7 +200,7 @@ PUBLISHER = r"""
 import sys, time
 import msgspec
 sys.path.insert(0, sys.argv[1])
-from corral.runtime.bus import BusConf, open_session
+from runtime.bus import BusConf, open_session
 payloads = msgspec.msgpack.decode(open(sys.argv[3], "rb").read())
 rate = float(sys.argv[4])
 s = open_session(BusConf(listen=(), connect=(sys.argv[2],)))
@@ -232,7 +232,7 @@ def recorder_process(tree: Path, payloads: list[tuple[str, bytes]], rate: float,
     import subprocess
     import tempfile
 
-    from corral.runtime.bus import BusConf, free_port, open_session
+    from runtime.bus import BusConf, free_port, open_session
 
     with tempfile.TemporaryDirectory() as d:
         out, blob = Path(d) / "run", Path(d) / "payloads.msgpack"

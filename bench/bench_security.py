@@ -37,9 +37,9 @@ import zenoh  # noqa: E402
 
 from corral.launcher import LaunchConf, launch  # noqa: E402
 from corral.pki import ensure_pki  # noqa: E402
-from corral.runtime.bus import BusConf, free_port, make_config, open_session, tls_conf  # noqa: E402
-from corral.runtime.conf import RunOptions  # noqa: E402
-from corral.runtime.router import router_conf  # noqa: E402
+from runtime.bus import BusConf, free_port, make_config, open_session, tls_conf  # noqa: E402
+from runtime.conf import RunOptions  # noqa: E402
+from runtime.router import router_conf  # noqa: E402
 from wire.overrides import with_overrides  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 

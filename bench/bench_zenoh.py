@@ -48,9 +48,10 @@ sys.path.insert(0, str(ROOT))
 from corral.generate_cli import write_generated  # noqa: E402
 from corral.inproc import run_inproc  # noqa: E402
 from corral.launcher import LaunchConf, launch  # noqa: E402
-from corral.runtime.conf import RunOptions  # noqa: E402
+from runtime.conf import RunOptions  # noqa: E402
 from wire.overrides import with_overrides  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
+
 
 @dataclass(frozen=True)
 class Row:

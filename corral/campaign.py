@@ -20,12 +20,12 @@ import time
 import traceback
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from multiprocessing.managers import SyncManager
 from dataclasses import dataclass
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Callable
 
-from agent.checks import check_scenario
+from agent.safety.checks import check_scenario
 from wire.overrides import with_overrides as shared_overrides
 from wire.scenario import Scenario, load_scenario
 
@@ -56,7 +56,7 @@ def with_overrides(sc: Scenario, *, duration_s: float | None = None, filter: str
 
 
 def pre_run_check(sc: Scenario) -> tuple[bool | None, str]:
-    """(impossible, reason) from ``agent.checks.check_scenario``; (None, why) when there is no verdict.
+    """(impossible, reason) from ``agent.safety.checks.check_scenario``; (None, why) when there is no verdict.
 
     The reason names the check's own reason, else the first passages the inflated safe
     sets close (a closed passage alone does not make a scenario impossible).  A check

@@ -1,6 +1,6 @@
 """``corral check SCENARIO``: the derived safety margins and every passage they close, before a run.
 
-Prints the margins of ``agent.checks.check_scenario`` (observer bound, sampling
+Prints the margins of ``agent.safety.checks.check_scenario`` (observer bound, sampling
 margin, obstacle motion, delay bound, ...), one row per passage that the inflated
 safe sets close (place and time of the narrowest gap), and whether the scenario
 can be made safe at all.  Exit status 0 = possible, 1 = impossible, 2 = bad input.
@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario")
     ap.add_argument("--json", action="store_true", help="print the check as JSON")
     args = ap.parse_args(argv)
-    from agent.checks import check_scenario
+    from agent.safety.checks import check_scenario
     from wire.scenario import ScenarioError, load_scenario
 
     try:

@@ -21,12 +21,13 @@ from typing import Callable
 
 import numpy as np
 
-from agent.controller import FollowerController, NeighborState, ObstacleState
+from agent.law.controller import FollowerController
 from agent.setup import follower_specs
-from corral.runtime.metrics import digest_of
+from agent.spec import NeighborState, ObstacleState
 from netem.link import Impairments, Inbox
 from netem.schedule import due_tick
 from netem.topology import build_links, class_schedules
+from runtime.metrics import digest_of
 from wire.derived import n_ticks
 from wire.scenario import Scenario
 from world.core import World

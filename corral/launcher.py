@@ -25,7 +25,7 @@ the summary it builds from it is :mod:`corral.run_summary`.
 ``--secure`` (implies ``--bus router``): every link is mutual TLS with one
 certificate per process (generated into ``DIR/pki/`` by :mod:`corral.pki`, or taken
 from ``--pki DIR``), and the router enforces the run's access control
-(:mod:`corral.runtime.acl`, written to ``DIR/acl.json``), counting what it denies.
+(:mod:`runtime.acl`, written to ``DIR/acl.json``), counting what it denies.
 While a run is on, ``DIR/bus.json`` names the router's endpoints (``ended_at`` is set
 when it is over).  See ``docs/security.md``.
 """
@@ -45,12 +45,11 @@ from typing import Protocol
 
 import msgspec
 
-from corral.runtime.acl import acl_config
-from corral.runtime.bus import BusConf, free_port, open_bus, tls_conf
-from corral.runtime.conf import (BESIDE_RT_PRIORITY, NodeConf, RunOptions, add_run_arguments, node_args,
-                                 run_options_from_args)
-from corral.runtime.node import Node
-from corral.runtime.settings import Settings, resolve
+from runtime.acl import acl_config
+from runtime.bus import BusConf, free_port, open_bus, tls_conf
+from runtime.conf import BESIDE_RT_PRIORITY, NodeConf, RunOptions, add_run_arguments, node_args, run_options_from_args
+from runtime.node import Node
+from runtime.settings import Settings, resolve
 from wire.derived import n_ticks
 from wire.keys import agent_proc, group_proc
 from wire.scenario import Scenario

@@ -7,7 +7,7 @@
     <proc>.crt, <proc>.key  one per process: agent-<id>, world, leaders, recorder, launcher, router
 
 Every certificate's subject common name is its process name: the router's access
-control (:mod:`corral.runtime.acl`) identifies a client by it.  The router's
+control (:mod:`runtime.acl`) identifies a client by it.  The router's
 certificate also names the addresses clients reach it by (``localhost``,
 ``127.0.0.1`` and any ``hosts`` given), so a client verifies that it connects to
 *the* router (``verify_name_on_connect``).  Keys are ECDSA P-256 (PKCS#8 PEM),

@@ -67,7 +67,7 @@ def replay_to_bus(mcap: Path, args: argparse.Namespace) -> int:
     """Republish the wire messages of ``mcap`` on Zenoh; returns the exit status."""
     from corral.record.bus_reader import WireDecoder, is_wire_channel
     from corral.record.recover import read_mcap
-    from corral.runtime.bus import bus_conf_from_args, open_session
+    from runtime.bus import bus_conf_from_args, open_session
     from wire.codec import encode
 
     rec = read_mcap(mcap)
@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bus", action="store_true", help="republish the recorded messages on Zenoh instead")
     p.add_argument("--speed", type=float, default=1.0, help="--bus: replay speed factor (default 1 = realtime)")
     p.add_argument("--log-level", default="WARNING")
-    from corral.runtime.bus import add_bus_arguments
+    from runtime.bus import add_bus_arguments
 
     add_bus_arguments(p)
     return p

@@ -43,8 +43,15 @@ def write_report(run_dir: Path, apf_dir: Path | None = None, compare: list[Path]
     dict
         Figure name -> written path (and ``report`` -> report.md).
     """
-    from corral.report.figures import (fig_barriers, fig_errors, fig_instants, fig_paths, fig_snapshots,
-                                       fig_tracking, save)
+    from corral.report.figures import (
+        fig_barriers,
+        fig_errors,
+        fig_instants,
+        fig_paths,
+        fig_snapshots,
+        fig_tracking,
+        save,
+    )
     from corral.report.load import load_run
     from corral.report.summary import markdown_report, row_of
 

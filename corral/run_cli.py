@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from corral.runtime.settings import Settings
+from runtime.settings import Settings
 from wire.overrides import BARRIERS, FILTERS, with_overrides
 from wire.scenario import Scenario, ScenarioError, load_scenario
 

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from corral.runtime.conf import RunOptions
-from corral.runtime.metrics import digest_of
-from corral.runtime.node import Node
+from runtime.conf import RunOptions
+from runtime.metrics import digest_of
+from runtime.node import Node
 from wire.codec import Codec
 from wire.derived import barrier_names
 from wire.keys import agent_proc
@@ -143,7 +143,7 @@ def security_summary(tls: bool, acl: bool, reports: dict[str, ReportMsg], acl_co
     what the router's ACL denied, and what the nodes rejected themselves.
 
     ``denied_by_rule`` is the number of messages Zenoh's access control dropped, counted by the
-    router from its trace of ACL decisions (``corral.runtime.router.AclAudit``, written to
+    router from its trace of ACL decisions (``runtime.router.AclAudit``, written to
     ``acl_counts``); None when it was not counted (no ACL, or ``--no-acl-audit``).
     ``rejected_by_node`` is the sum of the nodes' codec rejections (every reason);
     ``rejected_by_node_reason`` breaks it down -- ``sender`` is the check the ACL cannot make

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import msgspec
 
-from corral.runtime.conf import _priority
+from runtime.conf import _priority
 from wire.jsonsafe import json_safe
 from wire.overrides import with_overrides
 from wire.scenario import ScenarioError, load_scenario
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def run_soak(sc, args: argparse.Namespace, faults: list, nemeses: list[str], duration_s: float, plan: Path) -> int:
     from corral.launcher import LaunchConf, launch
-    from corral.runtime.conf import RunOptions
+    from runtime.conf import RunOptions
 
     from .soak.evidence import gather
     from .soak.inject import Injector

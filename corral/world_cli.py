@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from corral.runtime.settings import Settings
+from runtime.settings import Settings
 from wire.scenario import Scenario
 from world.node import Sink
 from world.node import main as world_main

@@ -251,7 +251,7 @@ ROUTERS = ("router-a", "router-b")
 def secure_setup(topo: Topology, scenario: Path, args: argparse.Namespace, out: Path) -> dict[str, Path]:
     """One CA (OUT/pki-ca), per-host certificate sets OUT/pki-a, OUT/pki-b, each router's ACL (OUT/acl-<r>.json)."""
     from corral.pki import Pki, init_ca, issue
-    from corral.runtime.acl import acl_config
+    from runtime.acl import acl_config
     from wire.scenario import load_scenario
 
     sc = load_scenario(str(scenario))
@@ -321,7 +321,7 @@ def collect(scenario: Path, args: argparse.Namespace, out: Path, kids: list[Chil
             failure: str) -> dict:
     """The launcher's summary (digest, messages, processes) from the reports the nodes wrote."""
     from corral.run_summary import build_summary
-    from corral.runtime.conf import RunOptions
+    from runtime.conf import RunOptions
     from wire.codec import Codec
     from wire.derived import n_ticks
     from wire.messages import ReportMsg

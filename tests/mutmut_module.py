@@ -38,12 +38,12 @@ U = "tests/unit"
 PROFILES: dict[str, tuple[str, list[str]]] = {
     # the QP alone: its unit tests (PIQP against cvxpy/Clarabel) and the non-finite inputs;
     # test_filters.py (closed loops through every filter, 5-20 s a test) is left to the suite
-    "qp": ("agent/qp.py", [f"{U}/agent/test_qp.py", f"{U}/agent/test_qp_slack.py", f"{U}/agent/test_qp_solve.py",
+    "qp": ("plant/qp.py", [f"{U}/agent/test_qp.py", f"{U}/agent/test_qp_slack.py", f"{U}/agent/test_qp_solve.py",
                            f"{U}/agent/test_non_finite.py"]),
     # the controller: the control law written out, its held history and pair states, the
     # non-finite inputs, the float path of d = 2 against the general law; not the closed-loop
     # filter tests
-    "controller": ("agent/controller.py", [f"{U}/agent/test_control_law.py", f"{U}/agent/test_uncertainty.py",
+    "controller": ("agent/law/controller.py", [f"{U}/agent/test_control_law.py", f"{U}/agent/test_uncertainty.py",
                                            f"{U}/agent/test_non_finite.py", f"{U}/agent/test_controller_sequence.py",
                                            f"{U}/agent/test_control_fast.py::test_step2_is_the_reference_step"]),
     # the scenario loader: its own tests only, without the one that starts `corral check` as a
@@ -59,7 +59,7 @@ PROFILES: dict[str, tuple[str, list[str]]] = {
                                f"{U}/netem/test_netem_node.py"]),
     # the uncertainty models (observer, GP residual, R-CBF rows): their own tests and the
     # observer's; not the closed-loop filter tests
-    "uncertainty": ("agent/uncertainty.py", [f"{U}/agent/test_uncertainty.py", f"{U}/agent/test_observer.py"]),
+    "uncertainty": ("agent/safety/uncertainty.py", [f"{U}/agent/test_uncertainty.py", f"{U}/agent/test_observer.py"]),
 }
 
 

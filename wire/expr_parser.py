@@ -3,7 +3,7 @@
 User text is never handed to ``eval``: it is tokenised and parsed by a
 whitelist grammar into a tiny AST of frozen dataclasses (:data:`Node`).  This
 module is the only place that reads expression text; the evaluators in
-:mod:`wire.expr_eval` and the interval arithmetic of :mod:`corral.design.interval`
+:mod:`wire.expr_eval` and the interval arithmetic of :mod:`wire.interval`
 work on the AST alone.
 
 Grammar (Python precedence, ``**`` binds tighter than unary minus)::

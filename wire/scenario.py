@@ -103,7 +103,7 @@ class Safety(_Base):
     k1: float | None = None
     #: ECBF gains: h'' + alpha1 h' + alpha0 h >= 0 (poles of s^2 + alpha1 s + alpha0, must be real)
     ecbf_alpha: list[float] = msgspec.field(default_factory=lambda: [2.0, 1.0])
-    #: "derived": observer and sampling margins computed from the scenario (agent/margins.py);
+    #: "derived": observer and sampling margins computed from the scenario (agent/safety/margins.py);
     #: "fixed": the paper's N(t) = eps0 e^{-k1 t} + l_delta / k1 with the two keys below
     margins: MarginsMode = "derived"
     #: Lipschitz (rate) bound l of Delta used in N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55)
@@ -128,20 +128,20 @@ class Safety(_Base):
     speed_max: float = 0.0
     #: deadlock detection and resolution (a detour around the binding barrier)
     deadlock: bool = True
-    #: moving obstacles' rows on the capsule they sweep over a short horizon (agent/squeeze.py)
+    #: moving obstacles' rows on the capsule they sweep over a short horizon (agent/safety/squeeze.py)
     squeeze: bool = True
-    #: strips also between a moving obstacle and another obstacle (pockets; agent/squeeze.py): opt-in,
+    #: strips also between a moving obstacle and another obstacle (pockets; agent/safety/squeeze.py): opt-in,
     #: the 50-scenario campaign violated more with them on (docs/campaign.md)
     squeeze_obstacles: bool = False
-    #: leave sideways before a moving obstacle closes the gap a follower is in (agent/pinch.py)
+    #: leave sideways before a moving obstacle closes the gap a follower is in (agent/safety/pinch.py)
     pinch: bool = True
-    #: plan a way out of a pocket that moving obstacles will close, before it closes (agent/haven.py)
+    #: plan a way out of a pocket that moving obstacles will close, before it closes (agent/safety/haven.py)
     haven: bool = True
-    #: backup-set rows: keep an escape open from pockets that moving obstacles close (agent/backup.py)
+    #: backup-set rows: keep an escape open from pockets that moving obstacles close (agent/safety/backup.py)
     backup: bool = False
     #: derived margins at the follower's own speed (a table over speeds), not only at the leaders' speed
     speed_margins: bool = True
-    #: shrink the parameter box with every measured period (set-membership; agent/membership.py): the
+    #: shrink the parameter box with every measured period (set-membership; agent/safety/membership.py): the
     #: derived rows' model grid then spans only the parameters consistent with the plant's measurements
     set_membership: bool = True
 

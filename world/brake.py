@@ -34,7 +34,7 @@ Near a barrier
 of the joint damper's turn on that follower, and braking every second period of an overloaded
 run still drove followers into ob1.  Near a barrier -- one within the damper's stopping
 distance plus what the clearance's own approach covers, ``max(-h', 0) / K`` -- the damper
-is therefore filtered like a command (PIQP, :class:`agent.qp.SafetyQP`) by the rows::
+is therefore filtered like a command (PIQP, :class:`plant.qp.SafetyQP`) by the rows::
 
     h'' = alpha + n . M_v^{-1} (tau - h_v)  >=  -K h'      for every vertex v of the box
 
@@ -53,9 +53,9 @@ import math
 
 import numpy as np
 
-from agent.barriers import distance_terms, geometry_of
-from agent.models import ELModel, make_model
-from agent.qp import SafetyQP
+from plant.barriers import distance_terms, geometry_of
+from plant.models import ELModel, make_model
+from plant.qp import SafetyQP
 from wire.scenario import Scenario
 
 __all__ = ["Brake", "inertia_bounds"]

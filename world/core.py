@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.models import make_model
+from plant.models import make_model
 from wire.paths import PathSet
 from wire.scenario import Scenario
 

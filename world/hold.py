@@ -12,7 +12,7 @@ decided again at every tick: hold it for one more period only if braking from wh
 that period can take the plant still stops it before every barrier; else brake now
 (``tau = clip(-K dq, +-tau_max)``, the supervision's safe behaviour).  By induction the
 brake, whenever it takes over, starts from a state it can stop from.  With clearance h
-(:func:`agent.barriers.distance_terms`: distance units, |grad h| = 1), approach speed
+(:func:`plant.barriers.distance_terms`: distance units, |grad h| = 1), approach speed
 v = max(0, -h') and the control period T::
 
     reach = v T + a T^2 / 2 + max(v'^2 - v_s^2, 0) / (2 b) + min(v', v_s) / (K minv_min),   v' = |dq| + a T
@@ -41,16 +41,16 @@ import math
 
 import numpy as np
 
-from agent.barriers import Geometry, distance_terms
-from agent.margins import obstacle_motion
-from agent.models import ELModel, make_model
+from plant.barriers import Geometry, distance_terms
+from plant.models import ELModel, make_model
+from plant.motion import obstacle_motion
 from wire.scenario import Scenario
 
 from .brake import Brake
 
 __all__ = ["HoldGuard", "plant_bounds"]
 
-_Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only), as agent.margins
+_Q_GRID = 73  # configurations q2 in [0, 2 pi) (planar2: M depends on q2 only), as agent.safety.margins
 _PARAM_POINTS = 5  # grid points per parameter axis of the box (its vertices included)
 _DIRS = 36  # unit velocity directions (|C(q, u) u| is even in u: half a circle would do)
 
@@ -58,7 +58,7 @@ _DIRS = 36  # unit velocity directions (|C(q, u) u| is even in u: half a circle 
 def plant_bounds(model: ELModel, box: np.ndarray) -> tuple[float, float, float, float]:
     """(sup ||M^-1||, inf sigma_min(M^-1), sup |C(q, u) u| over |u| = 1, sup |G|) over the box and configurations.
 
-    The same grid sups as :func:`agent.margins.model_bounds` (whose ``minv_max, minv_min, C2, G0``
+    The same grid sups as :func:`agent.safety.margins.model_bounds` (whose ``minv_max, minv_min, C2, G0``
     these are; ``tests/unit/world/test_hold.py`` checks they agree) without the nominal models'
     error terms the world does not need, so the world starts in a tenth of the time.
     """

@@ -17,15 +17,15 @@ import time
 
 import numpy as np
 
-from corral.runtime.bus import Bus
-from corral.runtime.clock import TickClock, collect_in_slack
-from corral.runtime.conf import NodeConf, RunOptions
-from corral.runtime.histogram import TimingSamples
-from corral.runtime.loop import NodeLoop, outcome
-from corral.runtime.metrics import percentiles
-from corral.runtime.node import Node, Stop
-from corral.runtime.process import node_bus
-from corral.runtime.settings import Settings
+from runtime.bus import Bus
+from runtime.clock import TickClock, collect_in_slack
+from runtime.conf import NodeConf, RunOptions
+from runtime.histogram import TimingSamples
+from runtime.loop import NodeLoop, outcome
+from runtime.metrics import percentiles
+from runtime.node import Node, Stop
+from runtime.process import node_bus
+from runtime.settings import Settings
 from wire.derived import n_ticks
 from wire.messages import CtlMsg, ReportMsg, StateMsg, TickMsg
 from wire.paths import PathSet
@@ -139,7 +139,7 @@ class LeaderLoop(NodeLoop):
 
 def run_leaders(conf: NodeConf, sc: Scenario, ids: list[int], env: Settings = Settings(),
                 bus: Bus | None = None) -> int:
-    """Run the leaders ``ids``; returns the exit status (``bus``: see :func:`agent.node.run_agent`)."""
+    """Run the leaders ``ids``; returns the exit status (``bus``: see :func:`agent.process.node.run_agent`)."""
     proc = leaders_proc(ids, sc.leader_ids)
     with node_bus(conf, env, bus) as b, Node(proc, conf.run_id, b, report_dir=conf.report_dir,
                                              quiet=env.quiet is not False) as node:

@@ -32,13 +32,13 @@ from typing import Callable
 
 import numpy as np
 
-from agent.barriers import safety_terms
-from corral.runtime.clock import TickClock, collect_in_slack
-from corral.runtime.conf import RunOptions
-from corral.runtime.histogram import TimingSamples
-from corral.runtime.loop import NodeLoop
-from corral.runtime.metrics import percentiles
-from corral.runtime.node import Node, Stop
+from plant.barriers import safety_terms
+from runtime.clock import TickClock, collect_in_slack
+from runtime.conf import RunOptions
+from runtime.histogram import TimingSamples
+from runtime.loop import NodeLoop
+from runtime.metrics import percentiles
+from runtime.node import Node, Stop
 from wire.derived import n_ticks
 from wire.jsonsafe import json_safe
 from wire.keys import agent_proc

@@ -18,8 +18,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Protocol
 
-from corral.runtime.bus import Bus
-from corral.runtime.conf import (
+from runtime.bus import Bus
+from runtime.conf import (
     NodeConf,
     add_node_arguments,
     load_node_scenario,
@@ -27,9 +27,9 @@ from corral.runtime.conf import (
     profiled,
     setup_logging,
 )
-from corral.runtime.node import Node, Stop, install_signal_handlers
-from corral.runtime.process import node_bus, prepare_process
-from corral.runtime.settings import Settings
+from runtime.node import Node, Stop, install_signal_handlers
+from runtime.process import node_bus, prepare_process
+from runtime.settings import Settings
 from wire.keys import agent_proc
 from wire.scenario import Scenario, ScenarioError
 from world.loop import WorldLoop
@@ -57,7 +57,7 @@ def run_world(conf: NodeConf, sc: Scenario, expect: list[str], out: Path | None,
     """Run the world of ``sc`` (loaded from ``conf`` once, by the caller) to the end; returns the exit status.
 
     ``expect_alive``: processes whose liveliness token tick 0 waits for (no ``ready``);
-    ``sink``: fed every recorded frame (the caller closes it); ``bus``: see :func:`agent.node.run_agent`.
+    ``sink``: fed every recorded frame (the caller closes it); ``bus``: see :func:`agent.process.node.run_agent`.
     """
     status, reason, code = "ok", "", 0
     with node_bus(conf, env, bus) as b, Node("world", conf.run_id, b, report_dir=conf.report_dir,

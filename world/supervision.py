@@ -44,7 +44,7 @@ from typing import Callable, Iterable, Literal
 
 import numpy as np
 
-from corral.runtime.node import Node, Stop
+from runtime.node import Node, Stop
 from wire.keys import agent_proc
 from wire.messages import CmdMsg
 from wire.scenario import Scenario

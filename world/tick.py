@@ -18,11 +18,11 @@ from typing import Callable
 
 import numpy as np
 
-from agent.barriers import Geometry, geometry_of
-from agent.graph import build_graph
-from corral.runtime.metrics import Metrics
 from netem.schedule import DelaySchedule
 from netem.topology import build_links, class_schedules
+from plant.barriers import Geometry, geometry_of
+from plant.graph import build_graph
+from runtime.metrics import Metrics
 from wire.derived import barrier_names
 from wire.scenario import Scenario
 from world.spool import FrameSpool

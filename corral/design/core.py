@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.graph import Graph, build_graph
 from netem.schedule import DelaySchedule
+from plant.graph import Graph, build_graph
 from wire.expr import Expr
 from wire.scenario import Scenario
 

@@ -8,7 +8,7 @@ noise_s * noise_rate / 2.  Hence, rigorously,
     sup T_a  <= max(0, sup f_a + noise_s),
     |T_a'|   <= sup |f_a'| + noise_s * noise_rate / 2   (a.e.; clipping at 0 only lowers it),
 
-with sup f_a and sup |f_a'| from :func:`corral.design.interval.expr_bounds`.
+with sup f_a and sup |f_a'| from :func:`wire.interval.expr_bounds`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from netem.schedule import DelaySchedule
 from wire.expr import Expr
 from wire.scenario import Scenario
 
-from .interval import expr_bounds
+from wire.interval import expr_bounds
 
 __all__ = ["ClassBound", "DelayBounds", "delay_bounds", "sample_class"]
 

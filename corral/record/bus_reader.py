@@ -114,7 +114,7 @@ def frames_from_bus(rec: Recovered, sc: Scenario, every: int = 10) -> list[dict]
     Decimated channels (channel metadata ``decimate``) only have the ticks that are
     multiples of their N; ``every`` should be a multiple of it (a warning says so).
     """
-    from agent.graph import build_graph
+    from plant.graph import build_graph
 
     for ch in rec.channels.values():
         n = int(ch.metadata.get("decimate", "1"))

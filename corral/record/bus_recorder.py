@@ -256,7 +256,7 @@ def recorder_command(run_id: str, out: Path | str, connect: str, log_level: str 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from corral.runtime.bus import add_bus_arguments
+    from runtime.bus import add_bus_arguments
 
     p = argparse.ArgumentParser(prog="python -m corral.record.bus_recorder", description=__doc__.split("\n")[0])
     p.add_argument("--run", required=True, help="run id (the <run> of corral/<run>/**)")
@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bus_recorder: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
-    from corral.runtime.bus import bus_conf_from_args, open_session
+    from runtime.bus import bus_conf_from_args, open_session
     from wire.scenario import ScenarioError, load_scenario
 
     out = Path(args.out)
@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: done.set())
     session = open_session(bus_conf_from_args(args))
     if args.rt_priority > 0:  # after the session: its threads exist and get it too
-        from corral.runtime.clock import set_realtime_priority
+        from runtime.clock import set_realtime_priority
 
         set_realtime_priority(args.rt_priority)
     rec = BusRecorder(session, args.run, out, dt, sc, decimate=decimate, segment=args.segment)

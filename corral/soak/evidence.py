@@ -109,7 +109,7 @@ def gather(out: Path, faults: list[Fault], inj: Injector, dt: float, duration_s:
         _pairs(rep.body.get("rejected_at", []), rejected)
         for kind, rows in (rep.body.get("detections") or {}).items():
             _pairs(rows, detections.setdefault(kind, {}))
-    # the incarnations that sent no report (killed): their last checkpoint (agent.loop.AgentLoop.checkpoint)
+    # the incarnations that sent no report (killed): their last checkpoint (agent.process.loop.AgentLoop.checkpoint)
     for body in _checkpoints(out / "reports", {n: r.hdr.incarnation for n, r in reps.items()}):
         _pairs(body.get("rejected_at", []), rejected)
         for kind, rows in (body.get("detections") or {}).items():

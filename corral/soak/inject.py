@@ -35,8 +35,8 @@ from pathlib import Path
 from corral.launcher import RECORDER
 from corral.processes import Child
 from corral.run_summary import RunState
-from corral.runtime.bus import BusConf, ZenohBus, open_bus
-from corral.runtime.node import Node
+from runtime.bus import BusConf, ZenohBus, open_bus
+from runtime.node import Node
 from wire.codec import encode
 from wire.messages import CmdMsg, CtlMsg, Header, StateMsg, TickMsg
 from wire.scenario import Scenario

@@ -84,7 +84,7 @@ def test_lockstep_over_two_namespaces_matches_inproc(tmp_path: Path, run_id: str
     """World and leaders on host A, ten agents on host B, a 4 Mbit/s link between them.
 
     ``default-listen``: only the world is given ``--listen``; the others must pick an
-    endpoint the other host can reach by themselves (``corral.runtime.bus.default_listen``).
+    endpoint the other host can reach by themselves (``runtime.bus.default_listen``).
     """
     _need_root()
     r = subprocess.run([sys.executable, str(DEMO), "--duration", "4", "--rate-mbit", "4", "--run-id", run_id,

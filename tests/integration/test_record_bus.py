@@ -10,7 +10,6 @@ import msgspec
 import numpy as np
 import pytest
 
-import zenoh
 from corral.record.bus_recorder import (  # noqa: E402
     DEFAULT_DECIMATE,
     BusRecorder,
@@ -20,7 +19,7 @@ from corral.record.bus_recorder import (  # noqa: E402
     wire_type_for_key,
 )
 from corral.record.recover import read_mcap  # noqa: E402
-from corral.runtime.bus import BusConf, free_port, open_session  # noqa: E402
+from runtime.bus import BusConf, free_port, open_session  # noqa: E402
 from wire.codec import Codec, encode, header  # noqa: E402
 from wire.messages import CmdMsg, CtlMsg, StateMsg, TickMsg  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402

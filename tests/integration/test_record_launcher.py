@@ -9,8 +9,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-
 import zenoh  # noqa: F401  (a declared dependency: an import error must fail, not skip)
+
 from corral.record.bus_reader import wire_type_for_key  # noqa: E402
 from corral.record.recover import read_mcap  # noqa: E402
 from wire.codec import Codec  # noqa: E402

@@ -28,11 +28,11 @@ import pytest
 import zenoh
 
 from corral.pki import ensure_pki, run_names
-from corral.runtime.acl import acl_config
-from corral.runtime.bus import BusConf, ZenohBus, free_port, open_session, tls_conf
-from corral.runtime.conf import RunOptions
-from corral.runtime.node import Node
-from corral.runtime.router import router_conf
+from runtime.acl import acl_config
+from runtime.bus import BusConf, ZenohBus, free_port, open_session, tls_conf
+from runtime.conf import RunOptions
+from runtime.node import Node
+from runtime.router import router_conf
 from wire.codec import encode
 from wire.derived import barrier_names
 from wire.messages import CmdMsg, Header
@@ -61,7 +61,7 @@ def pki(sc, tmp_path_factory: pytest.TempPathFactory):
 def _client(endpoint: str, pki_dir: Path | None, name: str) -> zenoh.Session:
     tls = tls_conf(str(pki_dir), name) if pki_dir is not None else None
     conf = BusConf(mode="client", listen=(), connect=(endpoint,), tls=tls)
-    from corral.runtime.bus import make_config
+    from runtime.bus import make_config
 
     cfg = make_config(conf)
     cfg.insert_json5("connect/timeout_ms", "500")  # fail within 0.5 s rather than retry for ever

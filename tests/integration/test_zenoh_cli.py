@@ -12,7 +12,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from corral.runtime.bus import free_port
+from runtime.bus import free_port
 
 
 def sigint_as_in_a_terminal() -> None:
@@ -109,7 +109,7 @@ def test_bad_arguments_exit_2(tmp_path: Path) -> None:
 def test_zenoh_arguments_fit_the_run_parser() -> None:
     from corral.launcher import conf_from_args
     from corral.run_cli import build_parser
-    from corral.runtime.settings import Settings
+    from runtime.settings import Settings
 
     p = build_parser()
     args = p.parse_args([str(PAPER), "--transport", "zenoh", "--clock", "realtime", "--speed", "10", "--loss", "0.1"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from corral.runtime.bus import BusConf, free_port, open_bus
+from runtime.bus import BusConf, free_port, open_bus
 
 
 def _drain_until(sub, n: int, timeout_s: float = 5.0) -> list[tuple[str, bytes]]:

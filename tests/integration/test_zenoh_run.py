@@ -20,9 +20,9 @@ import zenoh
 
 from corral.inproc import run_inproc
 from corral.launcher import LaunchConf, launch
-from corral.runtime.bus import BusConf, free_port, open_session
-from corral.runtime.conf import RunOptions
 from netem.schedule import due_tick
+from runtime.bus import BusConf, free_port, open_session
+from runtime.conf import RunOptions
 from wire.codec import Codec, encode
 from wire.keys import Keys
 from wire.messages import CtlMsg, Header, StateMsg

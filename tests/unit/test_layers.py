@@ -1,8 +1,7 @@
 """The house's layers, checked on the source: every ``import`` (module level, in functions, under
 TYPE_CHECKING) of every project module.  No edge against the layer order
-wire <- netem <- corral.runtime <- agent <- world <- corral (application), type-only ones included;
-and no cycle among the imports that execute (an ``if TYPE_CHECKING:`` import never runs: two
-modules of one package may name each other's types in annotations)."""
+wire <- netem <- runtime <- plant <- agent <- world <- corral (application), and inside the agent
+spec <- safety <- law <- setup <- process; no cycle, type-only imports included.  No exceptions."""
 
 from __future__ import annotations
 
@@ -12,18 +11,18 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("wire", "netem", "agent", "world", "corral")
+PACKAGES = ("wire", "netem", "runtime", "plant", "agent", "world", "corral")
 
-#: layer rank of a module (lower layers never import higher ones)
-RANKS = (("wire", 0), ("netem", 1), ("corral.runtime", 2), ("agent", 3), ("world", 4), ("corral", 5))
-#: what the world may take from the agent package: the model structure and the geometry of the truth,
-#: the bounds the scenario states (agent.margins: the obstacles' accelerations, for world.hold), and the
-#: PIQP wrapper (agent.qp: a solver interface, no controller state) its brake filters itself with
-WORLD_MAY_IMPORT_FROM_AGENT = {"agent.models", "agent.barriers", "agent.graph", "agent.margins", "agent.qp"}
+#: layer rank of a module (lower layers never import higher ones); longest prefix first
+RANKS = (
+    ("wire", 0), ("netem", 1), ("runtime", 2), ("plant", 3),
+    ("agent.spec", 4), ("agent.safety", 5), ("agent.law", 6), ("agent.setup", 7), ("agent.process", 8),
+    ("agent", 8), ("world", 9), ("corral", 10),
+)
 
 
 def rank(module: str) -> int:
-    for prefix, r in RANKS:
+    for prefix, r in sorted(RANKS, key=lambda pr: -len(pr[0])):
         if module == prefix or module.startswith(prefix + "."):
             return r
     raise KeyError(module)
@@ -123,7 +122,8 @@ def test_the_walker_sees_function_level_and_relative_imports(tmp_path) -> None:
 
 
 def test_no_import_cycle() -> None:
-    cycle = find_cycle(graph(runtime_only=True))
+    """Type-only imports count: a cycle through annotations is still a circle in the plan."""
+    cycle = find_cycle(graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
 
 
@@ -131,19 +131,23 @@ def test_layers_point_one_way() -> None:
     bad = []
     for m, deps in graph().items():
         for d in deps:
-            if d in ("corral",):  # the application package's namespace itself (empty __init__)
+            if d in ("agent", "corral"):  # a package's namespace itself (empty __init__)
                 continue
             if rank(d) > rank(m):
                 bad.append(f"{m} -> {d}")
-            if m.startswith("agent") and d.startswith("world"):
-                bad.append(f"{m} -> {d} (the agent never imports the world)")
-            if m.startswith("world") and d.startswith("agent.") and d not in WORLD_MAY_IMPORT_FROM_AGENT:
-                bad.append(f"{m} -> {d} (the world takes only the model structure and geometry)")
+            if m.startswith("world") and d.startswith("agent"):
+                bad.append(f"{m} -> {d} (the world never imports the agent)")
     assert not bad, "forbidden edges:\n" + "\n".join(sorted(bad))
 
 
-@pytest.mark.parametrize("module", ["corral.runtime", "agent", "world"])
-def test_runtime_agent_world_take_nothing_else_of_corral(module: str) -> None:
+@pytest.mark.parametrize("module", ["runtime", "plant", "agent", "world"])
+def test_lower_layers_take_nothing_of_the_application(module: str) -> None:
     bad = sorted(f"{m} -> {d}" for m, deps in graph().items() if m == module or m.startswith(module + ".")
-                 for d in deps if d.startswith("corral") and not d.startswith("corral.runtime"))
+                 for d in deps if d == "corral" or d.startswith("corral."))
     assert not bad, "\n".join(bad)
+
+
+def test_the_rank_table_covers_every_module() -> None:
+    """A new top-level package must be placed in the order before it can import anything."""
+    for m in project_modules():
+        rank(m)

@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.graph import build_graph
 from corral.design.delays import delay_bounds
 from corral.design.lmi import certify
 from corral.design.search import max_product
 from corral.design.simulate import delay_grid, simulate_delayed, simulate_error_system
 from corral.design.spectral import lambert_rightmost, rightmost_root
 from netem.schedule import DelaySchedule
+from plant.graph import build_graph
 from wire.expr import Expr
 from wire.scenario import load_scenario
 

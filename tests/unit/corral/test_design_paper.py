@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.graph import build_graph
 from corral.design import paper
 from corral.design.core import leader_residual
+from plant.graph import build_graph
 from wire.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"

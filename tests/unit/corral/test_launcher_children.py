@@ -6,9 +6,9 @@ from pathlib import Path
 
 from corral.launcher import LaunchConf, _children, conf_from_args
 from corral.run_cli import build_parser
-from corral.runtime.bus import BusConf
-from corral.runtime.conf import NodeConf
-from corral.runtime.settings import Settings
+from runtime.bus import BusConf
+from runtime.conf import NodeConf
+from runtime.settings import Settings
 from wire.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
@@ -76,7 +76,7 @@ def test_nodes_get_one_zenoh_worker_per_runtime_unless_the_user_set_it(tmp_path,
 
 
 def test_rt_priority_reaches_nodes_and_router(tmp_path) -> None:
-    from corral.runtime.conf import RunOptions
+    from runtime.conf import RunOptions
 
     kids_ = _children_of(LaunchConf(options=RunOptions(clock="realtime", rt_priority=20)), tmp_path)
     for name in ("world", "agent-2"):

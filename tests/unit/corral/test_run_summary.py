@@ -6,7 +6,7 @@ from pathlib import Path
 
 from corral.inproc import run_inproc
 from corral.run_summary import METRIC_KEYS, build_summary
-from corral.runtime.conf import RunOptions
+from runtime.conf import RunOptions
 from wire.overrides import with_overrides
 from wire.scenario import load_scenario
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agent.loop import AgentLoop
-from corral.runtime.conf import RunOptions
-from corral.runtime.memory import MemoryHub
-from corral.runtime.node import Node
+from agent.process.loop import AgentLoop
 from corral.soak.evidence import _checkpoints
+from runtime.conf import RunOptions
+from runtime.memory import MemoryHub
+from runtime.node import Node
 from wire.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"

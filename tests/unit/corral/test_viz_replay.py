@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import rerun  # noqa: F401  (a declared dependency)
 from rerun.chunk import RrdReader  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""corral.runtime.acl: who may put and subscribe what, evaluated on the generated Zenoh config.
+"""runtime.acl: who may put and subscribe what, evaluated on the generated Zenoh config.
 
 The evaluator below reads the config the way Zenoh's access control does (deny by
 default; a message is allowed when a rule of a policy of the sender's subject lists
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from corral.runtime.acl import acl_config
+from runtime.acl import acl_config
 from wire.keys import key_matches
 from wire.scenario import load_scenario
 

@@ -1,4 +1,4 @@
-"""Default Zenoh endpoints of a node (``corral.runtime.bus``): loopback stays on loopback."""
+"""Default Zenoh endpoints of a node (``runtime.bus``): loopback stays on loopback."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from corral.runtime.bus import add_bus_arguments, bus_conf_from_args, default_listen
+from runtime.bus import add_bus_arguments, bus_conf_from_args, default_listen
 
 
 def _conf(*argv: str):

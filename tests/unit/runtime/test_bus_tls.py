@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from corral.launcher import LaunchConf, check_conf, launch
-from corral.runtime.bus import BusConf, add_bus_arguments, bus_conf_from_args, make_config, tls_conf
-from corral.runtime.router import AclAudit, router_conf
+from runtime.bus import BusConf, add_bus_arguments, bus_conf_from_args, make_config, tls_conf
+from runtime.router import AclAudit, router_conf
 from wire.overrides import with_overrides
 from wire.scenario import load_scenario
 

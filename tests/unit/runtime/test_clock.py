@@ -1,11 +1,11 @@
-"""corral.runtime.clock: absolute deadlines on the monotonic clock, garbage collection in the slack."""
+"""runtime.clock: absolute deadlines on the monotonic clock, garbage collection in the slack."""
 
 from __future__ import annotations
 
 import gc
 import time
 
-from corral.runtime.clock import GC_SLACK_S, TickClock, collect_in_slack, pause_gc, set_realtime_priority
+from runtime.clock import GC_SLACK_S, TickClock, collect_in_slack, pause_gc, set_realtime_priority
 
 
 class FakeClocks:

@@ -6,8 +6,8 @@ import argparse
 
 import pytest
 
-from corral.runtime.conf import REALTIME_RT_PRIORITY, RunOptions, add_node_arguments, node_args, node_conf_from_args
-from corral.runtime.settings import Settings
+from runtime.conf import REALTIME_RT_PRIORITY, RunOptions, add_node_arguments, node_args, node_conf_from_args
+from runtime.settings import Settings
 
 
 def _parse(*argv: str):

@@ -1,4 +1,4 @@
-"""corral.runtime.histogram: exact while few samples, within half a bucket of numpy's quantiles after folding."""
+"""runtime.histogram: exact while few samples, within half a bucket of numpy's quantiles after folding."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from corral.runtime.histogram import BUCKET_RATIO, TimingSamples
-from corral.runtime.metrics import percentiles
+from runtime.histogram import BUCKET_RATIO, TimingSamples
+from runtime.metrics import percentiles
 
 
 def test_exact_below_the_cap_equals_numpy() -> None:

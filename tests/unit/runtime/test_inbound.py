@@ -5,9 +5,9 @@ from __future__ import annotations
 import threading
 import time
 
-from corral.runtime import inbound
-from corral.runtime.inbound import Inbound
-from corral.runtime.memory import MemoryHub
+from runtime import inbound
+from runtime.inbound import Inbound
+from runtime.memory import MemoryHub
 
 
 def test_quiet_samples_do_not_wake_but_come_first_in_order() -> None:

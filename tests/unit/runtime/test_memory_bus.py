@@ -1,9 +1,9 @@
-"""corral.runtime.memory: the in-memory bus behaves like Zenoh where the loops rely on it."""
+"""runtime.memory: the in-memory bus behaves like Zenoh where the loops rely on it."""
 
 from __future__ import annotations
 
-from corral.runtime.memory import MemoryHub
-from corral.runtime.node import Node
+from runtime.memory import MemoryHub
+from runtime.node import Node
 from wire.keys import key_matches
 
 

@@ -1,4 +1,4 @@
-"""corral.runtime.metrics: the pair distances of summary.json against a direct computation."""
+"""runtime.metrics: the pair distances of summary.json against a direct computation."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 
-from corral.runtime.metrics import Metrics
+from runtime.metrics import Metrics
 
 
 def test_min_pair_distance_and_pair_violations() -> None:

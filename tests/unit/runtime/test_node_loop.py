@@ -1,11 +1,11 @@
-"""corral.runtime.loop.NodeLoop: when a rejection is counted (the loop's tick, or the schedule's in realtime)."""
+"""runtime.loop.NodeLoop: when a rejection is counted (the loop's tick, or the schedule's in realtime)."""
 
 from __future__ import annotations
 
-from corral.runtime.clock import TickClock
-from corral.runtime.loop import NodeLoop
-from corral.runtime.memory import MemoryHub
-from corral.runtime.node import Node
+from runtime.clock import TickClock
+from runtime.loop import NodeLoop
+from runtime.memory import MemoryHub
+from runtime.node import Node
 
 
 class FakeClocks:
@@ -46,7 +46,7 @@ def test_the_last_realtime_loop_of_a_process_restores_its_policy_and_collector(m
     tick.  The policy calls are faked (this test process must not run under SCHED_FIFO)."""
     import gc
 
-    import corral.runtime.loop as rt_loop
+    import runtime.loop as rt_loop
 
     calls: list[str] = []
     monkeypatch.setattr(rt_loop, "set_realtime_priority", lambda p: calls.append(f"fifo {p}") or f"SCHED_FIFO:{p}")

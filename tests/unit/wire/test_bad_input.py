@@ -305,7 +305,7 @@ REAL = [
     encode(CtlMsg(Header("world", 1, 0, 1.0), "start", "", 2.0)),
     encode(ReportMsg(HDR, "agent-1", "agent", "ok", stats={"a": 1.0})),
 ]
-#: what each receiving loop asks the codec for on its keys (agent.loop, world.loop, world.leaders)
+#: what each receiving loop asks the codec for on its keys (agent.process.loop, world.loop, world.leaders)
 EXPECTS: list[type | tuple[type, ...] | None] = [(StateMsg, CtlMsg), (TickMsg, CtlMsg), (CmdMsg, CtlMsg), CtlMsg,
                                                  ReportMsg, None]
 
@@ -366,7 +366,7 @@ def _walk(x: Any):  # noqa: ANN202
 def test_the_largest_accepted_numbers_pass_corral_check(path: Path_) -> None:
     """1e308 at these keys loaded and then overflowed inside `corral check` (the margins cube a
     speed; numpy refuses a uniform draw over 2e308): the loader now stops at 1e12, which works."""
-    from agent.checks import check_scenario
+    from agent.safety.checks import check_scenario
     from wire.scenario import MAX_MAGNITUDE
 
     assert load_or_fail(mutated(path, 1e308)) is None

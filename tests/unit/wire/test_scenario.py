@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.graph import build_graph
+from plant.graph import build_graph
 from wire.scenario import ScenarioError, load_scenario, loads_scenario
 
 
@@ -332,7 +332,7 @@ def test_the_parameter_box_check_is_the_smallest_det_m_over_the_box() -> None:
     cos^2 q2 = 1); boxes chosen so that the smallest det is at least 1e-3 away from 0."""
     import numpy as np
 
-    from agent.models import Planar2
+    from plant.models import Planar2
 
     arm, rng = Planar2(), np.random.default_rng(12)
     q2 = np.linspace(0.0, np.pi, 181)  # includes cos q2 = +-1

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from test_scenario import small  # the small two-follower scenario of the first part
 
-from agent.models import Planar2
+from plant.models import Planar2
 from wire.bounds import _grid
 from wire.scenario import ScenarioError, loads_scenario
 

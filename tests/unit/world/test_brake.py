@@ -69,7 +69,7 @@ def test_a_braked_period_does_not_turn_a_follower_into_the_obstacle_it_slides_al
 @given(data=st.data())
 def test_near_a_barrier_the_approach_decays_like_a_damper_for_every_vertex(paper, data) -> None:
     """h'' >= -K h' for every vertex plant of the box (what the rows state), from states near an obstacle."""
-    from agent.barriers import distance_terms, geometry_of
+    from plant.barriers import distance_terms, geometry_of
 
     sc, brake = paper
     geom = geometry_of(sc)

@@ -2,7 +2,7 @@
 nothing else changes, and a whole lockstep run with garbage on every key gives the digest of the
 clean in-process run.
 
-In-memory bus (``corral.runtime.memory``), the processes' own loops: the agent's and the world's
+In-memory bus (``runtime.memory``), the processes' own loops: the agent's and the world's
 ``handle`` (what their main loops call for every inbound sample), then a whole swarm as threads.
 """
 
@@ -19,14 +19,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.loop import AgentLoop
-from agent.node import run_agent
+from agent.process.loop import AgentLoop
+from agent.process.node import run_agent
 from corral.inproc import run_inproc
-from corral.runtime.bus import BusConf
-from corral.runtime.conf import NodeConf, RunOptions
-from corral.runtime.memory import MemoryHub
-from corral.runtime.metrics import digest_of
-from corral.runtime.node import Node
+from runtime.bus import BusConf
+from runtime.conf import NodeConf, RunOptions
+from runtime.memory import MemoryHub
+from runtime.metrics import digest_of
+from runtime.node import Node
 from wire.codec import Codec, encode
 from wire.keys import agent_proc
 from wire.messages import Header, ReportMsg, StateMsg

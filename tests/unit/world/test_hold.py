@@ -16,10 +16,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.barriers import distance_terms, geometry_of
-from corral.runtime.conf import RunOptions
-from corral.runtime.memory import MemoryHub
-from corral.runtime.node import Node
+from plant.barriers import distance_terms, geometry_of
+from runtime.conf import RunOptions
+from runtime.memory import MemoryHub
+from runtime.node import Node
 from wire.messages import CmdMsg, Header
 from wire.scenario import load_scenario
 from world.brake import Brake
@@ -126,9 +126,9 @@ def test_the_world_brakes_a_stale_command_near_a_barrier_at_the_first_missed_per
 
 
 def test_plant_bounds_agree_with_the_margins_module(paper) -> None:
-    """The world's lean sups equal agent.margins.model_bounds' on the same box (an independent loop)."""
-    from agent.margins import model_bounds
-    from agent.models import make_model
+    """The world's lean sups equal agent.safety.margins.model_bounds' on the same box (an independent loop)."""
+    from agent.safety.margins import model_bounds
+    from plant.models import make_model
     from world.hold import plant_bounds
 
     sc, _, guard = paper

@@ -20,9 +20,10 @@ import msgspec
 import numpy as np
 import pytest
 
-from agent import barriers, obcbf_fast
-from agent.barriers import distance_terms, geometry_of
+from agent.safety import obcbf_fast
+from plant import barriers
 from corral.inproc import Swarm
+from plant.barriers import distance_terms, geometry_of
 from wire.scenario import load_scenario
 from world.brake import Brake
 from world.hold import HoldGuard

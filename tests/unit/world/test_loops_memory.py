@@ -1,6 +1,6 @@
 """The process loops (world, leaders, agents, supervision) on an in-memory bus: no Zenoh, no processes.
 
-Every loop runs in a thread of this test on one :class:`corral.runtime.memory.MemoryHub`, through
+Every loop runs in a thread of this test on one :class:`runtime.memory.MemoryHub`, through
 the same entry points (``run_world``, ``run_leaders``, ``run_agent``) the processes use.
 """
 
@@ -13,12 +13,12 @@ import msgspec
 import numpy as np
 import pytest
 
-from agent.node import run_agent
+from agent.process.node import run_agent
 from corral.inproc import run_inproc
-from corral.runtime.bus import BusConf
-from corral.runtime.conf import NodeConf, RunOptions
-from corral.runtime.memory import MemoryHub
-from corral.runtime.metrics import digest_of
+from runtime.bus import BusConf
+from runtime.conf import NodeConf, RunOptions
+from runtime.memory import MemoryHub
+from runtime.metrics import digest_of
 from wire.codec import Codec
 from wire.keys import agent_proc
 from wire.messages import CtlMsg, ReportMsg, TickMsg
@@ -170,7 +170,7 @@ def test_a_lost_follower_is_braked_then_the_lockstep_run_aborts(tmp_path) -> Non
 
 
 def test_an_abort_stops_every_loop_with_status_zero(tmp_path) -> None:
-    from corral.runtime.node import Node
+    from runtime.node import Node
 
     sc = small(30.0)
     swarm = Swarm(sc, tmp_path)
@@ -189,7 +189,7 @@ def test_an_abort_stops_every_loop_with_status_zero(tmp_path) -> None:
 def test_several_followers_in_one_process_share_its_bus(tmp_path) -> None:
     """``corral agent --id 1 --id 2 ...`` (``--agents-per-process``): the followers of one process on one
     shared bus, each its own node, give the in-process run's digest; each reports under its own name."""
-    from agent.node import run_agents
+    from agent.process.node import run_agents
 
     sc = small(0.6)
     swarm = Swarm(sc, tmp_path)
@@ -213,9 +213,9 @@ def test_a_follower_failing_in_a_running_realtime_run_leaves_it_alone(tmp_path, 
     """A follower that fails once the realtime run is going (a restart that gets no measurement, say)
     ends alone: the world brakes its plant and the others finish the run.  (In lockstep it aborts the
     run: the test above.)  The 1 h soak of session 8 lost its whole run to one such restart."""
-    import agent.node as agent_node
-    from agent.loop import AgentLoop
-    from corral.runtime.node import Stop
+    import agent.process.node as agent_node
+    from agent.process.loop import AgentLoop
+    from runtime.node import Stop
 
     sc = small(3.0)
     victim_id = sc.follower_ids[0]
@@ -245,8 +245,8 @@ def test_every_realtime_loop_leaves_sched_fifo_after_its_last_tick(tmp_path, mon
     the misses of a 120 s rt50 run were almost all the last tick, up to 86 ms late).  Every loop goes
     back to the normal policy once its last tick is done, and its report still says what it ran at.
     The policy calls are faked: this test process must not run under SCHED_FIFO."""
-    import corral.runtime.loop as rt_loop
-    from agent.loop import AgentLoop
+    import runtime.loop as rt_loop
+    from agent.process.loop import AgentLoop
 
     monkeypatch.setattr(rt_loop, "set_realtime_priority", lambda p: f"SCHED_FIFO:{p}" if p > 0 else "SCHED_OTHER")
     left: dict[str, int] = {}

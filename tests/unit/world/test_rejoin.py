@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.controller import FollowerController
-from agent.inbox import NeighbourInbox
+from agent.law.controller import FollowerController
+from agent.process.inbox import NeighbourInbox
 from agent.setup import follower_specs
-from corral.runtime.conf import RunOptions
-from corral.runtime.memory import MemoryHub
-from corral.runtime.node import Node
 from netem.link import Impairments
 from netem.topology import build_links
+from runtime.conf import RunOptions
+from runtime.memory import MemoryHub
+from runtime.node import Node
 from wire.codec import Codec, encode
 from wire.messages import CmdMsg, Header, StateMsg
 from wire.scenario import load_scenario

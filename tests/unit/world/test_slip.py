@@ -13,9 +13,9 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from corral.runtime.conf import RunOptions
-from corral.runtime.memory import MemoryHub
-from corral.runtime.node import Node
+from runtime.conf import RunOptions
+from runtime.memory import MemoryHub
+from runtime.node import Node
 from wire.codec import encode
 from wire.messages import CmdMsg, Header, TickMsg
 from wire.overrides import with_overrides

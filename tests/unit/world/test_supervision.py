@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from corral.runtime.memory import MemoryHub
-from corral.runtime.node import Node, Stop
+from runtime.memory import MemoryHub
+from runtime.node import Node, Stop
 from wire.codec import Codec
 from wire.messages import CmdMsg, CtlMsg, Header
 from wire.scenario import load_scenario

@@ -8,7 +8,7 @@ import msgspec
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from agent.models import Planar2
+from plant.models import Planar2
 from wire.scenario import load_scenario
 from world.core import World
 

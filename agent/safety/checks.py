@@ -1,0 +1,186 @@
+"""The pre-run check: margins at the reference motion, closed passages, feasibility.
+
+The public entry is :func:`check_scenario` and docs/safety.md.
+The margins are the ones the default filter uses (agent.safety.margins.row_margins at the
+reference motion); the standoff of a barrier is where the derived row holds a
+follower at rest (agent.safety.margins.standoff).  A passage is closed when the gap between
+two danger sets is narrower than the two standoffs together.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.safety.margins import Passage, ScenarioCheck, model_bounds, row_margins, standoff
+from agent.safety.reach import reachable_closure
+from plant.models import make_model
+from plant.motion import delay_bound, obstacle_motion
+from wire.expr import Expr
+from wire.scenario import Scenario
+
+#: time step of the reachability over-approximation (agent.safety.reach)
+REACH_STEP_S = 1.0
+
+__all__ = ["check_scenario", "reference_margins"]
+
+
+def _nominals(sc: Scenario) -> np.ndarray:
+    from plant.params import nominal_parameters
+
+    return nominal_parameters(sc)
+
+
+def reference_margins(sc: Scenario) -> tuple[dict[str, float], np.ndarray, dict]:
+    """Named margins at the reference motion, the standoff per barrier, and the raw bounds.
+
+    The same numbers the default filter uses (agent.safety.margins.row_margins), for the worst
+    follower (every follower's own nominal model against the box).
+    """
+    nominals = _nominals(sc)
+    model = make_model(sc.model.kind)
+    if sc.model.param_bounds is None:
+        box = np.stack([np.minimum(nominals.min(axis=0), sc.model.true_params),
+                        np.maximum(nominals.max(axis=0), sc.model.true_params)], axis=1)
+    else:
+        box = np.asarray(sc.model.param_bounds, float)
+    mb = model_bounds(model, box, nominals)
+    mo = obstacle_motion(sc)
+    T = sc.run.control_period_s
+    a1, a0 = sc.safety.ecbf_alpha
+    rm = row_margins(mb, sc, mo)
+    so = standoff(rm, T, a1, a0)
+    margins = {
+        "observer_bound_N_max": float(rm.N.max()) if rm.N.size else 0.0,
+        "jerk_bound_J_max_units_per_s3": float(rm.J.max()) if rm.J.size else 0.0,
+        "sampling_margin_max": float((rm.J * (T + 0.5 * a1 * T * T)).max()) if rm.J.size else 0.0,
+        "standoff_max_units": float(so.max()) if so.size else 0.0,
+        "torque_sensitivity_W_per_torque": mb.W,
+        "inverse_inertia_max": mb.minv_max,
+        "reference_speed_units_per_s": rm.speed,
+        "reference_accel_units_per_s2": rm.accel,
+        "reference_torque_change_per_period": rm.dtau,
+        "obstacle_speed_max_units_per_s": float(mo.speed.max()) if mo.speed.size else 0.0,
+        "obstacle_accel_max_units_per_s2": float(mo.accel.max()) if mo.accel.size else 0.0,
+        "delay_bound_phi_s": delay_bound(sc),
+        "accel_authority_min_units_per_s2": mb.minv_min * sc.control.tau_max,
+        "control_period_s": T,
+    }
+    if sc.safety.agent_radius > 0:
+        vmax = sc.safety.speed_max if sc.safety.speed_max > 0 else 4.0 * rm.speed
+        phi = margins["delay_bound_phi_s"]
+        margins["pair_distance_min_units"] = 2.0 * sc.safety.agent_radius
+        margins["pair_delay_margin_units"] = 2.0 * vmax * phi
+        margins["speed_max_units_per_s"] = vmax
+    return margins, so, {"mb": mb, "mo": mo, "rows": rm}
+
+
+def _obstacle_paths(sc: Scenario, ts: np.ndarray) -> np.ndarray:
+    """(no, len(ts), d) centres."""
+    return np.stack([np.stack([Expr(e).jet_array(ts)[0] for e in ob.position], axis=1) for ob in sc.obstacle]) \
+        if sc.obstacle else np.zeros((0, ts.size, sc.dof))
+
+
+def _fmt_con(sc: Scenario, j: int) -> str:
+    con = sc.constraint[j]
+    return con.name or f"c{j + 1}"
+
+
+def check_scenario(sc: Scenario) -> ScenarioCheck:
+    margins, standoff, raw = reference_margins(sc)
+    no, nc = len(sc.obstacle), len(sc.constraint)
+    ts = np.linspace(0.0, sc.run.duration_s, max(3, min(9001, int(sc.run.duration_s / 0.1) + 1)))
+    paths = _obstacle_paths(sc, ts)
+    names = [ob.name or f"ob{ob.id}" for ob in sc.obstacle] + [_fmt_con(sc, j) for j in range(nc)]
+    passages: list[Passage] = []
+    notes: list[str] = []
+
+    def add(i: int, j: int, gap: np.ndarray, mid: np.ndarray, static: bool) -> None:
+        k = int(np.argmin(gap))
+        need = float(standoff[i] + standoff[j])
+        if gap[k] < need:
+            at = f" at ({mid[k][0]:.1f}, {mid[k][1]:.1f})" if mid.shape[1] >= 2 else ""
+            passages.append(Passage(f"{names[i]} / {names[j]}{at}", None if static else float(ts[k]), float(gap[k]), need))
+
+    radii = np.array([ob.radius for ob in sc.obstacle])
+    for i in range(no):
+        for j in range(i + 1, no):
+            diff = paths[i] - paths[j]
+            dist = np.linalg.norm(diff, axis=1)
+            gap = dist - radii[i] - radii[j]
+            u = diff / np.maximum(dist, 1e-12)[:, None]
+            mid = paths[j] + u * (radii[j] + 0.5 * gap)[:, None]
+            add(i, j, gap, mid, bool(np.allclose(dist, dist[0])))
+        for j in range(nc):
+            a = np.asarray(sc.constraint[j].a, float)
+            na = float(np.linalg.norm(a))
+            clear = (sc.constraint[j].b - paths[i] @ a) / na
+            gap = clear - radii[i]
+            mid = paths[i] + (a / na)[None] * (radii[i] + 0.5 * gap)[:, None]
+            add(i, no + j, gap, mid, bool(np.allclose(clear, clear[0])))
+    for i in range(nc):
+        for j in range(i + 1, nc):
+            ai, aj = (np.asarray(sc.constraint[x].a, float) for x in (i, j))
+            ni, nj = np.linalg.norm(ai), np.linalg.norm(aj)
+            if float(ai @ aj) / (ni * nj) < -1.0 + 1e-9:  # opposite normals: a corridor
+                gap = np.array([sc.constraint[i].b / ni + sc.constraint[j].b / nj])
+                add(no + i, no + j, gap, np.full((1, sc.dof), np.nan), True)
+    impossible, reason = _feasibility(sc, margins, raw, standoff, notes)
+    return ScenarioCheck(margins=margins, passages=passages, impossible=impossible, reason=reason, notes=notes)
+
+
+def _feasibility(sc: Scenario, margins: dict[str, float], raw: dict, standoff: np.ndarray, notes: list[str]) -> tuple[bool, str]:
+    """The reasons a scenario cannot be made safe by any filter of this kind."""
+    mo = raw["mo"]
+    no = len(sc.obstacle)
+    # 1. a follower that starts in a danger set
+    p0 = _obstacle_paths(sc, np.zeros(1))[:, 0, :] if no else np.zeros((0, sc.dof))
+    for fo in sc.follower:
+        q0 = np.asarray(fo.q0, float)
+        for i, ob in enumerate(sc.obstacle):
+            if np.linalg.norm(q0 - p0[i]) <= ob.radius:
+                return True, f"follower {fo.id} starts inside {ob.name or f'ob{ob.id}'}"
+        for j, con in enumerate(sc.constraint):
+            if float(np.dot(con.a, q0)) >= con.b:
+                return True, f"follower {fo.id} starts outside {con.name or f'c{j + 1}'}"
+    # 2. an obstacle that accelerates faster than any follower can (worst model of the box)
+    a_f = margins["accel_authority_min_units_per_s2"]
+    if no and float(mo.accel.max()) >= a_f:
+        i = int(np.argmax(mo.accel))
+        return True, (f"{sc.obstacle[i].name or f'ob{sc.obstacle[i].id}'} accelerates at {mo.accel[i]:.3g} "
+                      f">= the smallest follower authority {a_f:.3g} (tau_max / largest inertia of the box)")
+    # 3. a follower whose reachable free space closes (agent.safety.reach: a bound on its speed from rest)
+    if sc.dof == 2 and no:
+        mb = raw["mb"]
+        accel_bound = (math.sqrt(2.0) * sc.control.tau_max + mb.G0) * mb.minv_max
+        ts = np.arange(0.0, sc.run.duration_s + 1e-9, REACH_STEP_S)
+        paths = _obstacle_paths(sc, ts)
+        radii = np.array([ob.radius for ob in sc.obstacle])
+        con_a = np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, 2)
+        con_b = np.array([c.b for c in sc.constraint], dtype=float)
+        for fo in sc.follower:
+            hit = reachable_closure(np.asarray(fo.q0, float), paths, ts, radii, mo.speed, con_a, con_b, accel_bound)
+            if hit is not None:
+                t, (x, y) = hit
+                return True, (f"follower {fo.id} cannot stay outside the danger sets after t = {t:.1f} s: "
+                              f"its reachable free space (|dq| <= {accel_bound:.3g} t from rest) closes "
+                              f"near ({x:.1f}, {y:.1f})")
+    # 4. a start inside the inflated set is allowed but noted
+    for fo in sc.follower:
+        q0 = np.asarray(fo.q0, float)
+        for i, ob in enumerate(sc.obstacle):
+            h = float(np.linalg.norm(q0 - p0[i]) - ob.radius)
+            if h < standoff[i]:
+                notes.append(f"follower {fo.id} starts {h:.3g} from {ob.name or f'ob{ob.id}'}, inside its standoff {standoff[i]:.3g}")
+    if sc.safety.agent_radius > 0:
+        hears: set[tuple[int, int]] = set()
+        for dc in sc.delay_class:
+            for src, dst in dc.edges:
+                hears.add((src, dst))
+        fids = sc.follower_ids
+        for x, i in enumerate(fids):
+            for j in fids[x + 1:]:
+                if (i, j) not in hears and (j, i) not in hears:
+                    notes.append(f"followers {i} and {j} never hear each other: their pair is not protected")
+    return False, ""

@@ -1,0 +1,27 @@
+"""What a follower may know of its own parameters before the run: the nominal model (with
+Section V's per-follower noise, seeded by ``run.seed``) and the known parameter box."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wire.scenario import Scenario
+
+__all__ = ["nominal_parameters", "parameter_box"]
+
+
+def nominal_parameters(sc: Scenario) -> np.ndarray:
+    """Nominal theta per follower: nominal_params + U(-noise, noise), seeded by run.seed."""
+    rng = np.random.default_rng([int(sc.run.seed) & 0xFFFFFFFF, 0xA11CE])
+    base = np.asarray(sc.model.nominal_params, dtype=float)
+    noise = rng.uniform(-sc.model.nominal_noise, sc.model.nominal_noise, size=(len(sc.follower), base.size))
+    # Section V adds the same delta_m to every parameter of one model: one draw per follower
+    return base[None, :] + noise[:, :1]
+
+
+def parameter_box(sc: Scenario, theta0: np.ndarray) -> np.ndarray:
+    """(p, 2) the parameter box a follower knows: ``model.param_bounds``, else a loose box around its nominal."""
+    if sc.model.param_bounds is not None:
+        return np.asarray(sc.model.param_bounds, dtype=float)
+    # without known bounds the projection is a loose box around the nominal model
+    return np.stack([theta0 - 10.0 * np.abs(theta0) - 1.0, theta0 + 10.0 * np.abs(theta0) + 1.0], axis=1)
