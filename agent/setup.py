@@ -26,6 +26,9 @@ from agent.safety.margins import (
 )
 from agent.safety.obcbf import DerivedMargins, ObCbfParams, PairParams
 from agent.safety.squeeze import ESCAPE_SHARE, squeeze_horizon, squeeze_times
+from agent.law.reference_controller import ReferenceParams
+from agent.safety.certificate import ReferenceParts, reference_parts
+from agent.safety.committed import CommittedPlanner
 from agent.spec import FollowerSpec, Gains
 from plant.barriers import geometry_of
 from plant.models import make_model
@@ -90,6 +93,13 @@ def _haven_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionB
                        horizon_s=haven_horizon(radii, moving, v_cap), period_s=sc.run.control_period_s)
 
 
+def _reference_params(parts: ReferenceParts, i: int) -> ReferenceParams:
+    """Follower ``i``'s parts of the ``reference`` filter: its gains, the certified radius, its planner."""
+    env, havens, plan = parts.env, parts.havens, parts.plan
+    return ReferenceParams(gains=parts.gains[i], rho=parts.rho, theta_c=parts.centres[i],
+                           planner=lambda: CommittedPlanner(env, havens, plan))
+
+
 def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
     """Every follower's spec, in scenario order; ``only``: just the follower at that index (a
     process that hosts one follower does not derive the others' margins)."""
@@ -115,11 +125,14 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
         # numbers as one model_bounds call per follower, at a fraction of the start-up)
         idx = list(range(len(sc.follower))) if only is None else [only]
         each = dict(zip(idx, model_bounds_each(model, parameter_box(sc, thetas[0]), thetas[idx])))
+    parts = reference_parts(sc) if s.filter == "reference" else None
     specs = []
     for i, fo in enumerate(sc.follower):
         if only is not None and i != only:
             continue
         theta0 = thetas[i]
+        if parts is not None:
+            safety = _reference_params(parts, i)
         if derive:
             # each follower's own nominal model against the known box: what it may know
             mb = each[i] if i in each else model_bounds(model, parameter_box(sc, theta0), theta0[None, :])

@@ -35,7 +35,7 @@ from .campaign_why import violation_details
 __all__ = ["Job", "run_one", "run_all", "row_of", "campaign_record", "pre_run_check", "with_overrides", "ROW_KEYS"]
 
 #: the keys of a row of campaign.json (the contract of issue 12, then what helps reading it)
-ROW_KEYS = ("file", "seed", "min_s", "violations", "containment_error", "infeasible", "slack", "impossible", "reason",
+ROW_KEYS = ("file", "seed", "min_s", "violations", "containment_error", "infeasible", "slack", "impossible", "verdict", "reason",
             "model", "followers", "containment_error_max", "fallbacks", "violating_pairs", "wall_s", "error", "first_violations")
 
 
@@ -53,6 +53,18 @@ class Job:
 def with_overrides(sc: Scenario, *, duration_s: float | None = None, filter: str | None = None) -> Scenario:
     """``sc`` with run.duration_s and safety.filter replaced (:func:`wire.overrides.with_overrides`)."""
     return shared_overrides(sc, duration_s=duration_s, filter=filter)
+
+
+def certificate_verdict(sc: Scenario) -> tuple[str | None, str]:
+    """The reference filter's verdict on ``sc`` (valid / impossible / unknown) and its reason
+    (:func:`agent.safety.certificate.certify_scenario`); (None, why) when the check itself fails."""
+    from agent.safety.certificate import certify_scenario
+
+    try:
+        cert = certify_scenario(sc)
+    except Exception as exc:  # noqa: BLE001 - no verdict is reported as such, the run goes ahead
+        return None, f"certificate failed: {type(exc).__name__}: {exc}"
+    return cert.verdict, cert.reason
 
 
 def pre_run_check(sc: Scenario) -> tuple[bool | None, str]:
@@ -88,6 +100,7 @@ def row_of(file: str, sc: Scenario, summary: dict, impossible: bool | None, reas
         "infeasible": qp["infeasible"],
         "slack": qp["modes"].get("slack", 0),
         "impossible": impossible,
+        "verdict": None,
         "reason": reason,
         "model": sc.model.kind,
         "followers": len(sc.follower),
@@ -115,17 +128,23 @@ def run_one(job: Job, progress: "queue_mod.Queue | None" = None) -> dict:
 
         base = load_scenario(job.file)
         base = with_overrides(base, duration_s=job.duration_s)
-        impossible, reason = pre_run_check(base)
         sc = with_overrides(base, filter=job.filter)
+        verdict: str | None = None
+        if sc.safety.filter == "reference":
+            verdict, reason = certificate_verdict(sc)
+            impossible = None if verdict is None else verdict == "impossible"
+        else:
+            impossible, reason = pre_run_check(base)
 
         def tick(k: int, n: int) -> None:
             if progress is not None:
                 progress.put((job.index, k, n))
 
         result = run_inproc(sc, progress=tick)
-        summary = dict(result.summary, impossible=impossible, impossible_reason=reason)
+        summary = dict(result.summary, impossible=impossible, impossible_reason=reason, verdict=verdict)
         write_run(Path(job.run_dir), summary, result.series, Path(job.file))
         row = row_of(job.file, sc, summary, impossible, reason)
+        row["verdict"] = verdict
         if summary["violations"]:
             row["first_violations"] = violation_details(sc, result.series, summary["barriers"], sc.control.tau_max)
         return row
@@ -217,6 +236,7 @@ def campaign_record(rows: list[dict], *, filter_name: str | None, duration_s: fl
     """
     ran = [r for r in rows if r["error"] is None]
     possible = [r for r in ran if not r["impossible"]]
+    valid = [r for r in ran if r.get("verdict") == "valid"]
 
     def rate(rs: list[dict]) -> float | None:
         return sum(1 for r in rs if r["violations"] > 0) / len(rs) if rs else None
@@ -227,6 +247,9 @@ def campaign_record(rows: list[dict], *, filter_name: str | None, duration_s: fl
         "violation_rate_possible": rate(possible),
         "violated": [r["file"] for r in ran if r["violations"] > 0],
         "impossible": [r["file"] for r in ran if r["impossible"]],
+        "valid_fraction": len(valid) / len(ran) if ran and any(r.get("verdict") for r in ran) else None,
+        "violated_valid": [r["file"] for r in valid if r["violations"] > 0],
+        "unknown": [r["file"] for r in ran if r.get("verdict") == "unknown"],
         "errors": [r["file"] for r in rows if r["error"] is not None],
         "filter": filter_name,
         "duration_s": duration_s,

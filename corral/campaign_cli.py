@@ -26,6 +26,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from wire.overrides import FILTERS as FILTER_NAMES
 from wire.scenario import ScenarioError, load_scenario
 
 from .campaign import Job, campaign_record, run_all, write_record
@@ -33,7 +34,7 @@ from .generate_cli import write_generated
 
 __all__ = ["main", "print_table"]
 
-FILTERS = ["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
+FILTERS = list(FILTER_NAMES)
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -104,7 +105,7 @@ def print_table(record: dict, console: Console | None = None) -> None:
     console = console or Console(width=max(Console().width, 160))
     t = Table(title=f"campaign (filter={record['filter'] or 'file'}, duration={_fmt(record['duration_s']) if record['duration_s'] else 'file'})")
     for col in ("file", "seed", "model", "followers", "min s", "violations", "containment err mean / max",
-                "QP infeasible", "slack", "impossible"):
+                "QP infeasible", "slack", "verdict"):
         t.add_column(col, justify="left" if col in ("file", "model") else "right", no_wrap=True)
     for r in record["scenarios"]:
         name = Path(r["file"]).name
@@ -117,14 +118,21 @@ def print_table(record: dict, console: Console | None = None) -> None:
                   f"[red]{v}[/red]" if v else str(v),
                   f"{_fmt(r['containment_error'])} / {_fmt(r['containment_error_max'])}",
                   _fmt(r["infeasible"]), _fmt(r["slack"]),
-                  "?" if r["impossible"] is None else _fmt(r["impossible"]))
+                  _verdict(r))
     console.print(t)
     for r in record["scenarios"]:
         if r["error"] is not None:
             console.print(f"[red]error[/red] {r['file']}: {r['error']}")
-        elif r["impossible"]:
-            console.print(f"impossible {r['file']}: {r['reason']}")
+        elif r["impossible"] or r.get("verdict") == "unknown":
+            console.print(f"{'impossible' if r['impossible'] else 'unknown'} {r['file']}: {r['reason']}")
     console.print(summary_line(record), soft_wrap=True)
+
+
+def _verdict(r: dict) -> str:
+    """The pre-run verdict: the reference filter's certificate, else the torque filters' impossibility check."""
+    if r.get("verdict"):
+        return {"valid": "[green]valid[/green]", "impossible": "[red]impossible[/red]"}.get(r["verdict"], r["verdict"])
+    return "?" if r["impossible"] is None else ("impossible" if r["impossible"] else "possible")
 
 
 def summary_line(record: dict) -> str:
@@ -135,7 +143,9 @@ def summary_line(record: dict) -> str:
     return (f"{len(rows)} scenarios: {len(record['violated'])} violated"
             f" (rate {'-' if rate is None else f'{rate:.2f}'}; {len(violated_possible)} of them not called impossible),"
             f" {len(record['impossible'])} impossible, {len(record['errors'])} errors,"
-            f" {sum(r['violations'] for r in ran)} violating pairs in all; wall {record['wall_s']:.0f} s")
+            f" {sum(r['violations'] for r in ran)} violating pairs in all; wall {record['wall_s']:.0f} s"
+            + ("" if record.get("valid_fraction") is None else
+               f"; certified valid {record['valid_fraction']:.0%}, {len(record['violated_valid'])} of them violated"))
 
 
 def main(argv: list[str]) -> int:
@@ -179,5 +189,8 @@ def main(argv: list[str]) -> int:
     if not args.quiet:
         print_table(record)
         print(f"wrote {path}")
-    bad = [r for r in rows if r["error"] is not None or (r["violations"] and not r["impossible"])]
+    # a violation counts against the filter unless the scenario was called impossible (or, for the
+    # reference filter, not certified: an uncertified run carries no guarantee)
+    bad = [r for r in rows if r["error"] is not None
+           or (r["violations"] and not r["impossible"] and r.get("verdict") in (None, "valid"))]
     return 1 if bad else 0

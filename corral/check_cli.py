@@ -1,10 +1,14 @@
-"""``corral check SCENARIO``: the derived safety margins and every passage they close, before a run.
+"""``corral check SCENARIO``: can the scenario's filter keep it safe?  Valid, impossible or unknown.
 
-Prints the margins of ``agent.safety.checks.check_scenario`` (observer bound, sampling
-margin, obstacle motion, delay bound, ...), one row per passage that the inflated
-safe sets close (place and time of the narrowest gap), and whether the scenario
-can be made safe at all.  Exit status 0 = possible, 1 = impossible, 2 = bad input.
-``--json`` prints the same as one JSON object.
+For the ``reference`` filter (the default) it prints the certificate of
+``agent.safety.certificate.certify_scenario``: the parameter box it is certified for, the
+tube radius rho with its gains and torque demand, and each follower's first plan (its rest
+point in a haven); then the verdict with its reason.  Exit status 0 = valid, 1 = impossible,
+3 = unknown, 2 = bad input.
+
+For the torque-level filters (``ob-cbf`` and the baselines) it prints the derived margins of
+``agent.safety.checks.check_scenario`` and every passage the inflated safe sets close; it can
+only prove impossibility (exit 1), else 0.  ``--json`` prints the same as one JSON object.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
+    if sc.safety.filter == "reference":
+        return _reference(sc, args.scenario, args.json)
     res = check_scenario(sc)
     if args.json:
         print(json.dumps(asdict(res), indent=2))
@@ -60,6 +66,46 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     con.print("[green]possible[/]: no reason found why a filter could not keep this scenario safe")
     return 0
+
+
+EXIT = {"valid": 0, "impossible": 1, "unknown": 3}
+
+
+def _reference(sc, source: str, as_json: bool) -> int:
+    from agent.safety.certificate import certify_scenario
+
+    cert = certify_scenario(sc)
+    if as_json:
+        print(json.dumps(cert.as_dict(), indent=2, default=float))
+        return EXIT[cert.verdict]
+    con = Console(width=140)
+    t = Table(title=f"certificate of the reference filter: {source}")
+    t.add_column("part")
+    t.add_column("value", justify="left")
+    t.add_row("parameter box", cert.box_source)
+    for i, tube in enumerate(cert.tubes[:1]):
+        t.add_row("tube radius rho", f"{cert.rho:.4g}")
+        for name in ("s_max", "dq_max", "tau_demand", "sampled_gain"):
+            value = getattr(tube, name, None)
+            if value is not None:
+                t.add_row(f"tube {name}", f"{value:.4g}")
+        if tube.reasons:
+            t.add_row("tube", "; ".join(tube.reasons))
+    con.print(t)
+    if cert.starts:
+        s = Table(title="first plans (from rest at each start)")
+        for col in ("follower", "verified", "rests at", "min clearance", "reason"):
+            s.add_column(col)
+        for st in cert.starts:
+            s.add_row(str(st.follower), "yes" if st.ok else "no",
+                      "" if st.rest_point is None else ", ".join(f"{x:.2f}" for x in st.rest_point),
+                      "" if st.min_clearance is None else f"{st.min_clearance:.3g}", st.reason)
+        con.print(s)
+    for note in cert.notes:
+        con.print(f"note: {note}")
+    colour = {"valid": "green", "impossible": "bold red", "unknown": "yellow"}[cert.verdict]
+    con.print(f"[{colour}]{cert.verdict}[/]: {cert.reason}")
+    return EXIT[cert.verdict]
 
 
 if __name__ == "__main__":

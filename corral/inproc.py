@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from agent.law.controller import FollowerController
+from agent.law.make import make_controller
 from agent.setup import follower_specs
 from agent.spec import NeighborState, ObstacleState
 from netem.link import Impairments, Inbox
@@ -55,7 +55,7 @@ class Swarm:
         self.sc = sc
         self.dt = sc.run.control_period_s
         self.world = World(sc)
-        self.controllers = [FollowerController(spec) for spec in follower_specs(sc)]
+        self.controllers = [make_controller(spec) for spec in follower_specs(sc)]
         self.ids = sc.follower_ids
         self.leader_ids = sc.leader_ids
         self.links = build_links(sc, imp)
@@ -76,7 +76,8 @@ class Swarm:
         qs, dqs = w.q.copy(), w.dq.copy()
         msgs: dict[int, NeighborState] = {}
         for i, fid in enumerate(self.ids):
-            msgs[fid] = NeighborState(fid, k, qs[i], dqs[i], self.controllers[i].v_hat.copy())
+            pq, pdq, pv = self.controllers[i].published_state(qs[i], dqs[i])
+            msgs[fid] = NeighborState(fid, k, pq.copy(), pdq.copy(), pv.copy())
         for j, lid in enumerate(self.leader_ids):
             msgs[lid] = NeighborState(lid, k, lp[j], lv[j], lv[j])
         # phase 2: without impairments every link of a class delivers at the same tick

@@ -23,6 +23,25 @@ def overrides_of(args: argparse.Namespace) -> dict:
             "filter": args.filter, "barrier": args.barrier}
 
 
+def refuse_uncertified(sc: Scenario, source: str, out: Path | None = None) -> str | None:
+    """Why the reference filter may not run ``sc`` (one line), or None when `corral check` certifies it.
+
+    A run the filter cannot certify stops before its first tick instead of running without the
+    guarantee (``--uncertified`` runs it anyway).  With ``out`` the certificate is written to
+    ``out/certificate.json`` either way."""
+    import json
+
+    from agent.safety.certificate import certify_scenario
+
+    cert = certify_scenario(sc)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "certificate.json").write_text(json.dumps(cert.as_dict(), indent=2, default=float))
+    if cert.verdict == "valid":
+        return None
+    return f"{source}: not certified ({cert.verdict}): {cert.reason}; `corral check {source}` explains, --uncertified runs it anyway"
+
+
 def run_inproc_cli(sc: Scenario, args: argparse.Namespace, env: Settings) -> dict:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -74,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer-url", default=None, help="Rerun gRPC URL for --viewer connect")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     p.add_argument("--log-level", default="WARNING")
+    p.add_argument("--uncertified", action="store_true",
+                   help="run the reference filter even when `corral check` cannot certify the scenario")
     add_zenoh_arguments(p)
     return p
 
@@ -87,6 +108,13 @@ def main(argv: list[str]) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"corral: {exc}", file=sys.stderr)
         return 2
+    if sc.safety.filter == "reference":
+        refusal = refuse_uncertified(sc, args.scenario, Path(args.out))
+        if refusal and args.uncertified:
+            log.warning("running uncertified: %s", refusal)
+        elif refusal:
+            print(f"corral: {refusal}", file=sys.stderr)
+            return 2
     if args.transport == "zenoh":
         from .launcher import run_zenoh_cli
 

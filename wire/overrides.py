@@ -7,14 +7,16 @@ the benchmarks and the tests change a scenario the same way, without building fa
 
 from __future__ import annotations
 
+import typing
+
 import msgspec
 
-from .scenario import Scenario, ScenarioError
+from .scenario import FilterName, Scenario, ScenarioError
 
 __all__ = ["with_overrides"]
 
 #: the filter and barrier names the controller knows (``corral run --filter/--barrier``)
-FILTERS = ("ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none")
+FILTERS = typing.get_args(FilterName)
 BARRIERS = ("paper", "ecbf")
 
 

@@ -42,7 +42,7 @@ __all__ = [
     "MODEL_NPARAM",
 ]
 
-FilterName = Literal["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
+FilterName = Literal["reference", "ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
 BarrierName = Literal["paper", "ecbf"]
 MarginsMode = Literal["derived", "fixed"]
 ModelKind = Literal["planar2", "pointmass"]
@@ -92,8 +92,43 @@ class Control(_Base):
     tau_max: float = 200.0
 
 
+class ReferenceConf(_Base):
+    """``[safety.reference]``: the bounds of every follower's reference r_i (a double integrator)."""
+
+    #: sup |r'| (units/s): how fast a follower may go; the tube radius grows with it
+    v_max: float = 1.0
+    #: sup |r''| (units/s^2)
+    a_max: float = 1.0
+
+
+class PlannerConf(_Base):
+    """``[safety.planner]``: the committed plan of the reference (agent/safety/committed.py)."""
+
+    #: spacing of the plan's knots (s), rounded to whole control periods
+    step_s: float = 0.1
+    #: knots per plan (the plan covers horizon * step_s seconds and ends at rest in a haven)
+    horizon: int = 20
+    #: how often a new plan is tried (s), rounded to whole knots
+    replan_s: float = 0.1
+
+
+class TrackerConf(_Base):
+    """``[safety.tracker]``: the law (11)-(12) that tracks the reference (agent/law/tracking.py).
+    Unset gains are chosen from the parameter box (agent.safety.tube.choose_gains)."""
+
+    #: inertia-weighted feedback gain k (1/s): tau = Y theta_hat - k M(q, theta_c) s
+    k: float | None = None
+    #: Lambda (1/s) of the sliding variable s = dq - r' + Lambda (q - r)
+    lam: float | None = None
+
+
 class Safety(_Base):
-    filter: FilterName = "ob-cbf"
+    #: "reference": safety on a certified reference with committed plans (the default); the others
+    #: are the paper's filter and its baselines on the torque (docs/safety.md)
+    filter: FilterName = "reference"
+    reference: ReferenceConf = msgspec.field(default_factory=ReferenceConf)
+    planner: PlannerConf = msgspec.field(default_factory=PlannerConf)
+    tracker: TrackerConf = msgspec.field(default_factory=TrackerConf)
     barrier: BarrierName = "ecbf"
     xi: float = 0.1
     delta: float = 0.1
@@ -316,6 +351,15 @@ def _validate(sc: Scenario, source: str) -> None:
         _finite(source, f"safety.{key}", getattr(s, key), nonneg=True)
     if s.gp_window < 2:
         raise _fail(source, "safety.gp_window", "must be >= 2")
+    _finite(source, "safety.reference.v_max", s.reference.v_max, positive=True)
+    _finite(source, "safety.reference.a_max", s.reference.a_max, positive=True)
+    _finite(source, "safety.planner.step_s", s.planner.step_s, positive=True)
+    _finite(source, "safety.planner.replan_s", s.planner.replan_s, positive=True)
+    if s.planner.horizon < 2:
+        raise _fail(source, "safety.planner.horizon", "must be >= 2 knots")
+    for key in ("k", "lam"):
+        if getattr(s.tracker, key) is not None:
+            _finite(source, f"safety.tracker.{key}", getattr(s.tracker, key), positive=True)
 
     ids: dict[int, str] = {}
     for i, ld in enumerate(sc.leader):

@@ -44,6 +44,23 @@ class FollowerController:
     """One follower's control law; state is private, inputs arrive as arguments."""
 
     def __init__(self, spec: FollowerSpec) -> None:
+        self._init_coupling(spec)
+        d = self.d
+        self.filter: SafetyFilter = make_filter(spec)
+        self.tau_prev = np.zeros(d)
+        # follower-follower rows: the rows of _nbr that are followers, in the filter's order
+        pp = getattr(self.filter, "pairs", None)
+        self._pair_rows = [self._nbr_row[n] for n in pp.neighbours] if pp is not None else []
+        # a filter that tracks its own nominal at times (agent.safety.haven) compensates with the adaptive estimate
+        self._wants_estimate = getattr(self.filter, "haven", None) is not None
+        # the scalar law of d = 2 (_step2) when the model offers its regressor products in floats
+        law2 = getattr(spec.model, "regress2", None)
+        self._law2 = law2 if d == 2 and self.lo.size == 3 and law2 is not None else None
+        self._box = (self.lo.tolist(), self.hi.tolist())
+
+    def _init_coupling(self, spec: FollowerSpec) -> None:
+        """The state every law on the delayed graph keeps: the estimates, the own history that pairs
+        each neighbour sample with the own state of its tick, the newest sample per in-neighbour."""
         self.spec = spec
         d = spec.model.dof
         self.d = d
@@ -57,22 +74,15 @@ class FollowerController:
         self._nbr_row = {nid: r for r, nid in enumerate(spec.neighbors)}
         self._nbr = np.zeros((len(spec.neighbors), 3 * d))
         self._nbr_seq = [-1] * len(spec.neighbors)
-        self.filter: SafetyFilter = make_filter(spec)
-        self.tau_prev = np.zeros(d)
-        # follower-follower rows: the rows of _nbr that are followers, in the filter's order
-        pp = getattr(self.filter, "pairs", None)
-        self._pair_rows = [self._nbr_row[n] for n in pp.neighbours] if pp is not None else []
-        # a filter that tracks its own nominal at times (agent.safety.haven) compensates with the adaptive estimate
-        self._wants_estimate = getattr(self.filter, "haven", None) is not None
-        # the scalar law of d = 2 (_step2) when the model offers its regressor products in floats
-        law2 = getattr(spec.model, "regress2", None)
-        self._law2 = law2 if d == 2 and self.lo.size == 3 and law2 is not None else None
-        self._box = (self.lo.tolist(), self.hi.tolist())
         self._ahead: list[NeighborState] = []  # messages stamped after the tick being stepped (_receive)
         self._k_last: int | None = None  # the last tick stepped (the integrators' period, _period)
         # the longest stretch (6) and (12) integrate in one step: forward Euler of (6) stays stable
         # (lam * in-degree * h < 1) with a factor 2 to spare
         self._h_max = 0.5 / (max(spec.gains.lam, 1e-12) * max(1, len(spec.neighbors)))
+
+    def published_state(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the neighbours' law reads at this tick: the measured (q, dq) and the observer's v_hat."""
+        return q, dq, self.v_hat
 
     @property
     def qp(self) -> SafetyQP | None:

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.law.controller import FollowerController
+from agent.law.make import make_controller
 from agent.process.inbox import NeighbourInbox
 from agent.setup import follower_specs
 from agent.spec import FollowerSpec, ObstacleState
@@ -102,7 +103,7 @@ def _sent_by_owner(msg: StateMsg | CtlMsg, key: str, state_keys: dict[int, str],
 def _warm_up(spec: FollowerSpec, sc: Scenario) -> None:
     """A few throwaway steps of a second controller: imports, solver set-up and caches
     are paid before the start, not in the first realtime periods."""
-    ctrl = FollowerController(spec)
+    ctrl = make_controller(spec)
     fo = next(f for f in sc.follower if f.id == spec.agent_id)
     ob = PathSet([o.position for o in sc.obstacle], sc.dof, sc.run.control_period_s).at_tick(0)
     q = np.array(fo.q0, dtype=float)
@@ -136,7 +137,7 @@ class AgentLoop(NodeLoop):
         self.sc, self.id, self.conf = sc, agent_id, conf
         self.index = sc.follower_ids.index(agent_id)
         spec = follower_specs(sc, only=self.index)[0]
-        self.ctrl = FollowerController(spec)
+        self.ctrl = make_controller(spec)
         _warm_up(spec, sc)
         self.dt = sc.run.control_period_s
         #: ticks between checkpoints of what this incarnation detected (5 simulated seconds), each follower
@@ -242,7 +243,8 @@ class AgentLoop(NodeLoop):
         dq = np.array(tick.dq[i], dtype=float)
         if self.plan:
             node.clock_offset_s = self.plan.clock_offset_s(self.id, k)
-        node.put(self.state_key, StateMsg(node.hdr(k), self.id, tick.q[i], tick.dq[i], ctrl.v_hat.tolist()))
+        pq, pdq, pv = ctrl.published_state(q, dq)  # the state the neighbours' law reads
+        node.put(self.state_key, StateMsg(node.hdr(k), self.id, pq.tolist(), pdq.tolist(), pv.tolist()))
         if self.conf.clock == "lockstep":
             self._wait_neighbours(k)
         msgs = self.inbox.pop_due(k, time.time())
