@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.law.controller import HISTORY, FollowerController, StepOutput
-from agent.law.tracking import TrackingGains, tracking_step
+from agent.law.tracking import tracking_step
+from agent.safety.tube import TrackingGains
 from agent.safety.committed import CommittedPlanner
 from agent.spec import FollowerSpec, NeighborState, ObstacleState
 from plant.barriers import safety_terms

@@ -33,7 +33,7 @@ from agent.safety.havens import HavenMap, build_haven_map
 from agent.safety.plan import PlanParams, verify
 from agent.safety.reach import reachable_closure
 from agent.safety.tube import ReferenceLimits, TubeCertificate, certify_tube, choose_gains
-from agent.law.tracking import TrackingGains
+from agent.safety.tube import TrackingGains
 from plant.models import ELModel, make_model
 from plant.motion import obstacle_motion
 from plant.params import nominal_parameters, parameter_box

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agent.law.reference_controller import ReferenceController, ReferenceParams
-from agent.law.tracking import TrackingGains
+from agent.safety.tube import TrackingGains
 from agent.spec import FollowerSpec, Gains, NeighborState, ObstacleState
 from plant.barriers import geometry_of
 from plant.models import make_model
