@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wire.param_box import default_box
 from wire.scenario import Scenario
 
 __all__ = ["nominal_parameters", "parameter_box"]
@@ -19,9 +20,16 @@ def nominal_parameters(sc: Scenario) -> np.ndarray:
     return base[None, :] + noise[:, :1]
 
 
-def parameter_box(sc: Scenario, theta0: np.ndarray) -> np.ndarray:
-    """(p, 2) the parameter box a follower knows: ``model.param_bounds``, else a loose box around its nominal."""
+def parameter_box(sc: Scenario, theta0: np.ndarray | None = None) -> np.ndarray:
+    """(p, 2) the parameter box every follower knows: ``model.param_bounds``, else the default box.
+
+    The default box (:func:`wire.param_box.default_box`) is one box for the whole scenario: the
+    scenario's nominal parameters +-50 %, widened by ``model.nominal_noise`` so that it holds every
+    follower's nominal model and shrunk until every corner's inertia is well positive definite.
+    The same box serves the adaptive law's projection (12), the derived margins, the set-membership
+    and ``corral check``; ``theta0`` (a follower's nominal) is accepted for the callers that pass it
+    and lies inside the box by construction.
+    """
     if sc.model.param_bounds is not None:
         return np.asarray(sc.model.param_bounds, dtype=float)
-    # without known bounds the projection is a loose box around the nominal model
-    return np.stack([theta0 - 10.0 * np.abs(theta0) - 1.0, theta0 + 10.0 * np.abs(theta0) + 1.0], axis=1)
+    return default_box(sc.model.kind, sc.model.nominal_params, sc.model.nominal_noise)

@@ -10,7 +10,7 @@ one line naming the file and the key, e.g.::
 
 from __future__ import annotations
 
-import itertools
+import logging
 import math
 import re
 import tomllib
@@ -23,6 +23,8 @@ import numpy as np
 
 from .bounds import rate_bound
 from .expr import Expr, ExprError
+from .interval import eval_interval, sup_bound
+from .param_box import default_box, first_singular_corner, nominal_spread
 
 __all__ = [
     "ScenarioError",
@@ -207,13 +209,9 @@ class Scenario(_Base, kw_only=True):
 
 _LOC = re.compile(r" - at `\$(.*)`$")
 
-
-def _min_inertia_det(kind: str, theta: tuple[float, ...]) -> float:
-    """Smallest det M over configurations (planar2: a3 (a1 - a3) - a2^2 cos^2 q2; pointmass: m^2)."""
-    if kind == "planar2":
-        a1, a2, a3 = theta
-        return a3 * (a1 - a3) - a2 * a2 if a3 > 0 else -1.0
-    return theta[0] ** 2 if theta[0] > 0 else -1.0
+#: warnings of a scenario that loads (a delay clipped at 0 over part of the run, true parameters
+#: outside the default box): logged, never raised
+log = logging.getLogger("wire.scenario")
 
 
 def _loc_from_msgspec(message: str) -> tuple[str, str]:
@@ -286,14 +284,15 @@ def _validate(sc: Scenario, source: str) -> None:
         for i, pair in enumerate(sc.model.param_bounds):
             if len(pair) != 2 or not all(math.isfinite(x) for x in pair) or pair[0] > pair[1]:
                 raise _fail(source, f"model.param_bounds[{i}]", "must be [lo, hi] with lo <= hi")
-        corners = itertools.product(*sc.model.param_bounds)
-        bad = next((c for c in corners if _min_inertia_det(sc.model.kind, c) <= 0.0), None)
+        bad = first_singular_corner(sc.model.kind, sc.model.param_bounds)
         if bad is not None:
             raise _fail(source, "model.param_bounds", f"the box contains {list(bad)}, whose inertia is not positive definite (Property 2)")
         for key in ("true_params", "nominal_params"):
             vals = getattr(sc.model, key)
             if not all(lo <= v <= hi for v, (lo, hi) in zip(vals, sc.model.param_bounds)):
                 raise _fail(source, "model.param_bounds", f"does not contain model.{key} {vals}")
+    else:
+        _check_default_box(sc, source)
     c = sc.control
     for key in ("sigma", "lam", "K", "Xi", "tau_max"):
         _finite(source, f"control.{'lambda' if key == 'lam' else key}", getattr(c, key), positive=True)
@@ -403,6 +402,8 @@ def _validate(sc: Scenario, source: str) -> None:
                 f"delay_class[{ci}].delay_s",
                 f"|dT/dt| reaches {gamma:.3g} >= 1, which breaks Assumption 2 (messages would overtake each other)",
             )
+    for ci, dc in enumerate(sc.delay_class):
+        _check_delay_sign(source, f"delay_class[{ci}].delay_s", Expr(dc.delay_s), dc.noise_s, sc.run.duration_s)
     for i, ob in enumerate(sc.obstacle):
         key = f"obstacle[{i}]"
         if len(ob.position) != d:
@@ -417,6 +418,54 @@ def _validate(sc: Scenario, source: str) -> None:
         if not all(math.isfinite(x) for x in con.a) or not any(con.a):
             raise _fail(source, f"{key}.a", "must be finite and not all zero")
         _finite(source, f"{key}.b", con.b)
+
+
+def _check_default_box(sc: Scenario, source: str) -> None:
+    """Property 2 without ``model.param_bounds``: the plant's and every follower's nominal inertia
+    positive definite (the default box, :func:`wire.param_box.default_box`, is built around them)."""
+    m = sc.model
+    where = " (at q2 = 0)" if m.kind == "planar2" else ""
+    if first_singular_corner(m.kind, [[v, v] for v in m.true_params]) is not None:
+        raise _fail(source, "model.true_params", f"{list(m.true_params)} has an inertia that is not positive "
+                    f"definite{where} (Property 2)")
+    bad = first_singular_corner(m.kind, nominal_spread(m.nominal_params, m.nominal_noise))
+    if bad is not None:
+        spread = f" +- nominal_noise {m.nominal_noise:g}" if m.nominal_noise > 0 else ""
+        raise _fail(source, "model.nominal_params", f"{list(m.nominal_params)}{spread} reaches the corner "
+                    f"{[float(x) for x in bad]}, whose inertia is not positive definite{where} (Property 2)")
+    box = default_box(m.kind, m.nominal_params, m.nominal_noise)
+    if not all(lo <= v <= hi for v, (lo, hi) in zip(m.true_params, box)):
+        log.warning("%s: model.true_params %s lie outside the default parameter box %s (no model.param_bounds): "
+                    "the adaptive law's projection cannot reach them", source, list(m.true_params),
+                    [[round(float(lo), 6), round(float(hi), 6)] for lo, hi in box])
+
+
+def _check_delay_sign(source: str, key: str, expr: Expr, noise_s: float, duration_s: float) -> None:
+    """A delay T(t) = expression + noise in [0, noise_s] is clipped at 0 where it is negative.
+
+    Never positive over the run (and negative somewhere): a load error, the schedule says nothing.
+    Negative over part of the run: a logged warning with the share of the run's time, measured on
+    a grid of 0.01 s (at most 100001 points).  "Never positive" is confirmed by interval
+    arithmetic (:func:`wire.interval.sup_bound`), so a grid that misses a short positive bump
+    cannot refuse a good schedule.
+    """
+    ts = np.linspace(0.0, duration_s, max(2, min(100_001, int(duration_s / 0.01) + 1)))
+    vals = expr.jet_array(ts)[0]
+    lo_share = float(np.mean(vals + noise_s < 0.0))  # clipped whatever the noise
+    hi_share = float(np.mean(vals < 0.0))  # clipped where the noise is 0
+    if hi_share == 0.0:
+        return
+    if float(vals.max()) + noise_s <= 0.0:
+        node = expr.ast
+        upper, _ = sup_bound(lambda t: eval_interval(node, t)[0], expr, 0.0, duration_s, tol=1e-9)
+        if upper + noise_s <= 1e-9:
+            raise _fail(source, key, f"{expr.text!r} plus its noise (<= {noise_s:g} s) is never positive over "
+                        f"the run's {duration_s:g} s: every message would be clipped to 0 delay")
+    if noise_s == 0.0 or lo_share == hi_share:
+        share = f"{100.0 * hi_share:.1f} % of the run's time"
+    else:
+        share = f"{100.0 * lo_share:.1f} % to {100.0 * hi_share:.1f} % of the run's time (with its noise in [0, {noise_s:g}] s)"
+    log.warning("%s: %s: %r is negative over %s: the delay is clipped at 0 there", source, key, expr.text, share)
 
 
 def loads_scenario(text: str | bytes, source: str = "<scenario>") -> Scenario:

@@ -17,6 +17,7 @@ from agent.safety.margins import Passage, ScenarioCheck, model_bounds, row_margi
 from agent.safety.reach import reachable_closure
 from plant.models import make_model
 from plant.motion import delay_bound, obstacle_motion
+from plant.params import nominal_parameters, parameter_box
 from wire.expr import Expr
 from wire.scenario import Scenario
 
@@ -27,8 +28,6 @@ __all__ = ["check_scenario", "reference_margins"]
 
 
 def _nominals(sc: Scenario) -> np.ndarray:
-    from plant.params import nominal_parameters
-
     return nominal_parameters(sc)
 
 
@@ -40,11 +39,8 @@ def reference_margins(sc: Scenario) -> tuple[dict[str, float], np.ndarray, dict]
     """
     nominals = _nominals(sc)
     model = make_model(sc.model.kind)
-    if sc.model.param_bounds is None:
-        box = np.stack([np.minimum(nominals.min(axis=0), sc.model.true_params),
-                        np.maximum(nominals.max(axis=0), sc.model.true_params)], axis=1)
-    else:
-        box = np.asarray(sc.model.param_bounds, float)
+    # the followers' own box (what the filter projects onto), never the true parameters
+    box = parameter_box(sc)
     mb = model_bounds(model, box, nominals)
     mo = obstacle_motion(sc)
     T = sc.run.control_period_s
@@ -73,7 +69,7 @@ def reference_margins(sc: Scenario) -> tuple[dict[str, float], np.ndarray, dict]
         margins["pair_distance_min_units"] = 2.0 * sc.safety.agent_radius
         margins["pair_delay_margin_units"] = 2.0 * vmax * phi
         margins["speed_max_units_per_s"] = vmax
-    return margins, so, {"mb": mb, "mo": mo, "rows": rm}
+    return margins, so, {"mb": mb, "mo": mo, "rows": rm, "box": box}
 
 
 def _obstacle_paths(sc: Scenario, ts: np.ndarray) -> np.ndarray:
@@ -126,6 +122,10 @@ def check_scenario(sc: Scenario) -> ScenarioCheck:
             if float(ai @ aj) / (ni * nj) < -1.0 + 1e-9:  # opposite normals: a corridor
                 gap = np.array([sc.constraint[i].b / ni + sc.constraint[j].b / nj])
                 add(no + i, no + j, gap, np.full((1, sc.dof), np.nan), True)
+    if sc.model.param_bounds is None:
+        box = ", ".join(f"[{lo:.4g}, {hi:.4g}]" for lo, hi in raw["box"])
+        notes.append(f"parameter box (no model.param_bounds: the default box of plant.params.parameter_box, "
+                     f"the one the filter uses): [{box}]")
     impossible, reason = _feasibility(sc, margins, raw, standoff, notes)
     return ScenarioCheck(margins=margins, passages=passages, impossible=impossible, reason=reason, notes=notes)
 
