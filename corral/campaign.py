@@ -25,6 +25,8 @@ from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from agent.safety.checks import check_scenario
 from wire.overrides import with_overrides as shared_overrides
 from wire.scenario import Scenario, load_scenario
@@ -36,7 +38,8 @@ __all__ = ["Job", "run_one", "run_all", "row_of", "campaign_record", "pre_run_ch
 
 #: the keys of a row of campaign.json (the contract of issue 12, then what helps reading it)
 ROW_KEYS = ("file", "seed", "min_s", "violations", "containment_error", "infeasible", "slack", "impossible", "reason",
-            "model", "followers", "containment_error_max", "fallbacks", "violating_pairs", "wall_s", "error", "first_violations")
+            "model", "followers", "containment_error_max", "fallbacks", "violating_pairs", "wall_s", "error", "first_violations",
+            "containment_bound", "containment_excess")
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,9 @@ def row_of(file: str, sc: Scenario, summary: dict, impossible: bool | None, reas
         "wall_s": summary["wall_s"],
         "error": None,
         "first_violations": [],
+        # the lower bound of the containment error for any safe controller, and the excess over it
+        "containment_bound": ce.get("bound_mean"),
+        "containment_excess": ce.get("excess_mean"),
     }
 
 
@@ -221,9 +227,12 @@ def campaign_record(rows: list[dict], *, filter_name: str | None, duration_s: fl
     def rate(rs: list[dict]) -> float | None:
         return sum(1 for r in rs if r["violations"] > 0) / len(rs) if rs else None
 
+    excess = sorted(r["containment_excess"] for r in ran if r.get("containment_excess") is not None)
     return {
         "scenarios": rows,
         "violation_rate": rate(ran),
+        # the median over the scenarios of the mean excess of the containment error over its lower bound
+        "excess_median": float(np.median(excess)) if excess else None,
         "violation_rate_possible": rate(possible),
         "violated": [r["file"] for r in ran if r["violations"] > 0],
         "impossible": [r["file"] for r in ran if r["impossible"]],

@@ -104,18 +104,19 @@ def print_table(record: dict, console: Console | None = None) -> None:
     console = console or Console(width=max(Console().width, 160))
     t = Table(title=f"campaign (filter={record['filter'] or 'file'}, duration={_fmt(record['duration_s']) if record['duration_s'] else 'file'})")
     for col in ("file", "seed", "model", "followers", "min s", "violations", "containment err mean / max",
-                "QP infeasible", "slack", "impossible"):
+                "bound / excess", "QP infeasible", "slack", "impossible"):
         t.add_column(col, justify="left" if col in ("file", "model") else "right", no_wrap=True)
     for r in record["scenarios"]:
         name = Path(r["file"]).name
         if r["error"] is not None:
-            t.add_row(name, *["-"] * 8, "[red]error[/red]")
+            t.add_row(name, *["-"] * 9, "[red]error[/red]")
             continue
         v = r["violations"]
         t.add_row(name, _fmt(r["seed"]), r["model"], _fmt(r["followers"]),
                   f"[red]{_fmt(r['min_s'])}[/red]" if r["min_s"] is not None and r["min_s"] <= 0 else _fmt(r["min_s"]),
                   f"[red]{v}[/red]" if v else str(v),
                   f"{_fmt(r['containment_error'])} / {_fmt(r['containment_error_max'])}",
+                  f"{_fmt(r.get('containment_bound'))} / {_fmt(r.get('containment_excess'))}",
                   _fmt(r["infeasible"]), _fmt(r["slack"]),
                   "?" if r["impossible"] is None else _fmt(r["impossible"]))
     console.print(t)
@@ -135,7 +136,8 @@ def summary_line(record: dict) -> str:
     return (f"{len(rows)} scenarios: {len(record['violated'])} violated"
             f" (rate {'-' if rate is None else f'{rate:.2f}'}; {len(violated_possible)} of them not called impossible),"
             f" {len(record['impossible'])} impossible, {len(record['errors'])} errors,"
-            f" {sum(r['violations'] for r in ran)} violating pairs in all; wall {record['wall_s']:.0f} s")
+            f" {sum(r['violations'] for r in ran)} violating pairs in all;"
+            f" containment excess median {_fmt(record.get('excess_median'))}; wall {record['wall_s']:.0f} s")
 
 
 def main(argv: list[str]) -> int:

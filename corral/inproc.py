@@ -103,6 +103,7 @@ class Swarm:
         theta_hat = np.array([c.theta_hat for c in self.controllers])
         self.core.close(k, w.q, w.dq, lp, op, s_all, modes, taus, theta_hat)
         w.advance(taus)
+        self.core.substeps(w.substep_t, w.substep_s)
         self.k += 1
 
     def digest(self) -> str:

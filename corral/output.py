@@ -60,6 +60,8 @@ def print_summary(summary: dict, console: Console | None = None) -> None:
         ("min s overall", summary["min_s"]["overall"]),
         ("containment error final / mean / max", f"{_fmt(ce['final'])} / {_fmt(ce['mean'])} / {_fmt(ce['max'])}"),
         ("containment error with no barrier active: mean / max", f"{_fmt(ce['free_mean'])} / {_fmt(ce['free_max'])}"),
+        ("containment lower bound (any safe controller) mean / max; excess mean",
+         f"{_fmt(ce.get('bound_mean'))} / {_fmt(ce.get('bound_max'))}; {_fmt(ce.get('excess_mean'))}"),
         ("QP active fraction", qp["active_frac"]),
         ("QP solver calls / infeasible / fallbacks", f"{qp['solver_calls']} / {qp['infeasible']} / {qp['fallbacks']}"),
         ("largest applied torque component", summary["tau_max"]),

@@ -1,4 +1,4 @@
-"""Run metrics: containment error (17), every s_k per follower, pair distances, QP activity, timing.
+"""Run metrics: containment error (17) and its lower bound, every s_k per follower, pair distances, QP activity, timing.
 
 A pure accumulator fed once per tick; :meth:`Metrics.summary` returns the
 ``summary.json`` dictionary.  The same accumulator serves the in-process run
@@ -85,6 +85,12 @@ class Metrics:
         #: followers closer than this (2 agent_radius) collide; 0: no pair check
         self.pair_distance = pair_distance
         self.pair_violated = np.zeros(self._pairs[0].size, dtype=bool)
+        # the containment error's lower bound for any safe controller (plant.free_set), sampled
+        self.bound_n = 0
+        self.bound_sum = 0.0
+        self.bound_max = 0.0
+        self.excess_sum = 0.0
+        self.bound_empty = 0  # samples at which the free set was empty (no bound)
 
     def observe(self, t: float, s: np.ndarray, err: np.ndarray, modes: list[str], tau: np.ndarray,
                 q: np.ndarray | None = None) -> None:
@@ -117,6 +123,27 @@ class Metrics:
             self.err_free_n += 1
         self.tau_max = max(self.tau_max, float(np.abs(tau).max()))
 
+    def observe_substeps(self, ts: np.ndarray, s: np.ndarray) -> None:
+        """The true s (n, m, nb) at the plant's substep ends ``ts`` (n,): min s and violations
+        over the plant's whole trajectory, not only at the control ticks."""
+        j = np.argmin(s, axis=0)
+        low = np.take_along_axis(s, j[None], axis=0)[0]
+        below = low < self.min_s
+        self.min_s = np.where(below, low, self.min_s)
+        self.min_s_t = np.where(below, np.asarray(ts)[j], self.min_s_t)
+        self.ever_violated |= np.any(s <= 0.0, axis=0)
+
+    def observe_bound(self, bound: float, err: float) -> None:
+        """One sample of the lower bound (the largest distance of a target to the free set) beside
+        the containment error ``err`` (the largest over the followers) at the same tick."""
+        if not np.isfinite(bound):
+            self.bound_empty += 1
+            return
+        self.bound_n += 1
+        self.bound_sum += bound
+        self.bound_max = max(self.bound_max, bound)
+        self.excess_sum += err - bound
+
     def summary(self) -> dict:
         per = {
             str(fid): {name: float(self.min_s[i, j]) for j, name in enumerate(self.names)}
@@ -130,6 +157,11 @@ class Metrics:
                 "free_mean": self.err_free_sum / self.err_free_n if self.err_free_n else None,
                 "free_max": float(self.err_free_max) if self.err_free_n else None,
                 "free_fraction": self.err_free_n / max(self.ticks, 1),
+                "bound_mean": self.bound_sum / self.bound_n if self.bound_n else None,
+                "bound_max": self.bound_max if self.bound_n else None,
+                "excess_mean": self.excess_sum / self.bound_n if self.bound_n else None,
+                "bound_samples": self.bound_n,
+                "bound_empty": self.bound_empty,
             },
             "min_s": {
                 "overall": float(self.min_s.min()) if self.min_s.size else None,

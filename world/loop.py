@@ -251,6 +251,7 @@ class WorldLoop(NodeLoop):
                 self.core.timing(cmd.step_ns, cmd.qp_ns, cmd.stale)
         self.core.close(k, w.q, w.dq, lp, ob[0], s_all, modes, taus, self.theta_hat)
         w.advance(taus)
+        self.core.substeps(w.substep_t, w.substep_s)
         self.taus_held = taus
 
     def progress(self, k: int) -> None:

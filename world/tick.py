@@ -21,6 +21,7 @@ import numpy as np
 from netem.schedule import DelaySchedule
 from netem.topology import build_links, class_schedules
 from plant.barriers import Geometry, geometry_of
+from plant.free_set import free_set_distance
 from plant.graph import build_graph
 from runtime.metrics import Metrics
 from wire.derived import barrier_names
@@ -38,6 +39,9 @@ KEYS = ("t", "q", "dq", "target", "leaders", "obstacles", "s", "err", "tau", "mo
 ACTIVE_MODES = ("qp", "slack", "brake")
 #: ticks between recorded frames unless the caller says otherwise
 RECORD_EVERY = 10
+#: ticks between samples of the containment error's lower bound (plant.free_set; fixed, so the
+#: summary does not depend on the recording rate)
+BOUND_EVERY = 10
 
 
 def true_s(q: np.ndarray, ob_p: np.ndarray, geom: Geometry) -> np.ndarray:
@@ -97,6 +101,10 @@ class TickCore:
         target = self.W @ leaders_p
         err = np.linalg.norm(q - target, axis=1)
         self.metrics.observe(t, s, err, modes, tau, q)
+        if k % BOUND_EVERY == 0 and target.shape[1] == 2:
+            g = self.geom
+            bound = free_set_distance(target, obstacles_p, g.radii, g.con_a, g.con_b)
+            self.metrics.observe_bound(float(bound.max()), float(err.max()))
         if k % self.record_every == 0:
             frame = {
                 "t": t, "q": q.copy(), "dq": dq.copy(), "target": target, "leaders": leaders_p.copy(),
@@ -108,6 +116,11 @@ class TickCore:
             if self.on_frame is not None:
                 self.on_frame(frame)
         return err
+
+    def substeps(self, ts: np.ndarray, s: np.ndarray) -> None:
+        """The true s (n, m, nb) at the plant's substep ends ``ts`` (n,) of the period just integrated."""
+        if s.size:
+            self.metrics.observe_substeps(ts, s)
 
     def timing(self, step_ns: int, qp_ns: int, stale: int) -> None:
         """One follower's step timing and stale inputs (the world counts only commands for their own tick)."""
