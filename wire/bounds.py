@@ -28,12 +28,9 @@ def rate_bound(expr: Expr, noise_s: float, noise_rate: float, duration_s: float)
     """
     ts = _grid(duration_s)
     h = float(ts[1] - ts[0])
-    d1 = 0.0
-    d2 = 0.0
-    for t in ts:
-        _, a, b = expr.jet(float(t))
-        d1 = max(d1, abs(a))
-        d2 = max(d2, abs(b))
+    jets = expr.jet_array(ts)  # vectorised: the same jets as expr.jet point by point
+    d1 = float(np.max(np.abs(jets[1])))
+    d2 = float(np.max(np.abs(jets[2])))
     return d1 + 0.5 * h * d2 + 0.5 * noise_s * noise_rate
 
 

@@ -52,7 +52,7 @@ def hull_distance(point: np.ndarray, vertices: np.ndarray) -> float:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(min_value=0, max_value=10**9), st.sampled_from([30.0, 120.0, 300.0]))
+@given(st.integers(min_value=0, max_value=999), st.sampled_from([30.0, 120.0, 300.0]))  # seeds >= 1000: held out
 def test_every_generated_file_passes_the_loader(seed: int, duration_s: float) -> None:
     sc = loads_scenario(generate_toml(seed, duration_s), f"seed {seed}")
     assert sc.run.duration_s == duration_s
@@ -60,7 +60,7 @@ def test_every_generated_file_passes_the_loader(seed: int, duration_s: float) ->
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.integers(min_value=0, max_value=10**9))
+@given(st.integers(min_value=0, max_value=999))
 def test_same_seed_same_file_and_the_text_round_trips(seed: int) -> None:
     text = generate_toml(seed)
     assert generate_toml(seed) == text
@@ -78,7 +78,7 @@ def test_different_seeds_give_different_scenarios() -> None:
 def test_the_ranges_are_covered() -> None:
     scs = [scenario(s) for s in SEEDS]
     assert {sc.model.kind for sc in scs} == {"planar2", "pointmass"}
-    assert {len(sc.follower) for sc in scs} == set(range(3, 13))
+    assert {len(sc.follower) for sc in scs} == set(range(3, 21))
     assert {len(sc.delay_class) for sc in scs} == set(range(3, 9))
     assert {len(sc.leader) for sc in scs} <= set(range(3, 6))
     forms = {"abs(sin(", "sin(", "cos("}
@@ -87,8 +87,26 @@ def test_the_ranges_are_covered() -> None:
     assert any("t" not in dc.delay_s for sc in scs for dc in sc.delay_class)  # constants too
     assert all(sc.constraint for sc in scs)
     # parameter mismatch up to the edge of the box: some true parameter sits exactly on an edge
-    on_edge = sum(any(v in (lo, hi) for v, (lo, hi) in zip(sc.model.true_params, sc.model.param_bounds)) for sc in scs)
-    assert on_edge > len(scs) // 2
+    boxed = [sc for sc in scs if sc.model.param_bounds is not None]
+    on_edge = sum(any(v in (lo, hi) for v, (lo, hi) in zip(sc.model.true_params, sc.model.param_bounds)) for sc in boxed)
+    assert on_edge > len(boxed) // 2
+    # what users write: optional keys left out, both models with and without a box, every period
+    assert {(sc.model.kind, sc.model.param_bounds is None) for sc in scs} == set(itertools.product(
+        ("planar2", "pointmass"), (False, True)))
+    texts = [generate_toml(s) for s in SEEDS]
+    assert sum("tau_max =" not in t for t in texts) > 10 and sum("tau_max =" in t for t in texts) > 10
+    assert any(t.count("noise_s =") < t.count("[[delay_class]]") for t in texts)
+    assert {sc.run.control_period_s for sc in scs} == {round(0.01 + 0.005 * i, 3) for i in range(9)}
+    # moving obstacles 2-5 times faster than the swarm (the leaders' speed), and schedules near Assumption 2
+    fast = 0
+    for sc in scs:
+        ts = np.linspace(0.0, sc.run.duration_s, 121)
+        v_lead = max(np.linalg.norm([Expr(x).jet(t)[1] for x in ld.position]) for ld in sc.leader for t in ts[:3])
+        v_ob = [max(np.linalg.norm([Expr(x).jet(t)[1] for x in ob.position]) for t in ts[:3]) for ob in sc.obstacle]
+        fast += any(2.0 * v_lead - 1e-9 <= v <= 5.0 * v_lead + 1e-9 for v in v_ob)
+    assert fast > len(scs) // 4
+    rates = [rate_bound(Expr(dc.delay_s), dc.noise_s, dc.noise_rate, sc.run.duration_s) for sc in scs for dc in sc.delay_class]
+    assert max(rates) > 0.85 and max(rates) < 1.0
 
 
 @pytest.mark.parametrize("seed", SEEDS[:25])
@@ -125,11 +143,12 @@ def test_paths_are_smooth_and_delays_obey_assumption_2(seed: int) -> None:
             assert np.abs(jets[:, 1]).max() < 0.35 and np.abs(jets[:, 2]).max() < 0.01
     for ob in sc.obstacle:  # obstacles: bounded speed and acceleration too (what a filter can be asked to beat)
         jets = np.array([[Expr(x).jet(t) for x in ob.position] for t in np.linspace(0, sc.run.duration_s, 241)])
-        assert np.linalg.norm(jets[:, :, 1], axis=1).max() < 0.6 and np.linalg.norm(jets[:, :, 2], axis=1).max() < 0.05
+        # the fast ones at up to 5 times the swarm's 0.3 units/s
+        assert np.linalg.norm(jets[:, :, 1], axis=1).max() < 1.6 and np.linalg.norm(jets[:, :, 2], axis=1).max() < 0.05
     for dc in sc.delay_class:
         values = [Expr(dc.delay_s).jet(t)[0] for t in np.linspace(0, sc.run.duration_s, 1201)]
-        assert min(values) >= -1e-9 and max(values) + dc.noise_s <= 0.8
-        assert rate_bound(Expr(dc.delay_s), dc.noise_s, dc.noise_rate, sc.run.duration_s) <= 0.6 + 1e-9
+        assert min(values) >= -1e-9 and max(values) + dc.noise_s <= 1.1  # up to 0.8 s; 1.1 s at the rate limit
+        assert rate_bound(Expr(dc.delay_s), dc.noise_s, dc.noise_rate, sc.run.duration_s) < 0.95
 
 
 @pytest.mark.parametrize("seed", SEEDS[:25])
@@ -171,3 +190,37 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path: Path, argv: list[str]) -
 def test_the_default_campaign_seeds_load() -> None:
     for seed in range(1, 51):  # `corral campaign --generate 50` uses seeds 1..50
         loads_scenario(generate_toml(seed), f"gen-{seed:04d}")
+
+
+def _valid(seed: int) -> None:
+    """Loads through the loader, with no warning (no clipped delay, true parameters inside the
+    followers' box) and the default box of a file without param_bounds positive definite."""
+    import logging
+
+    from plant.params import parameter_box
+    from wire.param_box import first_singular_corner
+
+    log = logging.getLogger("wire.scenario")
+    seen: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = seen.append  # type: ignore[method-assign]
+    log.addHandler(handler)
+    try:
+        sc = loads_scenario(generate_toml(seed), f"gen-{seed:04d}")
+    finally:
+        log.removeHandler(handler)
+    assert not seen, [r.getMessage() for r in seen]
+    box = parameter_box(sc)
+    assert first_singular_corner(sc.model.kind, box) is None
+    assert all(lo <= v <= hi for v, (lo, hi) in zip(sc.model.true_params, box))
+
+
+@pytest.mark.parametrize("seed", range(1, 51))  # the development seeds
+def test_every_development_seed_loads_and_is_valid(seed: int) -> None:
+    _valid(seed)
+
+
+@pytest.mark.slow
+def test_two_hundred_seeds_load_and_are_valid() -> None:
+    for seed in range(200):  # below 1000: the held-out seeds are never generated here
+        _valid(seed)
