@@ -107,7 +107,7 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
     thetas = nominal_parameters(sc)
     c, s = sc.control, sc.safety
     gains = Gains(sigma=c.sigma, lam=c.lam, K=c.K, Xi=c.Xi, tau_max=c.tau_max)
-    safety = params_from_safety(s)  # the variant's own parameter struct
+    safety = params_from_safety(s) if s.filter != "reference" else None  # the variant's own parameter struct
     geom = geometry_of(sc)
     leaders = frozenset(sc.leader_ids)
     inn: dict[int, list[int]] = {f.id: [] for f in sc.follower}

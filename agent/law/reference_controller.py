@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.law.controller import HISTORY, FollowerController, StepOutput
-from agent.law.tracking import tracking_step
+from agent.law.tracking import mhat2, tracking_step, tracking_step2
 from agent.safety.tube import TrackingGains
 from agent.safety.committed import CommittedPlanner
 from agent.spec import FollowerSpec, NeighborState, ObstacleState
@@ -68,6 +68,10 @@ class ReferenceController(FollowerController):
         self.xd = np.zeros(self.d)
         self._started = False
         self._rejoin: tuple[np.ndarray, np.ndarray] | None = None
+        # the law in Python floats for d = 2 models with three parameters (agent.law.tracking.tracking_step2)
+        fast = self.d == 2 and self.lo.size == 3 and hasattr(spec.model, "regress2")
+        self._mh = mhat2(spec.model, params.theta_c) if fast else None
+        self._box2 = (self.lo.tolist(), self.hi.tolist())
 
     @property
     def qp(self) -> None:  # type: ignore[override]
@@ -118,9 +122,16 @@ class ReferenceController(FollowerController):
         commits, rejections = self.planner.commits, self.planner.rejections
         r, dr, ddr = self.planner.step(t, self.x, zeta_d)
         p = self.params
-        tau, _s, theta_next = tracking_step(spec.model, q, dq, r, dr, ddr, self.theta_hat, p.theta_c, self.box,
-                                            p.gains, dt)
-        tau = np.clip(tau, -g.tau_max, g.tau_max)  # the certificate bounds the demand below tau_max
+        if self._mh is not None:
+            t1, t2, _, _, th = tracking_step2(spec.model, q.tolist(), dq.tolist(), r.tolist(), dr.tolist(), ddr.tolist(),
+                                              self.theta_hat.tolist(), self._mh, self._box2, p.gains, dt)
+            m = g.tau_max  # the certificate bounds the demand below tau_max: the clip is the actuator's
+            tau = np.array([min(max(t1, -m), m), min(max(t2, -m), m)])
+            theta_next = np.array(th)
+        else:
+            tau, _s, theta_next = tracking_step(spec.model, q, dq, r, dr, ddr, self.theta_hat, p.theta_c, self.box,
+                                                p.gains, dt)
+            tau = np.clip(tau, -g.tau_max, g.tau_max)
         s = safety_terms(q, dq, obstacles.p, obstacles.v, obstacles.a, spec.geometry)[0]
         self.theta_hat = theta_next
         self.v_hat = self.v_hat + dt * vdot

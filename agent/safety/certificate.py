@@ -20,11 +20,11 @@ verified first plan); the reason names it.  ``corral run`` refuses an uncertifie
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import msgspec
 import numpy as np
 
 from agent.safety.committed import CommittedPlanner
@@ -118,16 +118,19 @@ def _box_source(sc: Scenario) -> str:
     return "default box around each follower's nominal parameters (plant.params.parameter_box)"
 
 
-@functools.lru_cache(maxsize=8)
-def _parts_cached(key: bytes, sc: Scenario) -> ReferenceParts:
-    return _build_parts(sc)
+#: reference_parts of the scenarios seen last (the check and the setup of one process share them)
+_PARTS: dict[bytes, ReferenceParts] = {}
 
 
 def reference_parts(sc: Scenario) -> ReferenceParts:
     """The shared parts of ``sc``'s reference filter (cached per scenario: setup and check share them)."""
-    import msgspec
-
-    return _parts_cached(msgspec.json.encode(sc), sc)
+    key = msgspec.json.encode(sc)
+    parts = _PARTS.get(key)
+    if parts is None:
+        if len(_PARTS) >= 4:
+            _PARTS.pop(next(iter(_PARTS)))
+        parts = _PARTS[key] = _build_parts(sc)
+    return parts
 
 
 def _build_parts(sc: Scenario) -> ReferenceParts:

@@ -59,16 +59,13 @@ delay_s = "0.1"
 class FakePlanner:
     """The reference sits on the target: what the planner would do with no barrier near."""
 
-    last_event = "none"
-    last_solve_ns = 0
+    commits = 0
+    rejections = 0
 
-    def start(self, t: float, q0: np.ndarray) -> None:
-        self.r = q0.copy()
+    def initial_plan(self, q0: np.ndarray, t0: float = 0.0) -> tuple[bool, str]:
+        return True, ""
 
-    def restart(self, t: float, q: np.ndarray, dq: np.ndarray) -> None:
-        self.r = q.copy()
-
-    def step(self, k: int, target: np.ndarray, target_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, t: float, target: np.ndarray, target_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return target.copy(), target_velocity.copy(), np.zeros_like(target)
 
     def state(self) -> np.ndarray:
