@@ -8,86 +8,20 @@ gains and the safe-set geometry.  The true parameters stay with the world.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
-from agent.safety.backup import BACKUP_SHARE, BackupParams, backup_horizon
 from agent.safety.filters import params_from_safety
-from agent.safety.haven import HavenParams, haven_horizon
-from agent.safety.margins import (
-    ModelBounds,
-    RowMargins,
-    model_bounds,
-    model_bounds_each,
-    row_margins,
-    speed_table,
-    standoff,
-)
-from agent.safety.obcbf import DerivedMargins, ObCbfParams, PairParams
-from agent.safety.squeeze import ESCAPE_SHARE, squeeze_horizon, squeeze_times
+from agent.safety.margins import ModelBounds, model_bounds, model_bounds_each, row_margins, speed_table
+from agent.safety.obcbf import DerivedMargins, ObCbfParams
 from agent.spec import FollowerSpec, Gains
 from plant.barriers import geometry_of
 from plant.models import make_model
-from plant.motion import MotionBounds, obstacle_motion
+from plant.motion import obstacle_motion
 from plant.params import nominal_parameters, parameter_box
 from wire.scenario import Scenario
 
 __all__ = ["follower_specs"]
-
-
-#: grid step of the squeeze mask (agent.safety.squeeze.squeeze_times)
-MASK_STEP_S = 0.1
-
-
-def _paths(sc: Scenario) -> np.ndarray:
-    """(no, n, 2) obstacle centres on the mask's grid over the run."""
-    from wire.expr import Expr
-
-    ts = MASK_STEP_S * np.arange(int(sc.run.duration_s / MASK_STEP_S) + 2)
-    return np.stack([np.stack([Expr(e).jet_array(ts)[0] for e in ob.position], axis=1) for ob in sc.obstacle])
-
-
-def _walls(sc: Scenario) -> list[tuple[float, float, float]]:
-    out = []
-    for c in sc.constraint:
-        n = math.hypot(*c.a)
-        out.append((c.a[0] / n, c.a[1] / n, c.b / n))
-    return out
-
-
-def _backup_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionBounds) -> BackupParams | None:
-    """The backup rows' constants (agent.safety.backup): acceleration, horizon, gain, the obstacles' bounds."""
-    moving = motion.speed > 0.0
-    if not moving.any():
-        return None
-    T = sc.run.control_period_s
-    a1, a0 = sc.safety.ecbf_alpha
-    so = standoff(rm, T, a1, a0)
-    no = len(sc.obstacle)
-    accel = BACKUP_SHARE * mb.minv_min * sc.control.tau_max
-    radii = np.array([ob.radius for ob in sc.obstacle])
-    dist = float(radii[moving].max()) + float(so.max())
-    # the slower pole of the ECBF (real poles): the rows decay like the ECBF's clearance does
-    gamma = 0.5 * (a1 - math.sqrt(max(a1 * a1 - 4.0 * a0, 0.0)))
-    return BackupParams(accel=accel, horizon_s=backup_horizon(dist, accel), gamma=gamma, jerk=motion.jerk,
-                        ob_speed=motion.speed, ob_accel=motion.accel, moving=moving,
-                        accel_margin=float(rm.N[:no].max()))
-
-
-def _haven_params(sc: Scenario, mb: ModelBounds, rm: RowMargins, motion: MotionBounds, so: np.ndarray | None,
-                  speeds: np.ndarray | None) -> HavenParams | None:
-    """The haven search's constants (agent.safety.haven): None without moving obstacles or standoffs, or in 3-D."""
-    moving = motion.speed > 0.0
-    if so is None or sc.dof != 2 or not sc.obstacle or not moving.any():
-        return None
-    radii = np.array([ob.radius for ob in sc.obstacle])
-    v_cap = float(speeds[-1]) if speeds is not None else float(rm.speed)  # what the margins cover
-    if v_cap <= 0.0:
-        return None
-    return HavenParams(radii=radii, moving=moving, walls=tuple(_walls(sc)), standoffs=so, jerk=motion.jerk,
-                       v_cap=v_cap, a_max=ESCAPE_SHARE * mb.minv_min * sc.control.tau_max,
-                       horizon_s=haven_horizon(radii, moving, v_cap), period_s=sc.run.control_period_s)
 
 
 def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
@@ -104,10 +38,9 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
     for dc in sc.delay_class:
         for src, dst in dc.edges:
             inn[dst].append(src)
-    derive = isinstance(safety, ObCbfParams) and s.margins == "derived" and s.barrier == "ecbf"
+    derive = isinstance(safety, ObCbfParams) and s.obcbf.margins == "derived" and s.barrier == "ecbf"
     motion = obstacle_motion(sc) if derive else None
-    paths = _paths(sc) if derive and s.squeeze and sc.obstacle and sc.dof == 2 else None
-    if derive and sc.safety.k1 is None:
+    if derive and s.obcbf.k1 is None:
         safety = dataclasses.replace(safety, k1=1.0 / sc.run.control_period_s)  # deadbeat observer
     each: dict[int, ModelBounds] = {}
     if derive and sc.model.param_bounds is not None:
@@ -127,32 +60,10 @@ def follower_specs(sc: Scenario, only: int | None = None) -> list[FollowerSpec]:
             rm = row_margins(mb, sc, motion)
             # margins at the follower's own speed only where the model error has no velocity-dependent
             # part (Coriolis, dE/dq): with it the margins grow like |dq|^3 and feed the speed (docs/safety.md)
-            at_speed = s.speed_margins and mb.B2 == 0.0 and mb.dB3 == 0.0 and mb.dE2 == 0.0
+            at_speed = s.obcbf.speed_margins and mb.B2 == 0.0 and mb.dB3 == 0.0 and mb.dE2 == 0.0
             speeds, N_tab, J_tab = speed_table(mb, sc, motion) if at_speed else (None, None, None)
-            sweep = needed = needed_ob = mask = so = None
-            if s.squeeze and sc.obstacle:
-                so = standoff(rm, sc.run.control_period_s, *s.ecbf_alpha)
-                sweep = np.array([squeeze_horizon(ob.radius, float(so[k]), mb.minv_min * c.tau_max)
-                                  if motion.speed[k] > 0 else 0.0 for k, ob in enumerate(sc.obstacle)])
-                no = len(sc.obstacle)
-                needed = so[:no, None] + so[None, no:]
-                needed_ob = so[:no, None] + so[None, :no] if s.squeeze_obstacles else None
-                if paths is not None:
-                    mask = squeeze_times(paths, np.array([ob.radius for ob in sc.obstacle]), _walls(sc), sweep,
-                                         motion.speed > 0, motion.speed, needed, needed_ob, MASK_STEP_S)
-            pairs = None
-            if s.agent_radius > 0:
-                vmax = s.speed_max if s.speed_max > 0 else 4.0 * rm.speed
-                followers = set(sc.follower_ids)
-                nbrs = tuple(n for n in sorted(inn[fo.id]) if n in followers)
-                pairs = PairParams(distance=2.0 * s.agent_radius, speed_max=vmax, neighbours=nbrs)
-            backup = _backup_params(sc, mb, rm, motion) if s.backup and sc.obstacle and sc.dof == 2 else None
             safety = dataclasses.replace(safety, derived=DerivedMargins(
-                mb, rm, sweep, needed, motion.speed, pairs, deadlock=s.deadlock, backup=backup,
-                squeeze_needed_ob=needed_ob, squeeze_mask=mask, squeeze_step_s=MASK_STEP_S,
-                speeds=speeds, N_table=N_tab, J_table=J_tab, set_membership=s.set_membership,
-                standoffs=so, pinch=s.pinch, haven=_haven_params(sc, mb, rm, motion, so, speeds)
-                if s.haven else None))
+                mb, rm, motion.speed, speeds=speeds, N_table=N_tab, J_table=J_tab, set_membership=s.obcbf.set_membership))
         specs.append(
             FollowerSpec(
                 agent_id=fo.id,

@@ -82,7 +82,7 @@ class Metrics:
         self.ticks = 0
         self.min_pair_distance = np.inf
         self._pairs = np.triu_indices(m, k=1)
-        #: followers closer than this (2 agent_radius) collide; 0: no pair check
+        #: followers closer than this (centre distance) collide; 0: no pair check
         self.pair_distance = pair_distance
         self.pair_violated = np.zeros(self._pairs[0].size, dtype=bool)
 

@@ -98,19 +98,10 @@ class Safety(_Base):
     xi: float = 0.1
     delta: float = 0.1
     iota: float = 30.0
-    #: observer gain of (53); unset: 5 (the paper) with fixed margins, 1 / control_period_s with derived ones
-    #: (the discrete observer is then deadbeat: its error is the last period's change of Delta, not a sum)
-    k1: float | None = None
     #: ECBF gains: h'' + alpha1 h' + alpha0 h >= 0 (poles of s^2 + alpha1 s + alpha0, must be real)
     ecbf_alpha: list[float] = msgspec.field(default_factory=lambda: [2.0, 1.0])
-    #: "derived": observer and sampling margins computed from the scenario (agent/safety/margins.py);
-    #: "fixed": the paper's N(t) = eps0 e^{-k1 t} + l_delta / k1 with the two keys below
-    margins: MarginsMode = "derived"
-    #: Lipschitz (rate) bound l of Delta used in N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55)
-    l_delta: float = 1.0
-    #: bound on the initial observer error |eps(0)|
-    eps0: float = 10.0
-    #: weight of the slack variable of the fallback QP
+    #: weight of the slack variable of the torque filters' fallback QP (plant/qp.py: the hard QP (56)
+    #: can be infeasible; the slack QP then relaxes every barrier row by one slack >= 0)
     slack_penalty: float = 1.0e6
     #: artificial potential field of ref. [36]: gain and influence range beyond the danger radius
     apf_gain: float = 50.0
@@ -120,30 +111,42 @@ class Safety(_Base):
     gp_lengthscale: float = 2.0
     gp_beta: float = 2.0
     gp_noise: float = 1.0e-2
-    #: OB-CBF: bound the torque dependence of Delta (input sensitivity over param_bounds)
+    #: ``[safety.obcbf]``: the paper's filter (``filter = "ob-cbf"``) and its margins
+    obcbf: ObCbfConf = msgspec.field(default_factory=lambda: ObCbfConf())
+
+
+class ObCbfConf(_Base):
+    """``[safety.obcbf]``: the observer (53) and the margins of the paper's filter (agent/safety/obcbf.py).
+
+    The barrier keys of ``[safety]`` (barrier, xi, delta, iota, ecbf_alpha, slack_penalty) are shared
+    by every torque-level filter (ob-cbf, n-cbf, r-cbf, gp-cbf); the ``apf_`` and ``gp_`` keys belong to
+    apf and gp-cbf.  These keys also load from ``[safety]`` itself (the layout of earlier files).
+    """
+
+    #: observer gain of (53); unset: 5 (the paper) with fixed margins, 1 / control_period_s with derived ones
+    #: (the discrete observer is then deadbeat: its error is the last period's change of Delta, not a sum)
+    k1: float | None = None
+    #: "derived": observer and sampling margins computed from the scenario (agent/safety/margins.py);
+    #: "fixed": the paper's N(t) = eps0 e^{-k1 t} + l_delta / k1 with the two keys below
+    margins: MarginsMode = "derived"
+    #: Lipschitz (rate) bound l of Delta used in N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55)
+    l_delta: float = 1.0
+    #: bound on the initial observer error |eps(0)|
+    eps0: float = 10.0
+    #: bound the torque dependence of Delta (input sensitivity over the box; fixed margins only)
     input_robust: bool = False
-    #: follower radius r: pairwise rows keep every two followers >= 2 r apart (0 = off)
-    agent_radius: float = 0.0
-    #: speed cap per component that makes the neighbours' motion bounded (0 = 4 x leaders' speed)
-    speed_max: float = 0.0
-    #: deadlock detection and resolution (a detour around the binding barrier)
-    deadlock: bool = True
-    #: moving obstacles' rows on the capsule they sweep over a short horizon (agent/safety/squeeze.py)
-    squeeze: bool = True
-    #: strips also between a moving obstacle and another obstacle (pockets; agent/safety/squeeze.py): opt-in,
-    #: the 50-scenario campaign violated more with them on (docs/campaign.md)
-    squeeze_obstacles: bool = False
-    #: leave sideways before a moving obstacle closes the gap a follower is in (agent/safety/pinch.py)
-    pinch: bool = True
-    #: plan a way out of a pocket that moving obstacles will close, before it closes (agent/safety/haven.py)
-    haven: bool = True
-    #: backup-set rows: keep an escape open from pockets that moving obstacles close (agent/safety/backup.py)
-    backup: bool = False
     #: derived margins at the follower's own speed (a table over speeds), not only at the leaders' speed
     speed_margins: bool = True
     #: shrink the parameter box with every measured period (set-membership; agent/safety/membership.py): the
     #: derived rows' model grid then spans only the parameters consistent with the plant's measurements
     set_membership: bool = True
+
+
+#: ``[safety]`` keys of earlier files that now live in ``[safety.obcbf]`` (moved on load)
+OBCBF_KEYS = ("k1", "margins", "l_delta", "eps0", "input_robust", "speed_margins", "set_membership")
+#: ``[safety]`` keys of mechanisms the torque filters no longer have (the reference filter subsumes them)
+REMOVED_SAFETY_KEYS = ("squeeze", "squeeze_obstacles", "pinch", "haven", "backup", "deadlock", "agent_radius",
+                       "speed_max")
 
 
 class Leader(_Base):
@@ -300,20 +303,21 @@ def _validate(sc: Scenario, source: str) -> None:
     s = sc.safety
     for key in ("xi", "delta", "iota", "slack_penalty", "apf_gain", "apf_range", "gp_lengthscale"):
         _finite(source, f"safety.{key}", getattr(s, key), positive=True)
-    if s.k1 is not None:
-        _finite(source, "safety.k1", s.k1, positive=True)
-        if s.k1 * r.control_period_s > 2.0:
-            raise _fail(source, "safety.k1", f"k1 * control_period_s = {s.k1 * r.control_period_s:.3g} > 2: "
+    ob = s.obcbf
+    if ob.k1 is not None:
+        _finite(source, "safety.obcbf.k1", ob.k1, positive=True)
+        if ob.k1 * r.control_period_s > 2.0:
+            raise _fail(source, "safety.obcbf.k1", f"k1 * control_period_s = {ob.k1 * r.control_period_s:.3g} > 2: "
                         "the discretised observer (53) diverges")
-    for key in ("l_delta", "eps0", "gp_beta", "gp_noise"):
+    for key in ("l_delta", "eps0"):
+        _finite(source, f"safety.obcbf.{key}", getattr(ob, key), nonneg=True)
+    for key in ("gp_beta", "gp_noise"):
         _finite(source, f"safety.{key}", getattr(s, key), nonneg=True)
     if len(s.ecbf_alpha) != 2 or not all(math.isfinite(a) and a > 0 for a in s.ecbf_alpha):
         raise _fail(source, "safety.ecbf_alpha", "must be two positive numbers [alpha1, alpha0]")
     if s.ecbf_alpha[0] * s.ecbf_alpha[0] < 4.0 * s.ecbf_alpha[1]:  # not ** 2: that raises OverflowError at 1e308
         raise _fail(source, "safety.ecbf_alpha", f"{s.ecbf_alpha} has complex poles (needs alpha1^2 >= 4 alpha0): "
                     "h'' + alpha1 h' + alpha0 h >= 0 would let h overshoot below 0")
-    for key in ("agent_radius", "speed_max"):
-        _finite(source, f"safety.{key}", getattr(s, key), nonneg=True)
     if s.gp_window < 2:
         raise _fail(source, "safety.gp_window", "must be >= 2")
 
@@ -336,12 +340,6 @@ def _validate(sc: Scenario, source: str) -> None:
             raise _fail(source, f"{key}.q0", f"needs {d} numbers, got {len(fo.q0)}")
         for j, v in enumerate(fo.q0):
             _finite(source, f"{key}.q0[{j}]", v)
-        if s.agent_radius > 0:
-            for k2, other in enumerate(sc.follower[:i]):
-                gap = math.dist(fo.q0, other.q0)
-                if gap < 2.0 * s.agent_radius:
-                    raise _fail(source, f"{key}.q0", f"{gap:.4g} from follower {other.id} (follower[{k2}]), "
-                                f"closer than 2 * safety.agent_radius = {2.0 * s.agent_radius:g}")
         if fo.dq0 is not None:
             if len(fo.dq0) != d:
                 raise _fail(source, f"{key}.dq0", f"needs {d} numbers, got {len(fo.dq0)}")
@@ -419,6 +417,29 @@ def _validate(sc: Scenario, source: str) -> None:
         _finite(source, f"{key}.b", con.b)
 
 
+def _move_obcbf_keys(raw: dict, source: str) -> None:
+    """Move the OB-CBF keys an earlier file sets in ``[safety]`` into ``[safety.obcbf]`` (in place);
+    a key of a removed mechanism is an error that says so, not a generic unknown key."""
+    safety = raw.get("safety")
+    if not isinstance(safety, dict):
+        return
+    for key in REMOVED_SAFETY_KEYS:
+        if key in safety:
+            raise _fail(source, f"safety.{key}", "removed: the torque filters no longer have the squeeze strips, "
+                        "pinch escape, haven search, deadlock detour, backup or pair rows (the reference filter "
+                        "plans around obstacles); delete the key")
+    flat = [key for key in OBCBF_KEYS if key in safety]
+    if not flat:
+        return
+    table = safety.get("obcbf", {})
+    if not isinstance(table, dict):
+        return  # msgspec names the wrong type
+    for key in flat:
+        if key in table:
+            raise _fail(source, f"safety.{key}", "set both in [safety] and in [safety.obcbf]")
+    safety["obcbf"] = {**table, **{key: safety.pop(key) for key in flat}}
+
+
 def loads_scenario(text: str | bytes, source: str = "<scenario>") -> Scenario:
     """Decode and validate a scenario from TOML text; ``source`` names it in the error messages
     (``<scenario>`` when not given)."""
@@ -428,6 +449,7 @@ def loads_scenario(text: str | bytes, source: str = "<scenario>") -> Scenario:
         raise _fail(source, "", f"not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise _fail(source, "", "not UTF-8 text") from None
+    _move_obcbf_keys(raw, source)
     try:
         sc = msgspec.convert(raw, Scenario, strict=True)
     except msgspec.ValidationError as exc:

@@ -73,7 +73,7 @@ class TickCore:
         self.W = build_graph(sc).containment_matrix()
         self.names = barrier_names(sc)
         self.geom = geometry_of(sc)
-        self.metrics = Metrics(list(sc.follower_ids), self.names, self.dt, 2.0 * sc.safety.agent_radius)
+        self.metrics = Metrics(list(sc.follower_ids), self.names, self.dt)
         self.schedules = schedules if schedules is not None else class_schedules(build_links(sc))
         self._classes = sorted(self.schedules)
         self.record_every = record_every

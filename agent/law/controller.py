@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.safety.filters import SafetyFilter, make_filter
-from agent.safety.pairs import PairStates
 from agent.spec import FollowerSpec, NeighborState, ObstacleState
 from plant.qp import SafetyQP
 
@@ -59,11 +58,6 @@ class FollowerController:
         self._nbr_seq = [-1] * len(spec.neighbors)
         self.filter: SafetyFilter = make_filter(spec)
         self.tau_prev = np.zeros(d)
-        # follower-follower rows: the rows of _nbr that are followers, in the filter's order
-        pp = getattr(self.filter, "pairs", None)
-        self._pair_rows = [self._nbr_row[n] for n in pp.neighbours] if pp is not None else []
-        # a filter that tracks its own nominal at times (agent.safety.haven) compensates with the adaptive estimate
-        self._wants_estimate = getattr(self.filter, "haven", None) is not None
         # the scalar law of d = 2 (_step2) when the model offers its regressor products in floats
         law2 = getattr(spec.model, "regress2", None)
         self._law2 = law2 if d == 2 and self.lo.size == 3 and law2 is not None else None
@@ -100,13 +94,6 @@ class FollowerController:
         else:
             diff = np.add.reduce(self.hist[hist_rows] - self._nbr[rows], axis=0)
         return diff, known - len(rows)
-
-    def _pair_states(self, k: int) -> PairStates:
-        """The follower neighbours' newest samples, aged to the next tick (agent.safety.pairs)."""
-        rows, d = self._pair_rows, self.d
-        seqs = np.array([self._nbr_seq[r] for r in rows])
-        nb = self._nbr[rows]
-        return PairStates(q=nb[:, :d], dq=nb[:, d:2 * d], age_s=(k + 1 - seqs) * self.spec.dt, known=seqs >= 0)
 
     def hold_history(self, last: int, k: int) -> None:
         """Hold the own state of tick ``last`` over the skipped ticks (last, k).
@@ -175,12 +162,7 @@ class FollowerController:
         model = spec.model
         Y = model.regressor(q, dq, zeta_dd, zeta_d)  # Y(q, dq, x = zeta'', y = zeta') of (9)
         tau_bar = -g.K * theta_err + Y @ self.theta_hat  # (11)
-        if self._wants_estimate:
-            self.filter.theta_est = self.theta_hat  # type: ignore[union-attr]
-        if self._pair_rows:
-            out = self.filter.apply(t, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
-        else:
-            out = self.filter.apply(t, q, dq, tau_bar, obstacles, self.tau_prev)
+        out = self.filter.apply(t, q, dq, tau_bar, obstacles, self.tau_prev)
         tau = out.tau
         # adaptive law (12) with projection onto the known box (keeps V* non-increasing)
         self.theta_hat = np.minimum(np.maximum(self.theta_hat - dt * g.Xi * (Y.T @ theta_err), self.lo), self.hi)
@@ -244,12 +226,7 @@ class FollowerController:
         yt1, yt2, ye1, ye2, ye3 = self._law2(q2, d1, d2, zz1, zz2, z1, z2, th, e1, e2)
         nk = -g.K
         tau_bar = np.array([nk * e1 + yt1, nk * e2 + yt2])  # (11)
-        if self._wants_estimate:
-            self.filter.theta_est = self.theta_hat  # type: ignore[union-attr]
-        if self._pair_rows:
-            out = self.filter.apply(k * spec.dt, q, dq, tau_bar, obstacles, self.tau_prev, self._pair_states(k))  # type: ignore[call-arg]
-        else:
-            out = self.filter.apply(k * spec.dt, q, dq, tau_bar, obstacles, self.tau_prev)
+        out = self.filter.apply(k * spec.dt, q, dq, tau_bar, obstacles, self.tau_prev)
         gain = dt * g.Xi  # adaptive law (12), projected onto the box
         (l1, l2, l3), (h1, h2, h3) = self._box
         self.theta_hat = np.array([min(max(th[0] - gain * ye1, l1), h1), min(max(th[1] - gain * ye2, l2), h2),

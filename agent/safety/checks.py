@@ -67,12 +67,6 @@ def reference_margins(sc: Scenario) -> tuple[dict[str, float], np.ndarray, dict]
         "accel_authority_min_units_per_s2": mb.minv_min * sc.control.tau_max,
         "control_period_s": T,
     }
-    if sc.safety.agent_radius > 0:
-        vmax = sc.safety.speed_max if sc.safety.speed_max > 0 else 4.0 * rm.speed
-        phi = margins["delay_bound_phi_s"]
-        margins["pair_distance_min_units"] = 2.0 * sc.safety.agent_radius
-        margins["pair_delay_margin_units"] = 2.0 * vmax * phi
-        margins["speed_max_units_per_s"] = vmax
     return margins, so, {"mb": mb, "mo": mo, "rows": rm}
 
 
@@ -173,14 +167,4 @@ def _feasibility(sc: Scenario, margins: dict[str, float], raw: dict, standoff: n
             h = float(np.linalg.norm(q0 - p0[i]) - ob.radius)
             if h < standoff[i]:
                 notes.append(f"follower {fo.id} starts {h:.3g} from {ob.name or f'ob{ob.id}'}, inside its standoff {standoff[i]:.3g}")
-    if sc.safety.agent_radius > 0:
-        hears: set[tuple[int, int]] = set()
-        for dc in sc.delay_class:
-            for src, dst in dc.edges:
-                hears.add((src, dst))
-        fids = sc.follower_ids
-        for x, i in enumerate(fids):
-            for j in fids[x + 1:]:
-                if (i, j) not in hears and (j, i) not in hears:
-                    notes.append(f"followers {i} and {j} never hear each other: their pair is not protected")
     return False, ""

@@ -91,8 +91,9 @@ def params_from_safety(s: object) -> FilterParams:
     if name == "ob-cbf":
         # unset k1: the paper's 5 (fixed margins); agent.setup makes it 1/T with the derived margins,
         # which it adds per follower
-        k1 = 5.0 if s.k1 is None else s.k1  # type: ignore[attr-defined]
-        return ObCbfParams(replace(bp, recover=True), qp, k1=k1, l_delta=s.l_delta, eps0=s.eps0, input_robust=s.input_robust)  # type: ignore[attr-defined]
+        ob = s.obcbf  # type: ignore[attr-defined]
+        k1 = 5.0 if ob.k1 is None else ob.k1
+        return ObCbfParams(replace(bp, recover=True), qp, k1=k1, l_delta=ob.l_delta, eps0=ob.eps0, input_robust=ob.input_robust)
     if name == "n-cbf":
         return NCbfParams(bp, qp)
     if name == "r-cbf":

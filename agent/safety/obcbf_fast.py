@@ -14,8 +14,7 @@ them), below 1e-15 relative; ``tests/unit/agent/test_obcbf_fast.py`` compares th
 (Hypothesis, 1e-12) and the whole filter over a run.
 
 It applies when the reference path would take the plain derived rows: the fixed J
-(no speed table), no pair rows, no backup rows, no active strip, no detour, the
-observer started, a finite nominal torque.
+(no speed table), the observer started, a finite nominal torque.
 """
 
 from __future__ import annotations
@@ -37,21 +36,19 @@ __all__ = ["fast_path_applies", "certify_nominal"]
 
 def fast_path_applies(f: ObCbfFilter) -> bool:
     """Whether the filter's configuration can take :func:`certify_nominal` at all (fixed per run)."""
-    return (f.derived is not None and f.rows.planar is not None and f.N_tab is None and f.pairs is None
-            and f.backup is None and f.nb > 0)
+    return f.derived is not None and f.rows.planar is not None and f.N_tab is None and f.nb > 0
 
 
 def certify_nominal(f: ObCbfFilter, q: np.ndarray, dq: np.ndarray, tau_bar: np.ndarray, ob_p: np.ndarray,
                     ob_v: np.ndarray, ob_a: np.ndarray, tau_prev: np.ndarray) -> FilterOutput | None:
     """The filter's output when the clipped nominal torque is certified, else None (nothing changed).
 
-    Same meaning as ``ObCbfFilter._solve_derived`` reached with ``strips=None``: the derived row
-    bounds ``min(u, u_T) - N``, the observer's estimate, the vertex spare ``W |tau_c - tau_prev|_inf``;
-    on success the observer's update, the last step's state for the acceleration error and the
-    deadlock watch's update, as the reference path does them.
+    Same meaning as ``ObCbfFilter._solve_derived``: the derived row bounds ``min(u, u_T) - N``,
+    the observer's estimate, the vertex spare ``W |tau_c - tau_prev|_inf``; on success the
+    observer's update and the diagnostics margin, as the reference path does them.
     """
     obs = f.observer
-    if not obs.started or (f.escape is not None and f.escape.active):
+    if not obs.started:
         return None
     t1, t2 = tau_bar.tolist()
     lo1, lo2 = f.lo_f
@@ -133,8 +130,4 @@ def certify_nominal(f: ObCbfFilter, q: np.ndarray, dq: np.ndarray, tau_bar: np.n
     tau_c = np.array([tc1, tc2])
     obs.eta = np.array(new_eta)
     f.last_margin = np.array(margin)
-    if f.track_err:
-        f._prev = (dq, minv, hbar)
-    if f.escape is not None:
-        f.escape.observe(q, dq, ob_p, minv, tau_bar, tau_c, -1)
     return FilterOutput(tau_c, "nominal", 0, np.array(s_out))
