@@ -206,10 +206,10 @@ EDGES_OK = [
     {"model": "nominal_noise = 0.0"},
     {"model": "param_bounds = [[0.5, 2.0], [0.0, 0.0], [-1.0, 1.0]]"},  # lo == hi is a box
     {"control": "tau_max = 1e12"},
-    {"safety": "k1 = 100.0"},  # k1 dt = 2: the edge of the discrete observer's stability
+    {"safety": "[safety.obcbf]\nk1 = 100.0"},  # k1 dt = 2: the edge of the discrete observer's stability
+    {"safety": "k1 = 100.0"},  # the same key in [safety] itself (the layout of earlier files)
     {"safety": "ecbf_alpha = [2.0, 1.0]"},  # alpha1^2 = 4 alpha0: a double real pole
-    {"safety": "gp_window = 2\nl_delta = 0.0\neps0 = 0.0\ngp_beta = 0.0\ngp_noise = 0.0"},
-    {"safety": "agent_radius = 1.0"},  # followers exactly 2 r apart
+    {"safety": "gp_window = 2\ngp_beta = 0.0\ngp_noise = 0.0\n[safety.obcbf]\nl_delta = 0.0\neps0 = 0.0"},
     {"follower": "dq0 = [1.0, -1.0]"},
     {"delay": 'noise_s = 0.0\nnoise_rate = 0.0'},
     {"sub": ('delay_s = "0.1"', 'delay_s = "0.5 + 0.9*t"')},  # |dT/dt| = 0.9 < 1
@@ -248,9 +248,11 @@ EDGES_BAD = [
      "model.param_bounds: the box contains [0.0, 0.0, -1.0], whose inertia is not positive definite (Property 2)"),
     ({"model": "param_bounds = [[1.5, 2.0], [0.0, 0.0], [-1.0, 1.0]]"},
      "model.param_bounds: does not contain model.true_params [1.0, 0.0, 0.0]"),
-    ({"safety": "k1 = 101.0"},
-     "safety.k1: k1 * control_period_s = 2.02 > 2: the discretised observer (53) diverges"),
-    ({"safety": "k1 = 0.0"}, "safety.k1: must be > 0, got 0.0"),
+    ({"safety": "[safety.obcbf]\nk1 = 101.0"},
+     "safety.obcbf.k1: k1 * control_period_s = 2.02 > 2: the discretised observer (53) diverges"),
+    ({"safety": "k1 = 0.0"}, "safety.obcbf.k1: must be > 0, got 0.0"),  # moved from [safety] on load
+    ({"safety": "k1 = 1.0\n[safety.obcbf]\nk1 = 2.0"}, "safety.k1: set both in [safety] and in [safety.obcbf]"),
+    ({"safety": "[safety.obcbf]\nsqueeze = true"}, "safety.obcbf.squeeze: unknown key"),
     ({"safety": "ecbf_alpha = [2.0, 1.01]"},
      ("safety.ecbf_alpha: [2.0, 1.01] has complex poles (needs alpha1^2 >= 4 alpha0): "
       "h'' + alpha1 h' + alpha0 h >= 0 would let h overshoot below 0")),
@@ -258,12 +260,9 @@ EDGES_BAD = [
     ({"safety": "ecbf_alpha = [2.0, 0.0]"}, "safety.ecbf_alpha: must be two positive numbers [alpha1, alpha0]"),
     ({"safety": "ecbf_alpha = [nan, 1.0]"}, "safety.ecbf_alpha: must be two positive numbers [alpha1, alpha0]"),
     ({"safety": "gp_window = 1"}, "safety.gp_window: must be >= 2"),
-    ({"safety": "l_delta = -1.0"}, "safety.l_delta: must be >= 0, got -1.0"),
+    ({"safety": "[safety.obcbf]\nl_delta = -1.0"}, "safety.obcbf.l_delta: must be >= 0, got -1.0"),
     ({"safety": "gp_noise = -1.0"}, "safety.gp_noise: must be >= 0, got -1.0"),
-    ({"safety": "speed_max = -1.0"}, "safety.speed_max: must be >= 0, got -1.0"),
     ({"safety": "gp_lengthscale = 0.0"}, "safety.gp_lengthscale: must be > 0, got 0.0"),
-    ({"safety": "agent_radius = 1.01"},
-     "follower[1].q0: 2 from follower 2 (follower[0]), closer than 2 * safety.agent_radius = 2.02"),
     ({"follower": "dq0 = [1.0]"}, "follower[0].dq0: needs 2 numbers, got 1"),
     ({"follower": "dq0 = [1.0, inf]"}, "follower[0].dq0[1]: must be finite, got inf"),
     ({"sub": ("q0 = [0.0, 0.0]", "q0 = [0.0, -1e13]")},
@@ -300,6 +299,26 @@ EDGES_BAD = [
     ({"top": "leader = []", "sub": ("[[leader]]\nid = 1\nposition = [\"t\", \"0\"]", "")},
      "leader: at least one leader is required"),
 ]
+
+
+@pytest.mark.parametrize("key", ["squeeze", "squeeze_obstacles", "pinch", "haven", "backup", "deadlock",
+                                 "agent_radius", "speed_max"])
+def test_a_key_of_a_removed_mechanism_is_refused_by_name(key: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario(small(safety=f"{key} = 1"), "x.toml")
+    assert str(info.value).startswith(f"x.toml: safety.{key}: removed: "), str(info.value)
+
+
+def test_the_ob_cbf_keys_of_safety_itself_load_as_the_obcbf_table() -> None:
+    """Every key of [safety.obcbf] set in [safety] (an earlier file) gives the same scenario."""
+    keys = 'k1 = 7.0\nmargins = "fixed"\nl_delta = 0.5\neps0 = 3.0\ninput_robust = true\n' \
+        'speed_margins = false\nset_membership = false'
+    flat = loads_scenario(small(safety=keys), "x.toml")
+    table = loads_scenario(small(safety="[safety.obcbf]\n" + keys), "x.toml")
+    assert flat == table
+    ob = table.safety.obcbf
+    assert (ob.k1, ob.margins, ob.l_delta, ob.eps0, ob.input_robust, ob.speed_margins, ob.set_membership) == \
+        (7.0, "fixed", 0.5, 3.0, True, False, False)
 
 
 @pytest.mark.parametrize(("parts", "reason"), EDGES_BAD)

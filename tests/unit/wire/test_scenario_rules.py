@@ -84,14 +84,6 @@ def test_a_scenario_without_followers_is_refused() -> None:
     assert _error(text) == "x.toml: follower: at least one follower is required"
 
 
-def test_the_pairwise_radius_is_checked_below_one_too() -> None:
-    """Followers 0.9 apart: refused for r = 0.5 (2 r = 1 > 0.9), loaded for r = 0.45 (2 r = 0.9)."""
-    text = small(sub=("q0 = [2.0, 0.0]", "q0 = [0.9, 0.0]"), safety="agent_radius = 0.5")
-    assert _error(text) == ("x.toml: follower[1].q0: 0.9 from follower 2 (follower[0]), "
-                            "closer than 2 * safety.agent_radius = 1")
-    loads_scenario(small(sub=("q0 = [2.0, 0.0]", "q0 = [0.9, 0.0]"), safety="agent_radius = 0.45"), "x.toml")
-
-
 def test_a_bad_leader_expression_names_the_file_and_the_key() -> None:
     msg = _error(small(sub=('position = ["t", "0"]', 'position = ["t", "q"]')))
     assert msg.startswith("x.toml: leader[0].position[1]: bad expression 'q': ")

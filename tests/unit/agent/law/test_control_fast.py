@@ -139,9 +139,9 @@ def test_certify_nominal_is_the_reference_common_step(i: int, v: list[float], t:
         f.observer.started = True
         f.observer.eta = eta.copy()
     out = certify_nominal(fa, q, dq, tau_bar, ob.p, ob.v, ob.a, tau_prev)
-    minv, hbar, s, bt = fb.nominal(q, dq, ob)
+    minv, _, s, bt = fb.nominal(q, dq, ob)
     delta_hat, _ = fb.observer.estimate(bt.psi, t)
-    ref = fb._solve_derived(q, dq, tau_bar, tau_prev, minv, hbar, bt, delta_hat, s, ob)
+    ref = fb._solve_derived(q, dq, tau_bar, tau_prev, minv, bt, delta_hat, s, ob)
     tau_c = np.clip(tau_bar, fb.lo, fb.hi)
     rhs = np.minimum(bt.u, fb._kd * bt.sd + fb._kh * bt.s - fb._kJ) - fb.N - bt.f - delta_hat
     # the reference's own certificate (its fast path): the nominal rows with the vertex spare
@@ -160,10 +160,6 @@ def test_certify_nominal_is_the_reference_common_step(i: int, v: list[float], t:
     close(out.s, ref.s)
     close(fa.observer.eta, fb.observer.eta)
     close(fa.last_margin, fb.last_margin)
-    assert fa._prev is not None and fb._prev is not None
-    for x, y in zip(fa._prev, fb._prev):
-        close(x, y)
-    assert fa.escape is not None and fb.escape is not None and fa.escape.stalled_s == fb.escape.stalled_s
 
 
 @settings(max_examples=100, deadline=None)

@@ -235,49 +235,6 @@ def test_the_controller_starts_from_its_spec(general: bool) -> None:
     np.testing.assert_array_equal(spec.v0, [0.25, -0.75])
 
 
-CROSSING = Path(__file__).resolve().parents[3] / "data" / "crossing.toml"
-
-
-class PairRecorder(Recorder):
-    """A recorder for a filter with follower-follower rows: it also receives the pair states."""
-
-    def apply(self, t, q, dq, tau_bar, ob, tau_prev, pairs=None) -> FilterOutput:  # noqa: ANN001
-        out = super().apply(t, q, dq, tau_bar, ob, tau_prev)
-        self.calls[-1]["pairs"] = pairs
-        return out
-
-
-@LAW
-def test_the_filter_gets_the_follower_neighbours_newest_samples_from_tick_0_on(general: bool) -> None:
-    """A sample sent at tick 0 is a known sample (seq -1 is 'none yet'); its age is counted to
-    the next tick; leaders are no pair rows."""
-    sc = load_scenario(CROSSING)
-    sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, agent_radius=0.2, speed_max=2.0))
-    spec = follower_specs(sc, only=0)[0]
-    if general:
-        spec = replace(spec, model=GeneralModel(spec.model))
-    ctrl = FollowerController(spec)
-    nbr = ctrl.filter.pairs.neighbours
-    assert nbr and not set(nbr) & spec.leader_ids
-    rng = np.random.default_rng(3)
-    rec = ctrl.filter = PairRecorder(rng, 2)
-    nb = len(sc.obstacle)
-    ob = ObstacleState(np.zeros((nb, 2)), np.zeros((nb, 2)), np.zeros((nb, 2)))
-    ctrl.step(0, np.zeros(2), np.zeros(2), [], ob)
-    assert not rec.calls[-1]["pairs"].known.any()
-    msg = NeighborState(nbr[0], 0, np.array([1.0, 2.0]), np.array([0.5, -0.5]), np.zeros(2))
-    ctrl.step(1, np.zeros(2), np.zeros(2), [msg], ob)
-    ctrl.step(4, np.zeros(2), np.zeros(2), [], ob)
-    call = rec.calls[-1]
-    assert call["t"] == pytest.approx(4 * spec.dt) and call["ob"] is ob
-    np.testing.assert_array_equal(call["tau_prev"], rec.calls[-2]["out"].tau)  # the last filtered torque
-    ps = call["pairs"]
-    assert ps.known[0] and not ps.known[1:].any()
-    np.testing.assert_array_equal(ps.q[0], msg.q)
-    np.testing.assert_array_equal(ps.dq[0], msg.dq)
-    assert ps.age_s[0] == pytest.approx((4 + 1 - 0) * spec.dt)
-
-
 @pytest.mark.parametrize(("last", "k"), [(5, 9), (HISTORY + 7, HISTORY + 12), (3, 3 + HISTORY + 10)])
 def test_hold_history_writes_only_the_skipped_ticks(last: int, k: int) -> None:
     """Ticks strictly between ``last`` and ``k`` get the state of ``last``; every other row of

@@ -134,15 +134,18 @@ def test_huge_but_finite_torques_are_not_faults() -> None:
 
 # -- every filter variant's step and the controller's step --------------------------------------
 
-VARIANTS = [dict(filter="ob-cbf"), dict(filter="ob-cbf", margins="fixed"),
-            dict(filter="ob-cbf", margins="fixed", input_robust=True),
+VARIANTS = [dict(filter="ob-cbf"), dict(filter="ob-cbf", obcbf=dict(margins="fixed")),
+            dict(filter="ob-cbf", obcbf=dict(margins="fixed", input_robust=True)),
             dict(filter="n-cbf"), dict(filter="r-cbf"), dict(filter="gp-cbf"), dict(filter="apf"), dict(filter="none")]
 
 
 @functools.lru_cache(maxsize=None)
 def spec_of(i: int) -> FollowerSpec:
     sc = load_scenario(CROSSING)
-    sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, **VARIANTS[i]))
+    keys = dict(VARIANTS[i])
+    if "obcbf" in keys:  # the [safety.obcbf] keys, over the file's own
+        keys["obcbf"] = msgspec.structs.replace(sc.safety.obcbf, **keys["obcbf"])
+    sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, **keys))
     return follower_specs(sc, only=0)[0]
 
 

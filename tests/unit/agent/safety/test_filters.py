@@ -98,7 +98,8 @@ def test_derived_margins_are_the_default_and_keep_the_crossing_safe() -> None:
     """Fast closed loop: the default (derived) filter on the crossing scenario; margins = fixed is the paper's N(t)."""
     spec = follower_specs(crossing())[0]
     assert spec.safety.derived is not None and spec.safety.k1 == pytest.approx(1.0 / spec.dt)
-    fixed = follower_specs(crossing(margins="fixed"))[0]
+    sc = crossing()
+    fixed = follower_specs(crossing(obcbf=msgspec.structs.replace(sc.safety.obcbf, margins="fixed")))[0]
     assert fixed.safety.derived is None and fixed.safety.k1 == 5.0
     s = run_inproc(crossing()).summary
     assert s["violations"] == 0 and s["min_s"]["overall"] > 0.1

@@ -167,8 +167,9 @@ def test_coast_scenario_is_safe_with_set_membership_and_needs_the_slack_qp_less(
     chaotic in the solver's last bits, and a violation as the control was a property of one solver
     build.  What set-membership does for this file on both builds: 78 -> 43 infeasible steps here."""
     sc = load_scenario("scenarios/coast.toml")
-    assert sc.safety.set_membership  # the default
-    off = run_inproc(msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, set_membership=False))).summary
+    assert sc.safety.obcbf.set_membership  # the default
+    obcbf = msgspec.structs.replace(sc.safety.obcbf, set_membership=False)
+    off = run_inproc(msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, obcbf=obcbf))).summary
     on = run_inproc(sc).summary
     assert on["violations"] == 0 and on["min_s"]["overall"] > 0.0
     assert on["qp"]["infeasible"] < off["qp"]["infeasible"]

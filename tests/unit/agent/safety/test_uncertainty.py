@@ -10,7 +10,6 @@ import itertools
 import math
 from pathlib import Path
 
-import msgspec
 import numpy as np
 import pytest
 
@@ -160,14 +159,12 @@ CROSSING = Path(__file__).resolve().parents[3] / "data" / "crossing.toml"
 
 
 @functools.cache
-def pair_spec():  # noqa: ANN201
-    sc = load_scenario(CROSSING)
-    sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, agent_radius=0.2, speed_max=2.0))
-    return follower_specs(sc, only=0)[0]
+def crossing_spec():  # noqa: ANN201
+    return follower_specs(load_scenario(CROSSING), only=0)[0]
 
 
 def test_hold_history_copies_the_last_known_state_over_the_skipped_ticks() -> None:
-    ctrl = FollowerController(pair_spec())
+    ctrl = FollowerController(crossing_spec())
     ctrl.hist[:] = np.arange(ctrl.hist.size, dtype=float).reshape(ctrl.hist.shape)
     row5, row9 = ctrl.hist[5].copy(), ctrl.hist[9].copy()
     ctrl.hold_history(5, 9)
@@ -177,17 +174,3 @@ def test_hold_history_copies_the_last_known_state_over_the_skipped_ticks() -> No
     np.testing.assert_array_equal(ctrl.hist[5], row5)
 
 
-def test_pair_states_are_the_neighbours_newest_samples_aged_to_the_next_tick() -> None:
-    spec = pair_spec()
-    ctrl = FollowerController(spec)
-    assert ctrl._pair_rows, "agent_radius > 0 makes follower 2 a pair row of follower 1"
-    dt = spec.dt
-    ps = ctrl._pair_states(0)
-    assert not ps.known.any()  # nothing heard yet
-    msg = NeighborState(2, 3, np.array([1.0, 2.0]), np.array([0.5, -0.5]), np.zeros(2))
-    ctrl._nbr_seq[ctrl._nbr_row[2]] = msg.seq
-    ctrl._nbr[ctrl._nbr_row[2]] = np.concatenate([msg.q, msg.dq, msg.v])
-    ps = ctrl._pair_states(10)
-    np.testing.assert_array_equal(ps.q[0], msg.q)
-    np.testing.assert_array_equal(ps.dq[0], msg.dq)
-    assert ps.age_s[0] == pytest.approx((10 + 1 - 3) * dt) and ps.known[0]
