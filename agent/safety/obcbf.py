@@ -1,6 +1,6 @@
-"""``ob-cbf``: the observer (53) per barrier row plus a robust margin (the default filter).
+"""``ob-cbf``: the paper's filter -- the observer (53) per barrier row plus a robust margin.
 
-Margin: the paper's N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55) with ``[safety] margins =
+Margin: the paper's N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55) with ``[safety.obcbf] margins =
 "fixed"`` (or with the paper's barrier); by default the derived one (docs/safety.md,
 "Derived margins"):
 
@@ -18,6 +18,12 @@ Margin: the paper's N(t) = eps0 e^{-k1 t} + l/k1 (54)-(55) with ``[safety] margi
 
   Its gradient in tau is the sample row's times a positive constant, so the two merge
   into one bound ``min(u, u_T)``: no extra QP rows.
+
+The QP (56) is not always feasible (rows of two barriers can conflict, the torque box can
+be too small for a row) and the paper leaves that case open: ``plant.qp.SafetyQP`` then
+solves its slack QP (one slack per row, counted in ``qp.infeasible``) and, if that fails
+too, returns the brake ``-K dq`` clipped to the box (``qp.fallbacks``).  Nothing else acts
+on the torque (docs/safety.md, "The ob-cbf variant").
 """
 
 from __future__ import annotations
