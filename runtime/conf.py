@@ -25,7 +25,7 @@ import msgspec
 
 from netem.link import Impairments
 from wire.overrides import with_overrides
-from wire.scenario import Scenario, ScenarioError, load_scenario
+from wire.scenario import Scenario, ScenarioError, load_scenario, upgrade_layout
 
 from .bus import BusConf, add_bus_arguments, bus_conf_from_args
 from .settings import Settings, resolve
@@ -240,7 +240,9 @@ def load_node_scenario(conf: NodeConf) -> Scenario:
     else:  # decoded and typed, but the (slow) semantic checks were done once by the launcher
         try:
             with open(conf.scenario, "rb") as f:
-                sc = msgspec.convert(tomllib.load(f), Scenario, strict=True)
+                raw = tomllib.load(f)
+            upgrade_layout(raw, str(conf.scenario))
+            sc = msgspec.convert(raw, Scenario, strict=True)
         except (OSError, tomllib.TOMLDecodeError, msgspec.ValidationError) as exc:
             raise ScenarioError(f"{conf.scenario}: {exc}") from None
     return with_overrides(sc, duration_s=conf.duration_s, seed=conf.seed, filter=conf.filter, barrier=conf.barrier)

@@ -417,14 +417,19 @@ def _validate(sc: Scenario, source: str) -> None:
         _finite(source, f"{key}.b", con.b)
 
 
-def _move_obcbf_keys(raw: dict, source: str) -> None:
-    """Move the OB-CBF keys an earlier file sets in ``[safety]`` into ``[safety.obcbf]`` (in place);
-    a key of a removed mechanism is an error that says so, not a generic unknown key."""
+def upgrade_layout(raw: dict, source: str = "<scenario>", drop_removed: bool = False) -> None:
+    """Move the OB-CBF keys an earlier file sets in ``[safety]`` into ``[safety.obcbf]`` (in place).
+
+    A key of a removed mechanism is an error that says so (not a generic unknown key), or with
+    ``drop_removed`` is dropped: a recorded scenario (every field written out) of an earlier run.
+    """
     safety = raw.get("safety")
     if not isinstance(safety, dict):
         return
     for key in REMOVED_SAFETY_KEYS:
-        if key in safety:
+        if key in safety and drop_removed:
+            del safety[key]
+        elif key in safety:
             raise _fail(source, f"safety.{key}", "removed: the torque filters no longer have the squeeze strips, "
                         "pinch escape, haven search, deadlock detour, backup or pair rows (the reference filter "
                         "plans around obstacles); delete the key")
@@ -449,7 +454,7 @@ def loads_scenario(text: str | bytes, source: str = "<scenario>") -> Scenario:
         raise _fail(source, "", f"not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise _fail(source, "", "not UTF-8 text") from None
-    _move_obcbf_keys(raw, source)
+    upgrade_layout(raw, source)
     try:
         sc = msgspec.convert(raw, Scenario, strict=True)
     except msgspec.ValidationError as exc:

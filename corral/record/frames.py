@@ -25,7 +25,7 @@ import msgspec
 import numpy as np
 
 from wire.jsonsafe import json_safe
-from wire.scenario import Scenario
+from wire.scenario import Scenario, upgrade_layout
 
 from .mcap_recorder import McapRecorder, Msg, json_schema
 from .recover import Recovered
@@ -120,7 +120,9 @@ def scenario_builtins(sc: Scenario) -> dict:
 
 
 def scenario_from_builtins(data: dict) -> Scenario:
-    """Inverse of :func:`scenario_builtins` (strings such as "inf" become floats again)."""
+    """Inverse of :func:`scenario_builtins` (strings such as "inf" become floats again); the
+    scenario of an earlier recording is read in today's layout (:func:`wire.scenario.upgrade_layout`)."""
+    upgrade_layout(data, drop_removed=True)
     return msgspec.convert(data, Scenario, strict=False)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from wire.scenario import Scenario, ScenarioError, load_scenario
+from wire.scenario import Scenario, ScenarioError, load_scenario, upgrade_layout
 
 __all__ = ["RunData", "load_run", "RunDirError", "label_of"]
 
@@ -121,7 +121,9 @@ def _scenario_of(toml: Path) -> Scenario | None:
         return load_scenario(toml)
     except ScenarioError as exc:
         try:
-            sc = msgspec.convert(tomllib.loads(toml.read_text()), Scenario, strict=False)
+            raw = tomllib.loads(toml.read_text())
+            upgrade_layout(raw, str(toml), drop_removed=True)
+            sc = msgspec.convert(raw, Scenario, strict=False)
             log.info("%s fails today's checks (%s); using it for the figures anyway", toml, exc)
             return sc
         except (msgspec.ValidationError, tomllib.TOMLDecodeError) as exc2:
