@@ -66,6 +66,10 @@ def test_closed_loop_on_paper_is_safe_and_deterministic(paper_env, paper_havens,
     assert clear.min() >= MARGIN
     assert cp.commits > 900 and cp.failures + cp.rejections < 50
     assert dists[-1] < 1.0  # tracking the target again after the encounter
-    cp2, _, _, _ = _run(paper_env, paper_havens, params, 100.0)
-    assert np.array_equal(cp.state(), cp2.state())
     assert cp.state().shape == (6 + 2 * params.horizon + 4,)
+
+
+def test_same_inputs_same_bits(paper_env, paper_havens, params) -> None:
+    a, ra, _, _ = _run(paper_env, paper_havens, params, 15.0)
+    b, rb, _, _ = _run(paper_env, paper_havens, params, 15.0)
+    assert np.array_equal(a.state(), b.state()) and np.array_equal(ra, rb)
