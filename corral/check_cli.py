@@ -28,12 +28,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="corral check", description=__doc__.splitlines()[0])
     ap.add_argument("scenario")
     ap.add_argument("--json", action="store_true", help="print the check as JSON")
+    ap.add_argument("--filter", help="check for this filter instead of the file's (e.g. ob-cbf)")
     args = ap.parse_args(argv)
     from agent.safety.checks import check_scenario
+    from wire.overrides import with_overrides
     from wire.scenario import ScenarioError, load_scenario
 
     try:
-        sc = load_scenario(args.scenario)
+        sc = with_overrides(load_scenario(args.scenario), filter=args.filter)
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
