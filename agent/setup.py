@@ -51,8 +51,8 @@ def _paths(sc: Scenario) -> np.ndarray:
 def _walls(sc: Scenario) -> list[tuple[float, float, float]]:
     out = []
     for c in sc.constraint:
-        n = math.hypot(*c.a)
-        out.append((c.a[0] / n, c.a[1] / n, c.b / n))
+        (ax, ay), b = c.unit()
+        out.append((ax, ay, b))
     return out
 
 

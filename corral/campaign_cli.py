@@ -26,14 +26,14 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from wire.scenario import ScenarioError, load_scenario
+from wire.scenario import FILTER_NAMES, ScenarioError, load_scenario
 
 from .campaign import Job, campaign_record, run_all, write_record
 from .generate_cli import write_generated
 
 __all__ = ["main", "print_table"]
 
-FILTERS = ["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
+FILTERS = FILTER_NAMES
 
 
 def _interrupt(signum: int, frame: object) -> None:

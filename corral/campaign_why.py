@@ -27,9 +27,10 @@ def clearances(sc: Scenario, q: np.ndarray, obstacles: np.ndarray) -> np.ndarray
         radii = np.array([ob.radius for ob in sc.obstacle])
         cols.append(np.linalg.norm(q[:, :, None, :] - obstacles[:, None, :, :], axis=-1) - radii)
     if sc.constraint:
-        a = np.array([c.a for c in sc.constraint], dtype=float)
-        b = np.array([c.b for c in sc.constraint], dtype=float)
-        cols.append((b - q @ a.T) / np.linalg.norm(a, axis=1))
+        units = [c.unit() for c in sc.constraint]
+        a = np.array([u for u, _ in units], dtype=float)
+        b = np.array([bu for _, bu in units], dtype=float)
+        cols.append(b - q @ a.T)
     return np.concatenate(cols, axis=2) if cols else np.zeros(q.shape[:2] + (0,))
 
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from wire.scenario import Scenario
 
-__all__ = ["nominal_parameters", "parameter_box"]
+__all__ = ["nominal_parameters", "parameter_box", "box_grid"]
 
 
 def nominal_parameters(sc: Scenario) -> np.ndarray:
@@ -25,3 +25,14 @@ def parameter_box(sc: Scenario, theta0: np.ndarray) -> np.ndarray:
         return np.asarray(sc.model.param_bounds, dtype=float)
     # without known bounds the projection is a loose box around the nominal model
     return np.stack([theta0 - 10.0 * np.abs(theta0) - 1.0, theta0 + 10.0 * np.abs(theta0) + 1.0], axis=1)
+
+
+def box_grid(box: np.ndarray, points: int) -> np.ndarray:
+    """(k, p) every combination of ``points`` evenly spaced values per axis of the (p, 2) box.
+
+    A flat axis (lo == hi) gives its one value, not ``points`` copies: the grid sups over
+    the box do not evaluate the same vector twice.  Rows in C order (the last axis fastest).
+    """
+    axes = [np.linspace(lo, hi, points) if hi > lo else np.array([lo]) for lo, hi in box]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1)

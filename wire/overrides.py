@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import msgspec
 
-from .scenario import Scenario, ScenarioError
+from .scenario import BARRIER_NAMES, FILTER_NAMES, Scenario, ScenarioError
 
 __all__ = ["with_overrides"]
 
 #: the filter and barrier names the controller knows (``corral run --filter/--barrier``)
-FILTERS = ("ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none")
-BARRIERS = ("paper", "ecbf")
+FILTERS = FILTER_NAMES
+BARRIERS = BARRIER_NAMES
 
 
 def with_overrides(sc: Scenario, *, duration_s: float | None = None, seed: int | None = None,

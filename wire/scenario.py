@@ -16,7 +16,7 @@ import re
 import tomllib
 from collections import deque
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import msgspec
 import numpy as np
@@ -40,12 +40,18 @@ __all__ = [
     "loads_scenario",
     "MODEL_DOF",
     "MODEL_NPARAM",
+    "FILTER_NAMES",
+    "BARRIER_NAMES",
 ]
 
 FilterName = Literal["ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
 BarrierName = Literal["paper", "ecbf"]
 MarginsMode = Literal["derived", "fixed"]
 ModelKind = Literal["planar2", "pointmass"]
+#: the filter and barrier names a scenario may give (the one list: the CLIs, the registry of
+#: agent.safety.filters and the report's labels follow it)
+FILTER_NAMES: tuple[str, ...] = get_args(FilterName)
+BARRIER_NAMES: tuple[str, ...] = get_args(BarrierName)
 
 #: longest run and most control ticks a scenario may ask for (116 days; 1e9 ticks)
 MAX_DURATION_S = 1e7
@@ -178,6 +184,14 @@ class Constraint(_Base):
     a: list[float]
     b: float
     name: str = ""
+
+    def unit(self) -> tuple[list[float], float]:
+        """The same half-plane ``a . q <= b`` with a unit normal: ``(a / |a|, b / |a|)``.
+
+        ``b / |a|`` is the origin's signed clearance; validation keeps ``a`` nonzero.
+        """
+        n = math.hypot(*self.a)
+        return [x / n for x in self.a], self.b / n
 
 
 class Scenario(_Base, kw_only=True):

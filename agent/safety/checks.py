@@ -113,18 +113,17 @@ def check_scenario(sc: Scenario) -> ScenarioCheck:
             mid = paths[j] + u * (radii[j] + 0.5 * gap)[:, None]
             add(i, j, gap, mid, bool(np.allclose(dist, dist[0])))
         for j in range(nc):
-            a = np.asarray(sc.constraint[j].a, float)
-            na = float(np.linalg.norm(a))
-            clear = (sc.constraint[j].b - paths[i] @ a) / na
+            a_unit, b_unit = sc.constraint[j].unit()
+            u = np.asarray(a_unit, float)
+            clear = b_unit - paths[i] @ u
             gap = clear - radii[i]
-            mid = paths[i] + (a / na)[None] * (radii[i] + 0.5 * gap)[:, None]
+            mid = paths[i] + u[None] * (radii[i] + 0.5 * gap)[:, None]
             add(i, no + j, gap, mid, bool(np.allclose(clear, clear[0])))
     for i in range(nc):
         for j in range(i + 1, nc):
-            ai, aj = (np.asarray(sc.constraint[x].a, float) for x in (i, j))
-            ni, nj = np.linalg.norm(ai), np.linalg.norm(aj)
-            if float(ai @ aj) / (ni * nj) < -1.0 + 1e-9:  # opposite normals: a corridor
-                gap = np.array([sc.constraint[i].b / ni + sc.constraint[j].b / nj])
+            (ui, bi), (uj, bj) = sc.constraint[i].unit(), sc.constraint[j].unit()
+            if float(np.dot(ui, uj)) < -1.0 + 1e-9:  # opposite normals: a corridor
+                gap = np.array([bi + bj])
                 add(no + i, no + j, gap, np.full((1, sc.dof), np.nan), True)
     impossible, reason = _feasibility(sc, margins, raw, standoff, notes)
     return ScenarioCheck(margins=margins, passages=passages, impossible=impossible, reason=reason, notes=notes)

@@ -27,6 +27,7 @@ import numpy as np
 
 from plant.models import ELModel
 from plant.motion import MotionBounds, leader_accel, leader_speed
+from plant.params import box_grid
 from plant.sv2 import singular_values
 from wire.scenario import Scenario
 
@@ -87,12 +88,6 @@ class ModelBounds:
     G0: float
 
 
-def _box_grid(bounds: np.ndarray, points: int) -> np.ndarray:
-    axes = [np.linspace(lo, hi, points) if hi > lo else np.array([lo]) for lo, hi in bounds]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    return np.stack([m.ravel() for m in mesh], axis=1)
-
-
 def model_bounds(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) -> ModelBounds:
     """Grid sups of :class:`ModelBounds` over the box and every nominal vector in ``nominals``.
 
@@ -118,7 +113,7 @@ def model_bounds_each(model: ELModel, bounds: np.ndarray, nominals: np.ndarray) 
     """
     nominals = np.atleast_2d(np.asarray(nominals, float))
     m = nominals.shape[0]
-    grid = _box_grid(np.asarray(bounds, float), _PARAM_POINTS)
+    grid = box_grid(np.asarray(bounds, float), _PARAM_POINTS)
     angles = np.linspace(0.0, 2.0 * np.pi, _DIRS, endpoint=False)
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (K, 2)
     qs = np.linspace(0.0, 2.0 * np.pi, _Q_GRID, endpoint=False) if model.name == "planar2" else np.zeros(1)

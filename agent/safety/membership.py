@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant.models import ELModel
+from plant.params import box_grid
 from plant.sv2 import singular_values
 
 __all__ = ["MembershipBounds", "membership_bounds", "residual_bound", "shrink_box", "SetMembership"]
@@ -61,12 +62,6 @@ class MembershipBounds:
     Gq: float  # sup |dG/dq . u| over |u| = 1
 
 
-def _box_grid(box: np.ndarray, points: int) -> np.ndarray:
-    axes = [np.linspace(lo, hi, points) if hi > lo else np.array([lo]) for lo, hi in box]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    return np.stack([m.ravel() for m in mesh], axis=1)
-
-
 _CACHE: dict[tuple[str, bytes], "MembershipBounds"] = {}
 
 
@@ -86,7 +81,7 @@ def _membership_bounds(model: ELModel, box: np.ndarray) -> MembershipBounds:
     and the q-derivatives are linear in the direction, so three evaluations per configuration
     give every direction u of the unit circle exactly.
     """
-    grid = _box_grid(np.asarray(box, float), _PARAM_POINTS)
+    grid = box_grid(np.asarray(box, float), _PARAM_POINTS)
     ang = np.linspace(0.0, 2.0 * np.pi, _DIRS, endpoint=False)
     u1, u2 = np.cos(ang), np.sin(ang)
     qs = np.linspace(0.0, 2.0 * np.pi, _Q_GRID, endpoint=False) if model.name == "planar2" else np.zeros(1)

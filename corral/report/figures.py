@@ -100,7 +100,7 @@ def _draw_world(ax: Any, run: RunData, sel: np.ndarray, hull_at: Sequence[int], 
             seg = clip_halfplane_boundary(np.asarray(con.a[:2]), con.b, bounds)
             if seg is not None:
                 ax.plot(seg[:, 0], seg[:, 1], color="tab:orange", lw=1.5, zorder=2)
-                n = np.asarray(con.a[:2], float) / max(np.linalg.norm(con.a[:2]), 1e-12)
+                n = np.asarray(con.unit()[0][:2], float)
                 mid = seg.mean(axis=0)
                 ax.annotate(con.name or f"c{i + 1}", mid, fontsize=7, color="tab:orange",
                             xytext=tuple(8 * n), textcoords="offset points")

@@ -371,3 +371,36 @@ def test_a_negative_definite_inertia_box_is_refused() -> None:
     text = text.replace("nominal_params = [1.0, 0.0, 0.0]", "nominal_params = [-1.1, 0.0, -0.45]")
     with pytest.raises(ScenarioError, match=r"^x\.toml: model\.param_bounds: the box contains .* \(Property 2\)$"):
         loads_scenario(text, "x.toml")
+
+
+def test_a_constraint_s_unit_form_is_the_same_half_plane_with_a_unit_normal() -> None:
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    from wire.scenario import Constraint
+
+    num = st.floats(-1e3, 1e3, allow_nan=False)
+
+    @given(num, num, num, num, num)
+    def check(a0: float, a1: float, b: float, x: float, y: float) -> None:
+        if abs(a0) + abs(a1) < 1e-3:
+            return
+        u, bu = Constraint(a=[a0, a1], b=b).unit()
+        n = (a0 * a0 + a1 * a1) ** 0.5  # an independent norm
+        assert abs(u[0] * u[0] + u[1] * u[1] - 1.0) < 1e-12
+        # the signed distance of (x, y) from the line, by the textbook formula
+        assert abs((bu - u[0] * x - u[1] * y) - (b - a0 * x - a1 * y) / n) < 1e-9 * (1.0 + abs(b / n) + abs(x) + abs(y))
+
+    check()
+
+
+def test_the_filter_names_are_one_list() -> None:
+    from agent.safety.filters import FILTERS as REGISTRY
+    from corral.campaign_cli import FILTERS as CAMPAIGN
+    from corral.report.load import FILTER_LABELS
+    from wire.overrides import FILTERS as OVERRIDES
+    from wire.scenario import FILTER_NAMES
+
+    assert FILTER_NAMES[0] == "ob-cbf" and len(set(FILTER_NAMES)) == len(FILTER_NAMES) == 6
+    assert list(REGISTRY) == list(FILTER_NAMES) == list(FILTER_LABELS)
+    assert CAMPAIGN is FILTER_NAMES and OVERRIDES is FILTER_NAMES
