@@ -7,13 +7,30 @@ smaller bound, so the lower end of a bracket is always a certified value.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-from .lmi import _nonzero_classes, certify
+from .lmi import Certificate, _nonzero_classes, certify
 
 __all__ = ["max_product", "max_decay"]
+
+
+def _bisect(cert_at: Callable[[float], Certificate], lo: float, hi: float,
+            rtol: float) -> tuple[float, int, float]:
+    """Shrink the bracket [lo, hi] (lo certified, hi not) to ``rtol * hi``; the certified end,
+    the solves and their time."""
+    n, total = 0, 0.0
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        cert = cert_at(mid)
+        n += 1
+        total += cert.solve_s
+        if cert.feasible:
+            lo = mid
+        else:
+            hi = mid
+    return lo, n, total
 
 
 def max_product(
@@ -71,16 +88,8 @@ def max_product(
         if not cert.feasible:
             return 0.0, n, total
         lo = 1e-6 * hi
-    while hi - lo > rtol * hi:
-        mid = 0.5 * (lo + hi)
-        cert = certify(Ls, mid, gamma, nu, solver, reduce)
-        n += 1
-        total += cert.solve_s
-        if cert.feasible:
-            lo = mid
-        else:
-            hi = mid
-    return lo, n, total
+    lo, k, t = _bisect(lambda x: certify(Ls, x, gamma, nu, solver, reduce), lo, hi, rtol)
+    return lo, n + k, total + t
 
 
 def max_decay(
@@ -108,13 +117,5 @@ def max_decay(
     # without delay the decay rate of y' = -L y is min Re eig(L): an upper bracket
     hi = float(np.linalg.eigvals(sum(Ls)).real.min())
     lo = 0.0
-    while hi - lo > rtol * hi:
-        mid = 0.5 * (lo + hi)
-        cert = certify(Ls, c, gamma, mid, solver, reduce)
-        n += 1
-        total += cert.solve_s
-        if cert.feasible:
-            lo = mid
-        else:
-            hi = mid
-    return lo, n, total
+    lo, k, t = _bisect(lambda x: certify(Ls, c, gamma, x, solver, reduce), lo, hi, rtol)
+    return lo, n + k, total + t
