@@ -39,7 +39,7 @@ from corral.record.mcap_recorder import McapRecorder  # noqa: E402
 from corral.viz import open_sink  # noqa: E402
 from wire.scenario import load_scenario  # noqa: E402
 
-#: "inline": both sinks on the control thread; "process": both in a child process (what the CLIs use, session 13)
+#: "inline": both sinks on the control thread; "process": both in a child process (what the CLIs use)
 VARIANTS = ("none", "rerun", "mcap", "rerun+mcap", "inline", "process")
 
 

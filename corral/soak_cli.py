@@ -39,7 +39,7 @@ log = logging.getLogger("corral.soak")
 
 #: a soak tests a real-time swarm: its nodes ask for SCHED_FIFO by default.  Without it, 14
 #: processes at 50 Hz on 2 cores time-share at every tick (agents preempting each other mid-step);
-#: session 8, the 60 s soak on this machine: 3 of 3 failed (s < 0, 11-24 k misses) under the
+#: 60 s soaks on this 2-core machine: 3 of 3 failed (s < 0, 11-24 k misses) under the
 #: normal policy, 3 of 3 passed (374-2312 misses, no slip) with it.
 SOAK_RT_PRIORITY = 10
 

@@ -48,8 +48,8 @@ row's barrier) passes ``priority=`` (smaller = more urgent) and gets
 
 which approximates the lexicographic least violation of prioritised constraints
 (Vada, Slupphaug, Johansen 2001; hierarchical QP, Escande, Mansard, Wieber 2014)
-within one QP.  (Ranking by the rows' own bounds was tried and is wrong for R-CBF:
-at speed a far barrier's bound is dominated by the worst-case Coriolis term.)
+within one QP.  (Ranking by the rows' own bounds would be wrong for R-CBF: at speed a
+far barrier's bound is dominated by the worst-case Coriolis term.)
 
 The last row is the passivity condition: with ``brake = -K dq`` it reads
 ``tau . dq <= 0`` (``dissipation = 0``, default) -- the slack torque may not feed

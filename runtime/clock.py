@@ -100,7 +100,7 @@ def drop_realtime_priority() -> None:
 
     What a process does after its last tick (its report, the collector catching up, closing its
     session) is not periodic work: under SCHED_FIFO it ran ahead of the followers whose slots come
-    later in the same period, and made them miss their last tick (docs/transport.md, session 14).
+    later in the same period, and made them miss their last tick (docs/transport.md, "Clocks").
     """
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]

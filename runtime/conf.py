@@ -114,11 +114,11 @@ class NodeConf:
 
 #: the SCHED_FIFO priority a realtime run's nodes ask for unless told otherwise (world and router one
 #: above).  Under the normal policy 14 processes on 2 cores time-share inside every tick; on a slow
-#: host that tipped the paper scenario into 73 % misses where FIFO held (docs/soak.md, session 8).
+#: host that tipped the paper scenario into 73 % misses where FIFO held (docs/soak.md).
 REALTIME_RT_PRIORITY = 10
 #: SCHED_FIFO priority of what runs beside the loops in a realtime run that asked for FIFO: the bus
 #: recorder, and a restarted follower until its loop starts (imports, margins).  Below every loop, so it
-#: takes only what they leave; above the normal policy, where the 1 h soak of session 8 starved both
+#: takes only what they leave; above the normal policy, where a saturated host in a 1 h soak starved both
 #: (rejoins of 40 s or never, the recorder +101 MB behind) once the host slowed down.
 BESIDE_RT_PRIORITY = 1
 

@@ -57,7 +57,7 @@ BARRIER_NAMES: tuple[str, ...] = get_args(BarrierName)
 MAX_DURATION_S = 1e7
 MAX_TICKS = 1e9
 #: largest magnitude of a scenario number (gains, constants, radii, states): squares and cubes of
-#: it stay far inside float64 in the margins (1e308 used to overflow ``corral check``)
+#: it stay far inside float64 in the margins (1e308 would overflow ``corral check``)
 MAX_MAGNITUDE = 1e12
 #: degrees of freedom and parameter count of each model kind
 MODEL_DOF = {"planar2": 2, "pointmass": 2}
@@ -279,7 +279,7 @@ def _validate(sc: Scenario, source: str) -> None:
         raise _fail(source, "run.plant_substeps", "must be >= 1")
     if r.control_period_s > r.duration_s:
         raise _fail(source, "run.control_period_s", "longer than run.duration_s")
-    # grids and tick counts are int(duration / step): bound them (1e308 s used to overflow the
+    # grids and tick counts are int(duration / step): bound them (1e308 s would overflow the
     # loader's own grids, OverflowError; 1e-300 s periods make a run that never ends)
     if r.duration_s > MAX_DURATION_S:
         raise _fail(source, "run.duration_s", f"{r.duration_s:g} s is longer than {MAX_DURATION_S:g} s")

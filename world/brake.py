@@ -1,13 +1,13 @@
 """The safe behaviour's torque: a brake that slows the plant along its own velocity.
 
 The world brakes a follower's plant when its controller is lost, silent or late near a
-barrier (:mod:`world.supervision`, :mod:`world.hold`).  The brake used to be the joint
-damper ``clip(-K dq, +-tau_max)``.  It takes energy out, but with an anisotropic inertia it
+barrier (:mod:`world.supervision`, :mod:`world.hold`).  Why not the joint damper
+``clip(-K dq, +-tau_max)``: it takes energy out, but with an anisotropic inertia it
 also turns the velocity: ``ddq = -K M^{-1} dq`` is not parallel to ``dq``.  A planar2 arm
 sliding along ob1 at 0.33 units/s (the eigenvalues of ``M`` span 0.07-2.3 over paper.toml's
 box) came out of one braked period moving at 0.116 units/s *towards* it (it had no normal
 speed before), and followers braked every few periods near ob1 ended up inside it (a
-realtime run on an overloaded machine; docs/transport.md, session 12).
+realtime run on an overloaded machine).
 
 The brake here is ``tau = -sigma K Mhat(q) dq``, ``Mhat`` the inertia of the centre of the
 scenario's parameter box (the box is what the scenario states about the plant), and

@@ -3,9 +3,9 @@
 In real time the world integrates each period with the latest command of every
 follower (zero-order hold).  A command is the safety filter's answer for *its* period:
 the QP's sampling margin covers one period under that torque, not more.  A follower
-whose commands arrive late (a starved machine, a paused process) used to be driven by
-its last torque for up to the watchdog's ``CMD_TIMEOUT_TICKS``, and a 1 h soak on an
-overloaded machine showed followers entering obstacles that way.
+whose commands arrive late (a starved machine, a paused process) driven by its last
+torque for up to the watchdog's ``CMD_TIMEOUT_TICKS`` can enter an obstacle (a 1 h soak
+on an overloaded machine shows it).
 
 :class:`HoldGuard` is the world's rule for a stale command (one period old or more),
 decided again at every tick: hold it for one more period only if braking from wherever
@@ -24,7 +24,7 @@ saturated (above v_s = tau_max / K) at the worst deceleration
 decaying at the rate K minv_min at least; the velocity-quadratic and gravity drift is
 neglected there, where the speed is below v_s -- which is not safe where gravity or a constant
 force G0 > 0 acts: under ``-K dq`` the plant then drifts at up to G0 / K instead of stopping;
-docs/transport.md, session 10, has a generated scenario where the brake, not the held command,
+there is a generated scenario where the brake, not the held command,
 put a follower into a rock).  The sups and infs are those of
 :func:`plant_bounds` over the scenario's parameter box; if b <= 0 the brake
 cannot be shown to stop the plant and a stale command is never held.  Far from every
@@ -133,7 +133,7 @@ class HoldGuard:
             # with gravity or a constant force in the box the brake -K dq is not a stopping law: the plant
             # drifts at up to G0 / K under it, pulled by the very force the follower's last torque was
             # compensating (its observer measured it).  Neither is provably safe there; the held torque is
-            # the better one (docs/transport.md, session 10: two brake periods put a generated scenario's
+            # the better one (in a generated scenario two brake periods put a generated scenario's
             # follower 0.015 into a rock, three held periods kept it out), and the watchdog still brakes
             # after CMD_TIMEOUT_TICKS.
             return True

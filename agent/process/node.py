@@ -90,8 +90,8 @@ def run_agent(conf: NodeConf, agent_id: int, env: Settings = Settings(), bus: Bu
             log.info("%s: %s", proc, stop.reason)
         # a failed follower ends a lockstep run (it can go no further without it) and a start it never
         # reached; in a realtime run that is going it ends alone: the world sees its token vanish and
-        # brakes its plant, as for a kill (the 1 h soak of session 8: a restarted follower that got no
-        # measurement in 20 s aborted the whole swarm's run at t = 3100 s)
+        # brakes its plant, as for a kill (in a 1 h soak a restarted follower that got no measurement
+        # in 20 s would otherwise abort the whole swarm's run)
         running = conf.options.clock == "realtime" and loop.loop_started
         if code and not running:
             node.ctl("abort", reason)
@@ -189,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         conf = node_conf_from_args(args, env)
         if args.rejoin is not None and conf.options.rt_priority > 0:
             # a restart into a running FIFO swarm: its start-up (margins, warm-up, session) below the loops but
-            # above the normal policy, or a saturated host starves it for tens of seconds (docs/soak.md, session 8)
+            # above the normal policy, or a saturated host starves it for tens of seconds (docs/soak.md)
             set_realtime_priority(min(BESIDE_RT_PRIORITY, conf.options.rt_priority))
         return profiled(proc, lambda: run_agent(conf, ids[0], env, rejoin_t0=args.rejoin), env)
     except Stop as stop:  # signal during setup

@@ -5,8 +5,8 @@ within the squeeze horizon, a few seconds.  A pocket of three barriers closes
 slower than that and leaves no way out once it is seen that way: the campaign's
 gen-0035 holds a follower on a rock at 0.05 units/s while one mover emerges from
 the rock beside it and another comes down on it; 15 s later both ways along
-every gap are shut (docs/campaign.md, "Session 10").  The way out had to start
-when the follower was first held there.
+every gap are shut (docs/campaign.md).  The way out has to start when the
+follower is first held there.
 
 This is a short-horizon plan over the obstacles' predicted paths (the
 "predictive check of the held motion" that Gurriet et al. 2018 and Chen,

@@ -1,7 +1,7 @@
 """The run's observability sinks in a child process of their own.
 
 Why: a Rerun or MCAP logging *thread* in the control process cost that process's control
-thread about a quarter more CPU (session 13, in-process paper run, 100 s simulated: 17.7 s of
+thread about a quarter more CPU (in-process paper run, 100 s simulated: 17.7 s of
 main-thread CPU with the threaded Rerun sink against 13.5-14.1 s with the same sink inline or
 none): every GIL hand-off between the loop and a thread that calls into pyarrow and Rerun's
 native code many times per frame forces a switch of the loop.  In a child process the loop

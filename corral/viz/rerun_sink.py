@@ -55,8 +55,7 @@ def strips_arrow(strips: list[np.ndarray], rr: Any) -> Any:
     """Line strips ((n_i, 2) arrays) as the Arrow array (``pa.ListArray``) of ``LineStrip2D`` components.
 
     rerun-sdk converts a list of strips one strip at a time in Python (``Vec2DBatch`` per strip); the
-    trails, hull and danger circles were a quarter of the in-process run's CPU that way (session 13,
-    py-spy).  One float32 buffer and one offsets array give the same component (rerun takes an Arrow
+    trails, hull and danger circles would be a quarter of the in-process run's CPU that way (py-spy).  One float32 buffer and one offsets array give the same component (rerun takes an Arrow
     array of its exact type as it is)."""
     import pyarrow as pa
 

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper.toml"
 #: the default suite's soak runs simulated time at half the wall clock's pace (25 ticks per wall second):
 #: it tests the soak -- every fault applied, healed, detected; the rejoin; the recording; the verdict --
-#: and needs CPU headroom a shared 2-core host does not always have at 50 Hz.  Session 8: this host's
+#: and needs CPU headroom a shared 2-core host does not always have at 50 Hz.  This host's
 #: speed changed 3x within the hour (bench_control's ob-cbf p50 85 -> 260 us); at full speed in a slow
 #: phase the 60 s soak broke s > 0 in 1 of 2 runs under SCHED_FIFO and 3 of 3 without.  The 1 h soak
 #: (by hand, below) runs at full speed.

@@ -240,15 +240,15 @@ def test_generated_expressions_parse_or_fail_cleanly(text: str) -> None:
     "sin(" * 300 + "t" + ")" * 300,
 ])
 def test_deep_expressions_are_errors_not_recursion(text: str) -> None:
-    """These used to raise RecursionError (a traceback from `corral run`), all within the 2000
+    """These are errors, not a RecursionError (a traceback from `corral run`), all within the 2000
     characters the language allows."""
     with pytest.raises(ExprError, match="nested deeper than"):
         Expr(text)
 
 
 @pytest.mark.parametrize("text, why", [
-    ("sqrt(t-5)", "math domain error"),  # used to raise ValueError out of Expr.__call__ / jet
-    ("(t-3)**0.5", "not a real number"),  # used to return a complex number, and TypeError from jet
+    ("sqrt(t-5)", "math domain error"),  # would raise ValueError out of Expr.__call__ / jet
+    ("(t-3)**0.5", "not a real number"),  # would return a complex number, and TypeError from jet
 ])
 def test_values_that_are_not_real_numbers_are_expr_errors(text: str, why: str) -> None:
     e = Expr(text)

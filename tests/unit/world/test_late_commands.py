@@ -5,10 +5,9 @@ does what ``WorldLoop.close_tick`` does with a stale command: it holds the previ
 :class:`world.hold.HoldGuard` allows it, else it brakes (:class:`world.brake.Brake`, with the
 obstacles).  The late command is the world's newest from the next tick on, and every follower is
 told what drove its plant (``plant_held``, as ``TickMsg.tau_held`` tells it).  On paper.toml's
-ob1 passage (t = 47-110 s) followers stay out.  The control is session 11's world and rows: the
-joint damper, its reach, and the plain ECBF.  With it they go 1 unit deep.  A realtime run at
-normal scheduling with a CPU hog beside it had 3 followers inside ob1 (docs/transport.md,
-session 12).
+ob1 passage (t = 47-110 s) followers stay out.  The control is the joint damper as the
+brake, its reach, and the plain ECBF rows: with it they go 1 unit deep (a realtime run at normal
+scheduling with a CPU hog beside it and that control had 3 followers inside ob1).
 """
 
 from __future__ import annotations
@@ -81,6 +80,6 @@ def test_with_most_commands_late_followers_stay_out_of_ob1(fixed: bool, monkeypa
             monkeypatch.setattr(mod, "ecbf_switch_rate", lambda a1, a0: math.inf)
     lowest = late_command_run(sc, 0.7, fixed)
     if fixed:
-        assert lowest > 0.0  # session 12: 0.101 (130 s; 0.098 and 0.103 with 30 % and 90 % late)
+        assert lowest > 0.0  # 0.101 on this host (130 s; 0.098 and 0.103 with 30 % and 90 % late)
     else:
-        assert lowest < -0.1  # session 12: -1.18
+        assert lowest < -0.1  # -1.18 on this host

@@ -212,7 +212,7 @@ def test_several_followers_in_one_process_share_its_bus(tmp_path) -> None:
 def test_a_follower_failing_in_a_running_realtime_run_leaves_it_alone(tmp_path, monkeypatch) -> None:
     """A follower that fails once the realtime run is going (a restart that gets no measurement, say)
     ends alone: the world brakes its plant and the others finish the run.  (In lockstep it aborts the
-    run: the test above.)  The 1 h soak of session 8 lost its whole run to one such restart."""
+    run: the test above.)  Otherwise a 1 h soak can lose its whole run to one such restart."""
     import agent.process.node as agent_node
     from agent.process.loop import AgentLoop
     from runtime.node import Stop
@@ -241,8 +241,8 @@ def test_a_follower_failing_in_a_running_realtime_run_leaves_it_alone(tmp_path, 
 
 def test_every_realtime_loop_leaves_sched_fifo_after_its_last_tick(tmp_path, monkeypatch) -> None:
     """After its last tick a process works on its report, the collector and its session; under SCHED_FIFO
-    that work ran ahead of the followers still at their last tick and made them miss it (session 14:
-    the misses of a 120 s rt50 run were almost all the last tick, up to 86 ms late).  Every loop goes
+    that work ran ahead of the followers still at their last tick and made them miss it (the
+    misses of a 120 s rt50 run were then almost all the last tick, up to 86 ms late).  Every loop goes
     back to the normal policy once its last tick is done, and its report still says what it ran at.
     The policy calls are faked: this test process must not run under SCHED_FIFO."""
     import runtime.loop as rt_loop

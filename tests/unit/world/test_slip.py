@@ -1,8 +1,8 @@
 """A world that misses its deadline slips its clock (simulated time pauses) and its ticks say so.
 
-The alternative it replaced (session 7): a late world replayed the periods it had missed in a
-burst, tick after tick closed before any follower could answer, every command stale; under a
-loaded host it never got back (the CI 60 s soak: a world 14 s late, s < 0).
+The alternative, a late world that replays the periods it missed in a burst, closes tick after tick
+before any follower can answer, every command stale; under a loaded host it never gets back (a 60 s
+soak: a world 14 s late, s < 0).
 """
 
 from __future__ import annotations

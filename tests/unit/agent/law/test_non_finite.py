@@ -108,7 +108,7 @@ def test_solve_output_is_finite_in_the_box_for_any_input(case: dict) -> None:
 
 
 def test_a_nan_nominal_torque_without_rows_brakes() -> None:
-    """No barrier rows used to hand a NaN tau_bar back as the torque (the clip keeps NaN)."""
+    """Without barrier rows the filter must not hand a NaN tau_bar back as the torque (the clip keeps NaN)."""
     qp = SafetyQP(2, 0, TAU_MAX, 1e6)
     res = qp.solve(np.array([math.nan, 1.0]), np.zeros((0, 2)), np.zeros(0), np.array([-3.0, 40.0]))
     assert res.mode == "brake" and res.status == "non_finite"
@@ -116,7 +116,7 @@ def test_a_nan_nominal_torque_without_rows_brakes() -> None:
 
 
 def test_a_nan_bound_is_not_feasible() -> None:
-    """A NaN lower bound used to pass the feasibility test (NaN comparisons are False)."""
+    """A NaN lower bound must not pass the feasibility test (NaN comparisons are False)."""
     qp = SafetyQP(2, 1, TAU_MAX, 1e6)
     res = qp.solve(np.array([5.0, 0.0]), np.array([[1.0, 0.0]]), np.array([1.0]), np.array([2.0, -1.0]),
                    lo=np.array([math.nan, -TAU_MAX]), hi=np.full(2, TAU_MAX))

@@ -146,4 +146,4 @@ def test_followers_braked_every_few_periods_near_ob1_stay_out(fixed: bool, monke
     if fixed:
         assert lowest > 0.0
     else:
-        assert lowest < -0.1  # session 12 measured -1.23 (and -0.81 with the kinematic rows alone)
+        assert lowest < -0.1  # -1.23 on this host (-0.81 with the kinematic rows alone)

@@ -161,11 +161,10 @@ def test_coast_scenario_is_safe_with_set_membership_and_needs_the_slack_qp_less(
     """Closed loop (gen-0043, 120 s, 9 followers): with the box shrunk by the measurements the run is
     safe, and the hard QP is infeasible on fewer steps than with the rows robust over the whole box.
 
-    Until session 8 the rows over the whole box let follower 5 coast through the wall under the slack
-    QP (1 violation), and this test asserted that.  With numpy 2.4.6 / piqp 0.7.0 (a fresh install in
-    session 9; the code unchanged) both runs are safe, with the same min s 0.3546: the closed loop is
-    chaotic in the solver's last bits, and a violation as the control was a property of one solver
-    build.  What set-membership does for this file on both builds: 78 -> 43 infeasible steps here."""
+    Whether the rows over the whole box let follower 5 coast through the wall under the slack QP depends
+    on the solver build (the closed loop is chaotic in the solver's last bits): with numpy 2.4.6 /
+    piqp 0.7.0 both runs are safe, with the same min s 0.3546, so the test does not assert a violation
+    for the control.  What set-membership does for this file on both builds: 78 -> 43 infeasible steps here."""
     sc = load_scenario("scenarios/coast.toml")
     assert sc.safety.set_membership  # the default
     off = run_inproc(msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, set_membership=False))).summary
