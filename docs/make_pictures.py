@@ -5,8 +5,8 @@ Usage (from the repository root)::
     .venv/bin/python docs/make_pictures.py [--duration 60] [--out build/pictures] [--python PY]
 
 Runs a short paper run in process (``corral run --viewer none``), ``corral report`` on it, then
-serves the run's Rerun recording with ``rerun --serve-web`` on 127.0.0.1 and screenshots the web
-viewer in a headless chromium through playwright.  The pictures go to ``docs/img/`` as PNGs
+opens the run's Rerun recording in the web viewer (``rerun --serve-web``, the recording served over
+HTTP, all on 127.0.0.1) and screenshots it in a headless chromium through playwright.  The pictures go to ``docs/img/`` as PNGs
 scaled down to stay small (< 300 KB each).
 
 The screenshot tooling is not a project dependency: ``--python`` names an interpreter that has
@@ -23,7 +23,9 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
+from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -34,7 +36,9 @@ REPORT_FIGURE = "fig2_paths.png"
 MAX_SIDE_PX = 1200
 MAX_BYTES = 300_000
 #: how long the web viewer gets to connect, load the recording and draw it
-VIEWER_SETTLE_S = 25.0
+VIEWER_SETTLE_S = 90.0
+#: the recording's timeline (corral.viz.layout)
+TIMELINE = "sim"
 
 SHOT = textwrap.dedent(
     """
@@ -48,6 +52,10 @@ SHOT = textwrap.dedent(
         page = browser.new_page(viewport={"width": 1400, "height": 860})
         page.goto(url, timeout=60_000)
         time.sleep(settle)
+        # pause, then put the time cursor late in the run: a click near the right end of the time bar
+        page.keyboard.press("Space")
+        page.mouse.click(1120, 846)
+        time.sleep(20)
         page.screenshot(path=out)
         browser.close()
     """
@@ -69,6 +77,25 @@ def _wait_port(port: int, timeout_s: float) -> None:
                 return
         time.sleep(0.2)
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:g} s")
+
+
+def _serve_files(root: Path) -> ThreadingHTTPServer:
+    """Serve ``root`` on 127.0.0.1 (a free port) from a thread, with the CORS header the web viewer needs."""
+
+    class Handler(SimpleHTTPRequestHandler):
+        def __init__(self, *a: object, **kw: object) -> None:
+            super().__init__(*a, directory=str(root), **kw)  # type: ignore[arg-type]
+
+        def end_headers(self) -> None:
+            self.send_header("Access-Control-Allow-Origin", "*")
+            super().end_headers()
+
+        def log_message(self, *a: object) -> None:  # quiet
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server
 
 
 def _shrink(src: Path, dst: Path) -> None:
@@ -100,20 +127,21 @@ def main(argv: list[str] | None = None) -> int:
     IMG.mkdir(parents=True, exist_ok=True)
     _shrink(run_dir / "figures" / REPORT_FIGURE, IMG / "report_paths.png")
 
-    rrd = sorted(run_dir.glob("run*.rrd"))
+    rrd = sorted(run_dir.glob("run*.rrd"))[0]
     web, grpc = _free_port(), _free_port()
+    files = _serve_files(run_dir)
     rerun = Path(sys.executable).with_name("rerun")
     viewer = subprocess.Popen([str(rerun), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web),
-                               "--port", str(grpc), *map(str, rrd)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                               "--port", str(grpc)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _wait_port(web, 30.0)
-        _wait_port(grpc, 30.0)
-        url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
+        # the web viewer fetches the recording itself, over HTTP from 127.0.0.1
+        url = f"http://127.0.0.1:{web}/?url=http://127.0.0.1:{files.server_port}/{rrd.name}"
         raw = run_dir / "rerun_view.png"
         subprocess.run([args.python, "-c", SHOT, url, str(raw), args.chromium, str(VIEWER_SETTLE_S)],
-                       check=True, timeout=180)
+                       check=True, timeout=VIEWER_SETTLE_S + 150)
     finally:
+        files.shutdown()
         viewer.terminate()
         try:
             viewer.wait(timeout=10)
