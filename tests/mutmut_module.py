@@ -31,21 +31,21 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the directories the tests import or read (the packages, the scenario files, the tests)
-TREE = ["agent", "wire", "netem", "world", "corral", "scenarios", "tests"]
+TREE = ["wire", "netem", "runtime", "plant", "agent", "world", "corral", "scenarios", "tests"]
 U = "tests/unit"
 
 #: profile -> (the module mutated, the tests selected for it, extra pytest arguments of the selection)
 PROFILES: dict[str, tuple[str, list[str]]] = {
     # the QP alone: its unit tests (PIQP against cvxpy/Clarabel) and the non-finite inputs;
     # test_filters.py (closed loops through every filter, 5-20 s a test) is left to the suite
-    "qp": ("plant/qp.py", [f"{U}/agent/test_qp.py", f"{U}/agent/test_qp_slack.py", f"{U}/agent/test_qp_solve.py",
-                           f"{U}/agent/test_non_finite.py"]),
+    "qp": ("plant/qp.py", [f"{U}/plant/test_qp.py", f"{U}/plant/test_qp_slack.py", f"{U}/plant/test_qp_solve.py",
+                           f"{U}/agent/law/test_non_finite.py"]),
     # the controller: the control law written out, its held history and pair states, the
     # non-finite inputs, the float path of d = 2 against the general law; not the closed-loop
     # filter tests
-    "controller": ("agent/law/controller.py", [f"{U}/agent/test_control_law.py", f"{U}/agent/test_uncertainty.py",
-                                           f"{U}/agent/test_non_finite.py", f"{U}/agent/test_controller_sequence.py",
-                                           f"{U}/agent/test_control_fast.py::test_step2_is_the_reference_step"]),
+    "controller": ("agent/law/controller.py", [f"{U}/agent/law/test_control_law.py", f"{U}/agent/safety/test_uncertainty.py",
+                                           f"{U}/agent/law/test_non_finite.py", f"{U}/agent/law/test_controller_sequence.py",
+                                           f"{U}/agent/law/test_control_fast.py::test_step2_is_the_reference_step"]),
     # the scenario loader: its own tests only, without the one that starts `corral check` as a
     # subprocess (2 s; the same message is checked in-process by the others)
     "scenario": ("wire/scenario.py", [f"{U}/wire/test_scenario.py", f"{U}/wire/test_scenario_rules.py",
@@ -59,7 +59,7 @@ PROFILES: dict[str, tuple[str, list[str]]] = {
                                f"{U}/netem/test_netem_node.py"]),
     # the uncertainty models (observer, GP residual, R-CBF rows): their own tests and the
     # observer's; not the closed-loop filter tests
-    "uncertainty": ("agent/safety/uncertainty.py", [f"{U}/agent/test_uncertainty.py", f"{U}/agent/test_observer.py"]),
+    "uncertainty": ("agent/safety/uncertainty.py", [f"{U}/agent/safety/test_uncertainty.py", f"{U}/agent/law/test_observer.py"]),
 }
 
 
