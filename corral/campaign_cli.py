@@ -26,15 +26,14 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from wire.overrides import FILTERS as FILTER_NAMES
-from wire.scenario import ScenarioError, load_scenario
+from wire.scenario import FILTER_NAMES, ScenarioError, load_scenario
 
 from .campaign import Job, campaign_record, run_all, write_record
 from .generate_cli import write_generated
 
 __all__ = ["main", "print_table"]
 
-FILTERS = list(FILTER_NAMES)
+FILTERS = FILTER_NAMES
 
 
 def _interrupt(signum: int, frame: object) -> None:

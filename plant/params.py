@@ -8,7 +8,7 @@ import numpy as np
 from wire.param_box import default_box
 from wire.scenario import Scenario
 
-__all__ = ["nominal_parameters", "parameter_box"]
+__all__ = ["nominal_parameters", "parameter_box", "box_grid"]
 
 
 def nominal_parameters(sc: Scenario) -> np.ndarray:
@@ -33,3 +33,14 @@ def parameter_box(sc: Scenario, theta0: np.ndarray | None = None) -> np.ndarray:
     if sc.model.param_bounds is not None:
         return np.asarray(sc.model.param_bounds, dtype=float)
     return default_box(sc.model.kind, sc.model.nominal_params, sc.model.nominal_noise)
+
+
+def box_grid(box: np.ndarray, points: int) -> np.ndarray:
+    """(k, p) every combination of ``points`` evenly spaced values per axis of the (p, 2) box.
+
+    A flat axis (lo == hi) gives its one value, not ``points`` copies: the grid sups over
+    the box do not evaluate the same vector twice.  Rows in C order (the last axis fastest).
+    """
+    axes = [np.linspace(lo, hi, points) if hi > lo else np.array([lo]) for lo, hi in box]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1)

@@ -7,17 +7,16 @@ the benchmarks and the tests change a scenario the same way, without building fa
 
 from __future__ import annotations
 
-import typing
 
 import msgspec
 
-from .scenario import FilterName, Scenario, ScenarioError
+from .scenario import BARRIER_NAMES, FILTER_NAMES, Scenario, ScenarioError
 
 __all__ = ["with_overrides"]
 
 #: the filter and barrier names the controller knows (``corral run --filter/--barrier``)
-FILTERS = typing.get_args(FilterName)
-BARRIERS = ("paper", "ecbf")
+FILTERS = FILTER_NAMES
+BARRIERS = BARRIER_NAMES
 
 
 def with_overrides(sc: Scenario, *, duration_s: float | None = None, seed: int | None = None,

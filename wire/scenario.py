@@ -16,7 +16,7 @@ import re
 import tomllib
 from collections import deque
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import msgspec
 import numpy as np
@@ -42,18 +42,24 @@ __all__ = [
     "loads_scenario",
     "MODEL_DOF",
     "MODEL_NPARAM",
+    "FILTER_NAMES",
+    "BARRIER_NAMES",
 ]
 
 FilterName = Literal["reference", "ob-cbf", "n-cbf", "r-cbf", "gp-cbf", "apf", "none"]
 BarrierName = Literal["paper", "ecbf"]
 MarginsMode = Literal["derived", "fixed"]
 ModelKind = Literal["planar2", "pointmass"]
+#: the filter and barrier names a scenario may give (the one list: the CLIs, the registry of
+#: agent.safety.filters and the report's labels follow it)
+FILTER_NAMES: tuple[str, ...] = get_args(FilterName)
+BARRIER_NAMES: tuple[str, ...] = get_args(BarrierName)
 
 #: longest run and most control ticks a scenario may ask for (116 days; 1e9 ticks)
 MAX_DURATION_S = 1e7
 MAX_TICKS = 1e9
 #: largest magnitude of a scenario number (gains, constants, radii, states): squares and cubes of
-#: it stay far inside float64 in the margins (1e308 used to overflow ``corral check``)
+#: it stay far inside float64 in the margins (1e308 would overflow ``corral check``)
 MAX_MAGNITUDE = 1e12
 #: degrees of freedom and parameter count of each model kind
 MODEL_DOF = {"planar2": 2, "pointmass": 2}
@@ -219,6 +225,14 @@ class Constraint(_Base):
     b: float
     name: str = ""
 
+    def unit(self) -> tuple[list[float], float]:
+        """The same half-plane ``a . q <= b`` with a unit normal: ``(a / |a|, b / |a|)``.
+
+        ``b / |a|`` is the origin's signed clearance; validation keeps ``a`` nonzero.
+        """
+        n = math.hypot(*self.a)
+        return [x / n for x in self.a], self.b / n
+
 
 class Scenario(_Base, kw_only=True):
     run: Run
@@ -301,7 +315,7 @@ def _validate(sc: Scenario, source: str) -> None:
         raise _fail(source, "run.plant_substeps", "must be >= 1")
     if r.control_period_s > r.duration_s:
         raise _fail(source, "run.control_period_s", "longer than run.duration_s")
-    # grids and tick counts are int(duration / step): bound them (1e308 s used to overflow the
+    # grids and tick counts are int(duration / step): bound them (1e308 s would overflow the
     # loader's own grids, OverflowError; 1e-300 s periods make a run that never ends)
     if r.duration_s > MAX_DURATION_S:
         raise _fail(source, "run.duration_s", f"{r.duration_s:g} s is longer than {MAX_DURATION_S:g} s")
