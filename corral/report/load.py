@@ -18,7 +18,7 @@ __all__ = ["RunData", "load_run", "RunDirError", "label_of"]
 log = logging.getLogger("corral.report")
 
 #: how the paper names the filter variants
-FILTER_LABELS = {"ob-cbf": "OB-CBF", "n-cbf": "N-CBF", "r-cbf": "R-CBF", "gp-cbf": "GP-CBF", "apf": "APF",
+FILTER_LABELS = {"reference": "reference", "ob-cbf": "OB-CBF", "n-cbf": "N-CBF", "r-cbf": "R-CBF", "gp-cbf": "GP-CBF", "apf": "APF",
                  "none": "no filter"}
 
 

@@ -420,6 +420,7 @@ def test_the_filter_names_are_one_list() -> None:
     from wire.overrides import FILTERS as OVERRIDES
     from wire.scenario import FILTER_NAMES
 
-    assert FILTER_NAMES[0] == "ob-cbf" and len(set(FILTER_NAMES)) == len(FILTER_NAMES) == 6
-    assert list(REGISTRY) == list(FILTER_NAMES) == list(FILTER_LABELS)
+    assert FILTER_NAMES[0] == "reference" and len(set(FILTER_NAMES)) == len(FILTER_NAMES) == 7
+    # the reference filter is a controller of its own (agent.law.make); the registry holds the torque filters
+    assert ["reference", *REGISTRY] == list(FILTER_NAMES) == list(FILTER_LABELS)
     assert CAMPAIGN is FILTER_NAMES and OVERRIDES is FILTER_NAMES
