@@ -29,6 +29,8 @@ def rate_bound(expr: Expr, noise_s: float, noise_rate: float, duration_s: float)
     ts = _grid(duration_s)
     h = float(ts[1] - ts[0])
     jets = expr.jet_array(ts)  # vectorised: the same jets as expr.jet point by point
+    if not np.isfinite(jets).all():  # point by point: expr.jet names where it cannot be evaluated (ExprError)
+        jets = np.array([expr.jet(float(t)) for t in ts]).T
     d1 = float(np.max(np.abs(jets[1])))
     d2 = float(np.max(np.abs(jets[2])))
     return d1 + 0.5 * h * d2 + 0.5 * noise_s * noise_rate
