@@ -140,13 +140,16 @@ def _build_parts(sc: Scenario) -> ReferenceParts:
     limits = ReferenceLimits(v_max=conf.reference.v_max, a_max=conf.reference.a_max)
     thetas = nominal_parameters(sc)
     boxes, centres, gains, tubes = [], [], [], []
+    done: dict[bytes, tuple[TrackingGains, TubeCertificate]] = {}  # one certificate per distinct box
     for theta0 in thetas:
         box = parameter_box(sc, theta0)
         centre = box.mean(axis=1)
-        g = choose_gains(model, box, T, limits, sc.control.tau_max)
-        g = TrackingGains(k=conf.tracker.k if conf.tracker.k is not None else g.k,
-                          lam=conf.tracker.lam if conf.tracker.lam is not None else g.lam, Xi=sc.control.Xi)
-        tube = certify_tube(model, box, centre, g, limits, T, sc.control.tau_max, sc.run.plant_substeps)
+        if box.tobytes() not in done:
+            g = choose_gains(model, box, T, limits, sc.control.tau_max)
+            g = TrackingGains(k=conf.tracker.k if conf.tracker.k is not None else g.k,
+                              lam=conf.tracker.lam if conf.tracker.lam is not None else g.lam, Xi=sc.control.Xi)
+            done[box.tobytes()] = (g, certify_tube(model, box, centre, g, limits, T, sc.control.tau_max))
+        g, tube = done[box.tobytes()]
         boxes.append(box)
         centres.append(centre)
         gains.append(g)

@@ -14,6 +14,7 @@ import pytest
 from plant.barriers import S_FLOOR, Geometry, barrier_terms, geometry_of, safety_terms
 from plant.models import Planar2
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 
 PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 THETA = np.array([1.1, 0.08, 0.45])
@@ -94,7 +95,7 @@ def test_an_unknown_barrier_kind_is_refused() -> None:
 
 def test_geometry_of_the_paper_scenario() -> None:
     """Section V: six obstacles (radii 4, 4, 5.5, 4, 6, 4), s7 = -q1 + 106, s8 = -q1 - q2 + 184."""
-    geom = geometry_of(load_scenario(PAPER))
+    geom = geometry_of(with_overrides(load_scenario(PAPER), filter="ob-cbf"))
     np.testing.assert_array_equal(geom.radii, [4.0, 4.0, 5.5, 4.0, 6.0, 4.0])
     np.testing.assert_array_equal(geom.con_a, [[1.0, 0.0], [1.0, 1.0]])
     np.testing.assert_array_equal(geom.con_b, [106.0, 184.0])

@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 from world.brake import Brake
 from world.core import World
 
@@ -24,7 +25,7 @@ PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 
 @pytest.fixture(scope="module")
 def paper():
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     return sc, Brake(sc)
 
 

@@ -22,6 +22,7 @@ from runtime.memory import MemoryHub
 from runtime.node import Node
 from wire.messages import CmdMsg, Header
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 from world.brake import Brake
 from world.core import World
 from world.hold import HoldGuard
@@ -32,7 +33,7 @@ PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 
 @pytest.fixture(scope="module")
 def paper():
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     geom = geometry_of(sc)
     return sc, geom, HoldGuard(sc, geom)
 
@@ -102,7 +103,7 @@ def test_it_brakes_near_a_barrier_and_holds_far_from_every_one(paper) -> None:
 
 
 def test_the_world_brakes_a_stale_command_near_a_barrier_at_the_first_missed_period(tmp_path) -> None:
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     hub = MemoryHub()
     loop = WorldLoop(Node("world", "t", hub.bus("world")), sc, RunOptions(clock="realtime"), [], tmp_path)
     k = 50
@@ -143,7 +144,7 @@ def test_plant_bounds_agree_with_the_margins_module(paper) -> None:
 @pytest.mark.parametrize("clock, dropped", [("realtime", True), ("lockstep", False)])
 def test_the_tick_stream_drops_rather_than_blocks_only_in_real_time(tmp_path, clock, dropped) -> None:
     """A paused subscriber must not hold the world's clock back (real time); lockstep loses nothing."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     bus = MemoryHub().bus("world")
     loop = WorldLoop(Node("world", "t", bus), sc, RunOptions(clock=clock), [], tmp_path)
     assert (loop.node.keys.tick in bus.dropping) is dropped
@@ -156,7 +157,7 @@ def test_the_next_tick_says_which_torque_drove_each_plant(tmp_path) -> None:
     from wire.codec import Codec
     from wire.messages import TickMsg
 
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     hub = MemoryHub()
     got: list[bytes] = []
     hub.bus("agent").subscribe("corral/t/world/tick", lambda _key, data: got.append(data))

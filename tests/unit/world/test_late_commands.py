@@ -24,6 +24,7 @@ from plant import barriers
 from corral.inproc import Swarm
 from plant.barriers import distance_terms, geometry_of
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 from world.brake import Brake
 from world.hold import HoldGuard
 
@@ -73,7 +74,7 @@ def late_command_run(sc, p_late: float, fixed: bool, seed: int = 0) -> float:  #
 @pytest.mark.slow
 @pytest.mark.parametrize("fixed", [True, False], ids=["brake-with-barrier-rows", "control-session-11"])
 def test_with_most_commands_late_followers_stay_out_of_ob1(fixed: bool, monkeypatch) -> None:  # noqa: ANN001
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     sc = msgspec.structs.replace(sc, run=msgspec.structs.replace(sc.run, duration_s=110.0))
     if not fixed:
         for mod in (barriers, obcbf_fast):

@@ -34,7 +34,7 @@ JOIN_S = 120.0
 
 
 def small(duration_s: float = 1.0) -> Scenario:
-    return with_overrides(load_scenario(PAPER), duration_s=duration_s)
+    return with_overrides(load_scenario(PAPER), filter="ob-cbf", duration_s=duration_s)
 
 
 class Swarm:

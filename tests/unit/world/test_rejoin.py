@@ -18,6 +18,7 @@ from runtime.node import Node
 from wire.codec import Codec, encode
 from wire.messages import CmdMsg, Header, StateMsg
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 from world.loop import WorldLoop
 
 PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
@@ -25,7 +26,7 @@ PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 
 @pytest.fixture(scope="module")
 def sc():
-    return load_scenario(PAPER)
+    return with_overrides(load_scenario(PAPER), filter="ob-cbf")
 
 
 def cmd(fid: int, inc: int, seq: int, nb: int) -> bytes:

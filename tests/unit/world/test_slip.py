@@ -29,7 +29,7 @@ BEHIND_S = 1.0  # the world starts this far behind its clock (50 periods at 50 H
 
 @pytest.fixture(scope="module")
 def sc():
-    return with_overrides(load_scenario(PAPER), duration_s=0.6)  # 30 ticks
+    return with_overrides(load_scenario(PAPER), filter="ob-cbf", duration_s=0.6)  # 30 ticks
 
 
 def late_world(sc, stall_at: int | None = None) -> tuple[WorldLoop, list[TickMsg]]:  # noqa: ANN001

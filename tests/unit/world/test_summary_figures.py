@@ -17,6 +17,7 @@ from plant.free_set import free_set_distance, in_free_set
 from runtime.metrics import Metrics
 from wire.paths import PathSet
 from wire.scenario import Scenario, load_scenario, loads_scenario
+from wire.overrides import with_overrides
 from world.core import World
 from world.tick import BOUND_EVERY, TickCore, true_s
 
@@ -82,7 +83,7 @@ def test_the_containment_error_is_per_follower_by_a_direct_loop() -> None:
 
 
 def test_the_paper_scenario_errors_are_one_per_follower() -> None:
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     core = TickCore(sc)
     rng = np.random.default_rng(27)
     q = rng.uniform(-20, 20, size=(len(sc.follower), 2))
@@ -215,7 +216,7 @@ def test_the_bound_and_the_excess_of_a_hand_built_tick() -> None:
 def test_the_paper_bound_on_its_first_samples_against_boundary_sampling() -> None:
     """The bound the tick core reports on the paper scenario, sampled every 15 s over the first 300 s,
     against the largest over followers of the brute-force distance of each target to F(t)."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     core = TickCore(sc)
     dt = sc.run.control_period_s
     lps = PathSet([ld.position for ld in sc.leader], 2, dt)
@@ -237,7 +238,7 @@ def test_the_paper_bound_on_its_first_samples_against_boundary_sampling() -> Non
 def test_the_paper_bound_over_the_whole_run_is_1_677() -> None:
     """The paper scenario's lower bound, every BOUND_EVERY ticks over 900 s: 1.677 (computed
     independently), 44.1 % of the samples above 1 after 60 s."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     core = TickCore(sc)
     dt = sc.run.control_period_s
     lps = PathSet([ld.position for ld in sc.leader], 2, dt)

@@ -12,6 +12,7 @@ from runtime.node import Node, Stop
 from wire.codec import Codec
 from wire.messages import CmdMsg, CtlMsg, Header
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 from world.supervision import ABORTED_LOST, CMD_TIMEOUT_TICKS, Supervision
 
 PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
@@ -21,7 +22,7 @@ PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 def sup() -> tuple[Supervision, MemoryHub]:
     hub = MemoryHub()
     node = Node("world", "t", hub.bus("world"))
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     return Supervision(node, sc, ["agent-1", "leaders"], ["recorder"]), hub
 
 
@@ -70,7 +71,7 @@ def test_lost_follower_is_braked_announced_once_and_lockstep_aborts(sup) -> None
     c = s.control
     q = np.array([40.0, 1.0])
     # the box centre's inertia, written out (planar2, theta = (a1, a2, a3)): M = [[a1 + 2 a2 c, a3 + a2 c], [a3 + a2 c, a3]]
-    a1, a2, a3 = np.asarray(load_scenario(PAPER).model.param_bounds, dtype=float).mean(axis=1)
+    a1, a2, a3 = np.asarray(with_overrides(load_scenario(PAPER), filter="ob-cbf").model.param_bounds, dtype=float).mean(axis=1)
     cs = np.cos(q[1])
     Mhat = np.array([[a1 + 2 * a2 * cs, a3 + a2 * cs], [a3 + a2 * cs, a3]])
     slow = np.array([0.3, -0.1])

@@ -10,13 +10,14 @@ from scipy.integrate import solve_ivp
 
 from plant.models import Planar2
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 from world.core import World
 
 PAPER = Path(__file__).resolve().parents[3] / "scenarios" / "paper.toml"
 
 
 def _world(substeps: int, dt: float = 0.02) -> World:
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     sc = msgspec.structs.replace(sc, run=msgspec.structs.replace(sc.run, plant_substeps=substeps, control_period_s=dt))
     w = World(sc)
     rng = np.random.default_rng(0)
@@ -75,7 +76,7 @@ def test_tabulated_paths_survive_a_block_refill() -> None:
 def test_actuators_saturate_and_a_non_finite_command_is_braked_not_integrated() -> None:
     """The plant takes at most tau_max whatever is commanded; NaN torques get the brake, and a
     state that would leave float64 is never integrated on."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     a, b = World(sc), World(sc)
     tau = np.zeros_like(a.q)
     tau[0] = [1e9, -1e9]
@@ -101,7 +102,7 @@ def test_actuators_saturate_and_a_non_finite_command_is_braked_not_integrated() 
 
 def test_initial_state_and_parameters_come_from_the_scenario() -> None:
     """q0 per follower, dq0 = 0 when the scenario gives none, the true parameters for every follower."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     w = World(sc)
     n = len(sc.follower)
     np.testing.assert_array_equal(w.q, [f.q0 for f in sc.follower])
@@ -128,7 +129,7 @@ def test_a_non_finite_torque_gets_exactly_the_brake() -> None:
 
     Far from every barrier the brake is the damper -sigma K Mhat(q) dq (K = 10, dq = (9, -7), Mhat the
     box centre's inertia written out here; scaled as a whole to |tau|_inf = 60)."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     a, b = World(sc), World(sc)
     for w in (a, b):
         w.q[0] = [45.0, 35.0]  # 25 from every barrier: beyond the brake's reach bound at this speed (19.7)
@@ -149,7 +150,7 @@ def test_a_non_finite_torque_gets_exactly_the_brake() -> None:
 def test_a_state_leaving_float64_keeps_the_previous_state_and_faults_accumulate() -> None:
     """dq = 1e160 makes C dq overflow within a step: that follower keeps its state, the others move;
     faults are counted per follower-tick and the faulted set only grows."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     w = World(sc)
     w.dq[2] = [1e160, 1e160]
     q2, dq2 = w.q[2].copy(), w.dq[2].copy()
@@ -171,7 +172,7 @@ def test_a_state_leaving_float64_keeps_the_previous_state_and_faults_accumulate(
 def test_a_non_finite_position_alone_is_a_fault() -> None:
     """Planar2's dynamics read only q2, so a NaN q1 leaves dq finite: the state is still not
     finite, the follower is flagged and keeps its state (dq is not integrated on either)."""
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     w = World(sc)
     w.q[2] = [np.nan, 0.3]
     w.dq[2] = [0.5, 0.5]

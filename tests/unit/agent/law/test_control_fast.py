@@ -28,6 +28,7 @@ from agent.spec import NeighborState, ObstacleState
 from corral.inproc import Swarm
 from plant.models import Planar2, PointMass
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 
 PAPER = Path(__file__).resolve().parents[4] / "scenarios" / "paper.toml"
 TOL = 1e-12
@@ -41,7 +42,7 @@ def close(a: object, b: object) -> None:
 
 @functools.cache
 def paper(filt: str = "ob-cbf"):  # noqa: ANN201
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     return msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, filter=filt))
 
 

@@ -22,12 +22,13 @@ from agent.setup import follower_specs
 from agent.spec import NeighborState, ObstacleState
 from plant.models import make_model
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 
 PAPER = Path(__file__).resolve().parents[4] / "scenarios" / "paper.toml"
 
 
 def paper_unfiltered():
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     return msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, filter="none"))
 
 

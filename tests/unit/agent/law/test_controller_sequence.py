@@ -26,6 +26,7 @@ from agent.safety.filter_base import FilterOutput
 from agent.setup import follower_specs
 from agent.spec import NeighborState, ObstacleState
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 
 PAPER = Path(__file__).resolve().parents[4] / "scenarios" / "paper.toml"
 
@@ -59,7 +60,7 @@ class Recorder:
 
 @functools.cache
 def paper_spec():  # noqa: ANN201
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     sc = msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, filter="none"))
     return follower_specs(sc, only=0)[0]
 

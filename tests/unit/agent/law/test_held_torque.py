@@ -18,6 +18,7 @@ from agent.law.controller import FollowerController
 from agent.setup import follower_specs
 from agent.spec import ObstacleState
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 
 PAPER = Path(__file__).resolve().parents[4] / "scenarios" / "paper.toml"
 
@@ -32,7 +33,7 @@ def _period(model, theta, q, dq, tau, T):  # noqa: ANN001, ANN202 -- the true pl
 
 @lru_cache(maxsize=1)
 def _setup():  # noqa: ANN202 -- one scenario for the module (the specs take seconds)
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     spec = follower_specs(sc)[0]
     n = spec.geometry.n_obstacles
     # obstacles near enough for their rows to matter, none binding

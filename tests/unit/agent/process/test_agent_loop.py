@@ -18,7 +18,7 @@ PAPER = Path(__file__).resolve().parents[4] / "scenarios" / "paper.toml"
 
 
 def setup(wait_s: float = 0.3) -> tuple[AgentLoop, Node, MemoryHub]:
-    sc = with_overrides(load_scenario(PAPER), duration_s=1.0)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf", duration_s=1.0)
     hub = MemoryHub()
     world = Node("world", "t", hub.bus("world"))
     world.declare_alive()

@@ -10,6 +10,7 @@ from agent.safety.environment import Environment
 from agent.safety.havens import HavenMap, build_haven_map
 from agent.safety.plan import PlanParams
 from wire.scenario import Constraint, Obstacle, Scenario, load_scenario
+from wire.overrides import with_overrides
 
 PAPER = "scenarios/paper.toml"
 MARGIN = 0.5
@@ -17,7 +18,7 @@ MARGIN = 0.5
 
 @pytest.fixture(scope="session")
 def paper_scenario() -> Scenario:
-    return load_scenario(PAPER)
+    return with_overrides(load_scenario(PAPER), filter="ob-cbf")
 
 
 @pytest.fixture(scope="session")

@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from wire.overrides import with_overrides
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -137,7 +138,7 @@ def test_followers_braked_every_few_periods_near_ob1_stay_out(fixed: bool, monke
     from plant import barriers
     from wire.scenario import load_scenario
 
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     sc = msgspec.structs.replace(sc, run=msgspec.structs.replace(sc.run, duration_s=130.0))  # ob1: t = 47-120 s
     if not fixed:
         for mod in (barriers, obcbf_fast):

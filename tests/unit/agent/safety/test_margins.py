@@ -13,6 +13,7 @@ from agent.safety.margins import ModelBounds, Passage, ScenarioCheck, model_boun
 from plant.models import make_model
 from plant.motion import obstacle_motion
 from wire.scenario import load_scenario, loads_scenario
+from wire.overrides import with_overrides
 
 PAPER = "scenarios/paper.toml"
 
@@ -28,7 +29,7 @@ def _with(text: str, **repl: str) -> str:
 
 
 def test_check_scenario_interface_on_paper() -> None:
-    res = check_scenario(load_scenario(PAPER))
+    res = check_scenario(with_overrides(load_scenario(PAPER), filter="ob-cbf"))
     assert isinstance(res, ScenarioCheck)
     assert not res.impossible and res.reason == ""
     assert all(isinstance(p, Passage) for p in res.passages)
@@ -99,7 +100,7 @@ def test_model_bounds_dominate_random_samples() -> None:
 
 
 def test_obstacle_motion_matches_closed_form() -> None:
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     mo = obstacle_motion(sc)
     # ob6 = (0.1 t, 13 sin(0.01 t - 5) + 30): speed sqrt(0.01 + 0.13^2 cos^2) <= sqrt(0.01 + 0.0169)
     assert mo.speed[5] == pytest.approx(math.sqrt(0.01 + 0.13**2), rel=1e-3)

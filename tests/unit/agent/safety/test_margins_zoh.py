@@ -19,13 +19,14 @@ from plant.models import make_model
 from plant.motion import leader_accel, leader_speed, obstacle_motion
 from plant.params import nominal_parameters, parameter_box
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 
 PAPER = "scenarios/paper.toml"
 
 
 @pytest.mark.parametrize("kind_box", ["paper", "default"])
 def test_the_observer_bound_is_the_deadbeat_recursion_with_its_zoh_residual(kind_box: str) -> None:
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     if kind_box == "default":  # the same scenario without param_bounds: the default box
         import msgspec
 

@@ -25,6 +25,7 @@ from agent.safety.membership import SetMembership, membership_bounds, residual_b
 from corral.inproc import run_inproc
 from plant.models import make_model
 from wire.scenario import load_scenario
+from wire.overrides import with_overrides
 
 # the box of campaign gen-0043 (true parameters on its lower a1 edge; det M near 0 at a corner)
 BOX = np.array([[0.5805, 1.443], [0.0334, 0.0762], [0.1995, 0.5212]])
@@ -208,7 +209,7 @@ def test_the_filter_closes_the_period_with_the_torque_the_world_held() -> None:
     from agent.setup import follower_specs
     from agent.spec import ObstacleState
 
-    sc = load_scenario(PAPER)
+    sc = with_overrides(load_scenario(PAPER), filter="ob-cbf")
     spec = follower_specs(sc)[0]
     theta = np.array(sc.model.true_params, dtype=float)
     T = spec.dt
