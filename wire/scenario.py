@@ -107,6 +107,9 @@ class ReferenceConf(_Base):
     v_max: float = 1.0
     #: sup |r''| (units/s^2)
     a_max: float = 1.0
+    #: inflation of every barrier (units) when the tube cannot be certified: only an uncertified
+    #: run (`corral run --uncertified`) uses it, and it carries no guarantee
+    fallback_margin: float = 0.5
 
 
 class PlannerConf(_Base):
@@ -370,6 +373,7 @@ def _validate(sc: Scenario, source: str) -> None:
         raise _fail(source, "safety.gp_window", "must be >= 2")
     _finite(source, "safety.reference.v_max", s.reference.v_max, positive=True)
     _finite(source, "safety.reference.a_max", s.reference.a_max, positive=True)
+    _finite(source, "safety.reference.fallback_margin", s.reference.fallback_margin, nonneg=True)
     _finite(source, "safety.planner.step_s", s.planner.step_s, positive=True)
     _finite(source, "safety.planner.replan_s", s.planner.replan_s, positive=True)
     if s.planner.horizon < 2:

@@ -145,9 +145,13 @@ def _build_parts(sc: Scenario) -> ReferenceParts:
         box = parameter_box(sc, theta0)
         centre = box.mean(axis=1)
         if box.tobytes() not in done:
-            g = choose_gains(model, box, T, limits, sc.control.tau_max)
-            g = TrackingGains(k=conf.tracker.k if conf.tracker.k is not None else g.k,
-                              lam=conf.tracker.lam if conf.tracker.lam is not None else g.lam, Xi=sc.control.Xi)
+            tr = conf.tracker
+            if tr.k is None or tr.lam is None:
+                g = choose_gains(model, box, T, limits, sc.control.tau_max)
+                g = TrackingGains(k=tr.k if tr.k is not None else g.k, lam=tr.lam if tr.lam is not None else g.lam,
+                                  Xi=sc.control.Xi)
+            else:  # the file's gains: no search
+                g = TrackingGains(k=tr.k, lam=tr.lam, Xi=sc.control.Xi)
             done[box.tobytes()] = (g, certify_tube(model, box, centre, g, limits, T, sc.control.tau_max))
         g, tube = done[box.tobytes()]
         boxes.append(box)
@@ -155,7 +159,10 @@ def _build_parts(sc: Scenario) -> ReferenceParts:
         gains.append(g)
         tubes.append(tube)
     rho = max((t.rho for t in tubes), default=0.0)
-    rho = rho if math.isfinite(rho) else 0.0
+    if not math.isfinite(rho):
+        # no certified tube: an uncertified run (--uncertified) inflates every barrier by the
+        # scenario's stated fallback instead; the verdict says unknown either way
+        rho = conf.reference.fallback_margin
     env = Environment.from_scenario(sc)
     step_ticks = max(1, round(conf.planner.step_s / T))
     replan_ticks = step_ticks * max(1, round(conf.planner.replan_s / (step_ticks * T)))
