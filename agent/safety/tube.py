@@ -282,7 +282,7 @@ def certify_tube(model: ELModel, box: np.ndarray, theta_c: np.ndarray, gains: Tr
     # monotone: from the smallest grid point with F(V) < V the iterates decrease to the
     # attracting fixed point; V' is taken just above it and checked again.
     start = None
-    for vb in np.geomspace(1e-14, 1e8, 221):
+    for vb in np.geomspace(1e-14, 1e8, 45):
         out = step(float(vb))
         if out is not None and out[0] < vb:
             start = float(vb)
@@ -299,11 +299,14 @@ def certify_tube(model: ELModel, box: np.ndarray, theta_c: np.ndarray, gains: Tr
         if nv >= vbar * (1.0 - 1e-9):
             break
         vbar = nv
-    vbar *= 1.0 + 1e-6
+    vbar = max(vbar * (1.0 + 1e-6), 1e-300)
     out = step(vbar)
-    while out is None or out[0] >= vbar:  # guard the last step (rounding): move up to the grid point
-        vbar = min(vbar * 1.01, start)
+    for _ in range(3000):  # guard the last step (rounding): move up towards the grid point, known good
+        if out is not None and out[0] < vbar:
+            break
+        vbar = min(vbar * 1.5, start)
         out = step(vbar)
+    assert out is not None and out[0] < vbar
     res = out[1]
     s_max = math.sqrt(2.0 * vbar / m_lo)
     dq_m, x_m, y_m = v + 2.0 * s_max, a + 2.0 * lam * s_max, v + s_max
