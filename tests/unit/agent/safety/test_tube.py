@@ -152,8 +152,11 @@ def test_paper_gain_unstable_at_the_corner_inertia_weighted_stable() -> None:
             q = np.array([0.0, q2])
             A = np.eye(2) - T * 10.0 * np.linalg.solve(model.M(q, np.array(th)), model.M(q, tc))
             assert np.max(np.abs(np.linalg.eigvals(A))) < 1.0
-    cert = certify_tube(model, PAPER_BOX, tc, TrackingGains(16.0, 1.0), ReferenceLimits(1, 1), T, 60.0)
-    assert not cert.ok and any("sampled loop" in r for r in cert.reasons)
+    # on the narrow box the bound's own fixed point still converges just above 1/(T Gamma): only the
+    # sampled-loop condition refuses it
+    k_top = 1.0 / (T * box_terms(model, P2_BOX, P2_BOX.mean(axis=1)).gamma_hm)
+    cert = certify_tube(model, P2_BOX, P2_BOX.mean(axis=1), TrackingGains(1.01 * k_top, 0.3), P2_LIM, T, 60.0)
+    assert not cert.ok and cert.reasons[0].startswith("sampled loop not stable: k T sup eig(M^-1 Mhat)"), cert
 
 
 def test_vertex_sups_against_dense_sampling() -> None:
