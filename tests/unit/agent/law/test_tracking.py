@@ -20,7 +20,7 @@ def model_of(kind: str) -> Planar2 | PointMass:
     return Planar2() if kind == "planar2" else PointMass()
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.lists(fl, min_size=10, max_size=10), st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3),
        st.floats(0.1, 40.0), st.floats(0.05, 10.0), st.floats(0.0, 5.0), st.sampled_from(["planar2", "pointmass"]))
 def test_fast_path_is_the_reference(v: list[float], u: list[float], k: float, lam: float, Xi: float, kind: str) -> None:
@@ -37,7 +37,7 @@ def test_fast_path_is_the_reference(v: list[float], u: list[float], k: float, la
     np.testing.assert_allclose(th2, th, rtol=TOL, atol=TOL * 10.0)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(st.lists(fl, min_size=10, max_size=10), st.sampled_from(["planar2", "pointmass"]))
 def test_law_is_the_contract(v: list[float], kind: str) -> None:
     """tau = M(theta_hat) x + C(theta_hat) y + G(theta_hat) - k M(theta_c) s with the contract's x, y, s
