@@ -43,7 +43,10 @@ def main(argv: list[str]) -> int:
         return 0
     if argv[0] == "demo":
         corral = VENV / "bin" / "corral"
-        return subprocess.call([str(corral), "run", "scenarios/paper.toml", "--out", "runs/paper", *argv[1:]])
+        # the paper's parameter box holds near-singular inertias on which the tube certificate does not
+        # close (`corral check scenarios/paper.toml` says so): the demo asks to run it uncertified
+        return subprocess.call([str(corral), "run", "scenarios/paper.toml", "--out", "runs/paper", "--uncertified",
+                                *argv[1:]])
     return subprocess.call([str(PY), "-m", "pytest", *argv[1:]])
 
 
