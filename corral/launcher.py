@@ -48,6 +48,7 @@ import msgspec
 from runtime.acl import acl_config
 from runtime.bus import BusConf, free_port, open_bus, tls_conf
 from runtime.conf import BESIDE_RT_PRIORITY, NodeConf, RunOptions, add_run_arguments, node_args, run_options_from_args
+from runtime.dataflow import launcher_flow
 from runtime.node import Node
 from runtime.settings import Settings, resolve
 from wire.derived import n_ticks
@@ -308,8 +309,8 @@ def launch(sc: Scenario, conf: LaunchConf, scenario_path: str, out: Path, quiet:
     bus = open_bus(BusConf(mode="client" if conf.bus == "router" else "peer", listen=(), connect=(endpoint,),
                            tls=tls_conf(str(pki.dir), "launcher") if pki else None))
     node = Node("launcher", run_id, bus, max_bytes=64 << 20)
-    node.inbound.subscribe(node.keys.all_reports, "report")
-    node.inbound.subscribe(node.keys.ctl("world"), "ctl")
+    for inp in launcher_flow(node.keys).subs:  # the run's dataflow: the reports and the world's ctl
+        node.inbound.subscribe(inp.key, inp.tag)
     st = RunState()
     failure = ""
     try:

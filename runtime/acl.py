@@ -19,22 +19,10 @@ under ``corral/<run>/``:
   recorder, ``agent/*/cmd`` of the world) are wider than any one output key, so the
   rule covers the run's whole key space.  It discloses who subscribes to what, not data.
 
-=============  ==========================================================  ===========================================
-process        puts                                                        subscribes to
-=============  ==========================================================  ===========================================
-``agent-<i>``  ``agent/<i>/state``, ``agent/<i>/cmd``, ``ctl/agent-<i>``,   ``world/tick``, ``ctl/world``,
-               ``report/agent-<i>``                                        ``ctl/launcher``, its in-neighbours' states
-``world``      ``world/tick``, ``ctl/world``, ``report/world``             ``agent/*/cmd``, ``ctl/*``
-``leaders``    ``leader/<l>/state`` (every leader), ``ctl/leaders``,        ``world/tick``, ``ctl/world``, ``ctl/launcher``
-               ``report/leaders``
-``recorder``   nothing                                                     ``**``
-``launcher``   ``ctl/launcher``                                            ``report/*``, ``ctl/world``
-``router-*``   everything (another host's router: it enforces its own      everything
-               clients' rules)
-=============  ==========================================================  ===========================================
-
-Every node but the launcher declares its token; the agents and the world watch
-``alive/*``, the leaders ``alive/world``.
+What each process puts, subscribes to and watches is the run's dataflow table
+(:mod:`runtime.dataflow`, which the loops declare their publishers and subscriptions from);
+a router of another host (``router-<host>``) may exchange everything of the run (it enforces
+its own clients' rules).
 
 What Zenoh cannot express -- the payload -- the receiving node checks: a message's
 header sender (and a state's or command's ``agent_id``) must be the process whose
@@ -50,13 +38,12 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any
 
-from wire.derived import in_neighbours
-from wire.keys import Keys, agent_proc
 from wire.scenario import Scenario
+
+from .dataflow import LEADERS, dataflow
 
 __all__ = ["Grant", "grants", "acl_config", "main", "LEADERS", "ROUTER_PREFIX"]
 
-LEADERS = "leaders"
 ROUTER_PREFIX = "router"  # router-<host>: another host's router, trusted with the whole run's key space
 
 
@@ -71,25 +58,9 @@ class Grant:
 
 
 def grants(sc: Scenario, run_id: str, recorder: bool = True, launcher: bool = True) -> dict[str, Grant]:
-    """Process name -> :class:`Grant` for a run of ``sc`` (one ``leaders`` process hosts every leader)."""
-    k = Keys(run_id)
-    leaders = set(sc.leader_ids)
-    out: dict[str, Grant] = {}
-    for fid, inn in in_neighbours(sc).items():
-        p = agent_proc(fid)
-        out[p] = Grant(puts=[k.agent_state(fid), k.agent_cmd(fid), k.ctl(p), k.report(p)],
-                       subs=[k.tick, k.ctl("world"), k.ctl("launcher")] + [k.state_of(j, leaders) for j in inn],
-                       token=k.alive(p), watch=[k.all_alive])
-    out["world"] = Grant(puts=[k.tick, k.ctl("world"), k.report("world")], subs=[k.all_cmds, k.all_ctl],
-                         token=k.alive("world"), watch=[k.all_alive])
-    out[LEADERS] = Grant(puts=[k.leader_state(i) for i in sc.leader_ids] + [k.ctl(LEADERS), k.report(LEADERS)],
-                         subs=[k.tick, k.ctl("world"), k.ctl("launcher")], token=k.alive(LEADERS),
-                         watch=[k.alive("world")])
-    if recorder:
-        out["recorder"] = Grant(subs=[f"{k.root}/**"], token=k.alive("recorder"))
-    if launcher:
-        out["launcher"] = Grant(puts=[k.ctl("launcher")], subs=[k.all_reports, k.ctl("world")])
-    return out
+    """Process name -> :class:`Grant` for a run of ``sc``: the run's dataflow (:func:`runtime.dataflow.dataflow`)."""
+    return {proc: Grant(puts=list(f.puts), subs=[i.key for i in f.subs], token=f.token, watch=[i.key for i in f.watch])
+            for proc, f in dataflow(sc, run_id, recorder, launcher).items()}
 
 
 def _rule(rid: str, messages: list[str], flows: list[str], keys: list[str]) -> dict[str, Any]:

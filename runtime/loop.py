@@ -134,6 +134,46 @@ class NodeLoop:
             out["loop_ctx_involuntary"] = float(ru.ru_nivcsw - r0.ru_nivcsw)
         return out
 
+    def wait_for(self, done: Callable[[], bool], timeout_s: float, failure: Callable[[], str],
+                 slice_s: float = 0.05, quiet: bool = False, one_at_a_time: bool = False,
+                 between: Callable[[], float] | None = None) -> float:
+        """Handle inbound samples until ``done()``; :class:`Stop` (status 1, ``failure()``) if it is
+        still not done after ``timeout_s``.  Returns the seconds waited (0 if done at once).
+
+        Parameters
+        ----------
+        slice_s : float
+            The longest one wait for a sample lasts before ``done`` is asked again.
+        quiet : bool
+            The awaited inputs are quiet subscriptions: poll them while waiting
+            (:attr:`runtime.inbound.Inbound.want_quiet`).
+        one_at_a_time : bool
+            Handle one sample per slice, not all that are queued (a stop queued right behind the
+            awaited sample must not pre-empt what ``done`` then allows).
+        between : callable, optional
+            Called before each slice (a handshake's pings); returns the slice to wait.
+        """
+        if done():
+            return 0.0
+        t0 = time.monotonic()
+        inb = self.node.inbound
+        was_quiet = inb.want_quiet
+        inb.want_quiet = was_quiet or quiet
+        try:
+            while not done():
+                wait_s = between() if between is not None else slice_s
+                if one_at_a_time:
+                    item = inb.get(wait_s)
+                    if item is not None:
+                        self.handle(*item)
+                else:
+                    self.drain(wait_s)
+                if time.monotonic() - t0 > timeout_s and not done():
+                    raise Stop(failure(), 1)
+        finally:
+            inb.want_quiet = was_quiet
+        return time.monotonic() - t0
+
     def serve_until(self, deadline_mono: float) -> None:
         """Handle inbound samples as they come until the monotonic time ``deadline_mono``."""
         while (left := deadline_mono - time.monotonic()) > 0:

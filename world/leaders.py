@@ -20,6 +20,7 @@ import numpy as np
 from runtime.bus import Bus
 from runtime.clock import TickClock, collect_in_slack
 from runtime.conf import NodeConf, RunOptions
+from runtime.dataflow import leaders_flow
 from runtime.histogram import TimingSamples
 from runtime.loop import NodeLoop, outcome
 from runtime.metrics import percentiles
@@ -56,15 +57,17 @@ class LeaderLoop(NodeLoop):
         self.seq = -1
         self.deadline_misses = 0
         self.jitter_ns = TimingSamples()  # bounded over a long soak
-        inb = node.inbound
-        inb.subscribe(node.keys.ctl("world"), "ctl")
-        inb.subscribe(node.keys.ctl("launcher"), "ctl")
-        if conf.clock == "lockstep":
-            inb.subscribe(node.keys.tick, "tick")
-        inb.liveliness(node.keys.alive("world"), "alive")
-        for key in self.keys:  # periodic streams: dropped, not blocked, when congested in real time
-            node.declare(key, drop=conf.clock == "realtime")
-        node.declare(node.keys.ctl(node.proc))
+        #: this process's row of the run's dataflow (the router's ACL is made from it)
+        self.flow = leaders_flow(node.keys, ids, node.proc)
+        # lockstep: each tick is the clock, it wakes the loop; realtime: only its slip is read (the world's
+        # clock slipped, so do the leaders'), a quiet subscription polled when the loop serves its inputs
+        how = {"tick": {"wake": conf.clock == "lockstep"}}
+        for inp in self.flow.subs:
+            node.inbound.subscribe(inp.key, inp.tag, **how.get(inp.tag, {}))
+        for inp in self.flow.watch:
+            node.inbound.liveliness(inp.key, inp.tag)
+        for key in self.flow.puts:  # periodic streams: dropped, not blocked, when congested in real time
+            node.declare(key, drop=conf.clock == "realtime" and key in self.flow.periodic)
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         codec = self.node.codec
@@ -94,16 +97,12 @@ class LeaderLoop(NodeLoop):
         start = self.node.wait_start(self.handle, lambda: True, self._probe, self.conf.wait_timeout_s * 3)
         self.mark_loop_start()
         if self.conf.clock == "lockstep":
+            timeout = self.conf.wait_timeout_s
             for k in range(self.n):
-                t0 = time.monotonic()
-                while self.seq < k:
-                    # one item at a time: a stop queued right behind the last tick must not
-                    # pre-empt that tick's states (a recording would lack them)
-                    item = self.node.inbound.get(0.05)
-                    if item is not None:
-                        self.handle(*item)
-                    if time.monotonic() - t0 > self.conf.wait_timeout_s:
-                        raise Stop(f"leaders: no tick {k} from the world within {self.conf.wait_timeout_s:g} s", 1)
+                # one item at a time: a stop queued right behind the last tick must not
+                # pre-empt that tick's states (a recording would lack them)
+                self.wait_for(lambda: self.seq >= k, timeout,
+                              lambda: f"leaders: no tick {k} from the world within {timeout:g} s", one_at_a_time=True)
                 self.k = k
                 self.publish(k)
         else:

@@ -35,6 +35,7 @@ import numpy as np
 from plant.barriers import safety_terms
 from runtime.clock import TickClock, collect_in_slack
 from runtime.conf import RunOptions
+from runtime.dataflow import world_flow
 from runtime.histogram import TimingSamples
 from runtime.loop import NodeLoop
 from runtime.metrics import percentiles
@@ -115,14 +116,17 @@ class WorldLoop(NodeLoop):
         # per simulated second: stale commands, brake ticks, the world's own deadline misses (corral soak)
         self.per_s: dict[str, Counter[int]] = {"stale": Counter(), "brake": Counter(), "world_miss": Counter(),
                                                "clock_skew": Counter()}
-        inb, keys = node.inbound, node.keys
+        #: the world's row of the run's dataflow (the router's ACL is made from it)
+        self.flow = world_flow(node.keys)
         # real time: the commands are read at the deadline, a quiet subscription (no wake-up for each of
         # them); lockstep: the world waits for them, each wakes it
-        inb.subscribe(keys.all_cmds, "cmd", wake=conf.clock == "lockstep")
-        inb.subscribe(keys.all_ctl, "ctl")
-        inb.liveliness(keys.all_alive, "alive")
-        node.declare(keys.tick, drop=conf.clock == "realtime")  # a paused subscriber must not hold the clock
-        node.declare(keys.ctl("world"))
+        how = {"cmd": {"wake": conf.clock == "lockstep"}}
+        for inp in self.flow.subs:
+            node.inbound.subscribe(inp.key, inp.tag, **how.get(inp.tag, {}))
+        for inp in self.flow.watch:
+            node.inbound.liveliness(inp.key, inp.tag)
+        for key in self.flow.puts:  # a paused subscriber must not hold the clock: the tick is dropped then
+            node.declare(key, drop=conf.clock == "realtime" and key in self.flow.periodic)
 
     # -- inbound -----------------------------------------------------------------------
     def handle(self, tag: str, key: str, data: bytes) -> None:
@@ -179,15 +183,18 @@ class WorldLoop(NodeLoop):
         timeout = self.conf.wait_timeout_s * 3
         t0 = time.monotonic()
         next_ping = 0.0
-        while not self.sup.all_ready():
+
+        def ping() -> float:
+            nonlocal next_ping
             now = time.monotonic()
             if now >= next_ping:  # on the tick key too: followers answer once that path works
                 self.node.ctl("ping")
                 self.node.put(self.node.keys.tick, CtlMsg(self.node.hdr(-1), "ping"))
                 next_ping = now + 0.02
-            self.drain(max(next_ping - now, 0.001))
-            if time.monotonic() - t0 > timeout:
-                raise Stop(f"world: not ready within {timeout:g} s: {', '.join(self.sup.missing())}", 1)
+            return max(next_ping - now, 0.001)
+
+        self.wait_for(self.sup.all_ready, timeout,
+                      lambda: f"world: not ready within {timeout:g} s: {', '.join(self.sup.missing())}", between=ping)
         lead_s = 0.0 if self.conf.clock == "lockstep" else 0.2
         t_start = time.time() + lead_s
         self.mark_loop_start()
@@ -258,6 +265,11 @@ class WorldLoop(NodeLoop):
             self.node.ctl("progress", value=self.n, seq=k)
 
     # -- clocks ----------------------------------------------------------------------------
+    def waiting(self, k: int) -> list[int]:
+        """The followers whose command of tick ``k`` the lockstep world still waits for."""
+        cmds = self.cmds
+        return [fid for fid in self.ids if (fid not in cmds or cmds[fid].hdr.seq < k) and self.sup.waiting_for(fid)]
+
     def run_lockstep(self) -> None:
         timeout = self.conf.wait_timeout_s
         self.loop_t0 = time.perf_counter()
@@ -269,16 +281,8 @@ class WorldLoop(NodeLoop):
                 self.tick_ns.append(now_ns - last)
             last = now_ns
             lp, ob = self.publish_tick(k)
-            t0 = time.monotonic()
-            while True:
-                waiting = [fid for fid in self.ids if self.sup.waiting_for(fid)
-                           and (fid not in self.cmds or self.cmds[fid].hdr.seq < k)]
-                if not waiting:
-                    break
-                self.drain(0.05)
-                if time.monotonic() - t0 > timeout:
-                    names = ", ".join(agent_proc(f) for f in waiting)
-                    raise Stop(f"world: tick {k}: no command from {names} within {timeout:g} s", 1)
+            self.wait_for(lambda: not self.waiting(k), timeout, lambda: f"world: tick {k}: no command from "
+                          f"{', '.join(agent_proc(f) for f in self.waiting(k))} within {timeout:g} s")
             self.close_tick(k, lp, ob, exact=True)
             self.progress(k + 1)
             self.sup.check_lockstep(k)  # a lost follower: abort once its plant has been braked

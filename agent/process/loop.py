@@ -46,6 +46,7 @@ from netem.faults import FaultPlan, load_plan
 from netem.topology import build_links
 from runtime.clock import TickClock, collect_in_slack
 from runtime.conf import RunOptions
+from runtime.dataflow import follower_flow
 from runtime.histogram import TimingSamples
 from runtime.loop import NodeLoop
 from runtime.metrics import percentiles
@@ -157,29 +158,29 @@ class AgentLoop(NodeLoop):
         self.tick: TickMsg | None = None
         self.c = _Counts()
         self.hosted = 1  # followers in this process (--agents-per-process): the process figures are shared
+        #: this follower's row of the run's dataflow: what it puts and subscribes to (the router's ACL is made from it)
+        self.flow = follower_flow(node.keys, agent_id, sorted(self.inbox.neighbours), self.leaders)
         self.state_key = node.keys.agent_state(agent_id)
         self.cmd_key = node.keys.agent_cmd(agent_id)
         self.tick_path = False  # the world's ping arrived on the tick key
         self.state_keys = {nid: node.keys.state_of(nid, self.leaders) for nid in self.inbox.neighbours}
-        for key in (self.state_key, self.cmd_key):  # periodic streams: dropped, not blocked, when congested in real time
-            node.declare(key, drop=conf.clock == "realtime")
-        node.declare(node.keys.ctl(node.proc))
+        for key in self.flow.puts:  # periodic streams: dropped, not blocked, when congested in real time
+            node.declare(key, drop=conf.clock == "realtime" and key in self.flow.periodic)
         self._subscribe()
 
     # -- bus ---------------------------------------------------------------------------
     def _subscribe(self) -> None:
-        inb, keys = self.node.inbound, self.node.keys
-        inb.subscribe(keys.ctl("world"), "ctl")
-        inb.subscribe(keys.ctl("launcher"), "ctl")
+        inb = self.node.inbound
         # in its own slot of the period a follower reads the measurement that is already there: a quiet
-        # subscription (no wake-up when it arrives); stepping on arrival needs the wake-up
+        # subscription (no wake-up when it arrives); stepping on arrival needs the wake-up.  The neighbours'
+        # states are normally there before they are needed: no wake-up each; in lockstep a follower waits for
+        # them on every tick, so they are held by a callback that wakes it at once when it does (not polled)
         spread = self.conf.clock == "realtime" and self.conf.agent_phase == "spread"
-        inb.subscribe(keys.tick, "tick", wake=not spread)
-        # normally there before they are needed: no wake-up each; in lockstep a follower waits for them on
-        # every tick, so they are held by a callback that wakes it at once when it does (not polled)
-        for nid in sorted(self.inbox.neighbours):
-            inb.subscribe(self.state_keys[nid], "state", wake=False, polled=self.conf.clock != "lockstep")
-        inb.liveliness(keys.all_alive, "alive")
+        how = {"tick": {"wake": not spread}, "state": {"wake": False, "polled": self.conf.clock != "lockstep"}}
+        for inp in self.flow.subs:
+            inb.subscribe(inp.key, inp.tag, **how.get(inp.tag, {}))
+        for inp in self.flow.watch:
+            inb.liveliness(inp.key, inp.tag)
 
     def handle(self, tag: str, key: str, data: bytes) -> None:
         """Dispatch one inbound sample (decoding happens here, on the loop thread)."""
@@ -260,22 +261,14 @@ class AgentLoop(NodeLoop):
         return step_ns
 
     def _wait_neighbours(self, k: int) -> None:
-        t0 = time.monotonic()
-        inb = self.node.inbound
         self.drain(0)  # the neighbours' states that arrived quietly
-        if self.inbox.complete_through(k):
-            return
-        inb.want_quiet = True
-        try:
-            while not self.inbox.complete_through(k):
-                self.drain(0.05)
-                if time.monotonic() - t0 > self.conf.wait_timeout_s:
-                    names = ", ".join(f"{m} (have seq {self.inbox.line.watermark[m]})" for m in self.inbox.missing(k))
-                    raise Stop(f"agent {self.id}: tick {k}: no state from in-neighbour(s) {names} "
-                               f"within {self.conf.wait_timeout_s:g} s", 1)
-        finally:
-            inb.want_quiet = False
-        self.c.waits_s += time.monotonic() - t0
+
+        def failure() -> str:
+            names = ", ".join(f"{m} (have seq {self.inbox.line.watermark[m]})" for m in self.inbox.missing(k))
+            return f"agent {self.id}: tick {k}: no state from in-neighbour(s) {names} within {self.conf.wait_timeout_s:g} s"
+
+        self.c.waits_s += self.wait_for(lambda: self.inbox.complete_through(k), self.conf.wait_timeout_s, failure,
+                                        quiet=True)
 
     # -- clocks ------------------------------------------------------------------------------
     def run(self) -> None:
@@ -300,11 +293,8 @@ class AgentLoop(NodeLoop):
     def _run_lockstep(self) -> None:
         timeout = self.conf.wait_timeout_s
         for k in range(self.n):
-            t0 = time.monotonic()
-            while self.tick is None or self.tick.hdr.seq < k:
-                self.drain(0.05)
-                if time.monotonic() - t0 > timeout:
-                    raise Stop(f"agent {self.id}: no measurement for tick {k} from the world within {timeout:g} s", 1)
+            self.wait_for(lambda: self.tick is not None and self.tick.hdr.seq >= k, timeout,
+                          lambda: f"agent {self.id}: no measurement for tick {k} from the world within {timeout:g} s")
             self.k = k
             self.c.step_ns.append(self._step(k, self.tick))
 
@@ -328,22 +318,22 @@ class AgentLoop(NodeLoop):
         self.enter_realtime(self.conf.rt_priority)
         try:
             while last < self.n - 1:
+                k_next = last + 1
                 if spread:  # sleep to this follower's slot of the next tick (or of the current one, if behind)
                     k_next = max(last + 1, clock.tick_now())
                     self.serve_until(clock.deadline(k_next) + phase)
-                t_wait = time.monotonic()
                 self.drain(0)  # everything that came while this follower slept, the measurement among it
-                self.node.inbound.want_quiet = True  # a late measurement: poll for it
-                try:
-                    while self.tick is None or self.tick.hdr.seq <= last or (spread and self.tick.hdr.seq < k_next):
-                        self.drain(0.002 if spread else 0.05)
-                        if spread and self.tick is not None and self.tick.hdr.seq > last \
-                                and clock.late_s(k_next + 1) > -0.25 * clock.period_s:
-                            break  # tick k_next's measurement is late: step with the newest one held
-                        if time.monotonic() - t_wait > timeout:
-                            raise Stop(f"agent {self.id}: no measurement after tick {last} within {timeout:g} s", 1)
-                finally:
-                    self.node.inbound.want_quiet = False
+
+                def measured(last: int = last, k_next: int = k_next) -> bool:
+                    tick = self.tick
+                    if tick is None or tick.hdr.seq <= last:
+                        return False
+                    # tick k_next's measurement is late: step with the newest one held
+                    return not spread or tick.hdr.seq >= k_next or clock.late_s(k_next + 1) > -0.25 * clock.period_s
+
+                # a late measurement: poll for it
+                self.wait_for(measured, timeout, lambda: f"agent {self.id}: no measurement after tick {last} within "
+                              f"{timeout:g} s", slice_s=0.002 if spread else 0.05, quiet=True)
                 self.drain(0)  # take the newest measurement if several are queued
                 tick = self.tick
                 k = tick.hdr.seq

@@ -51,6 +51,8 @@ from typing import Any, Sequence
 import msgspec
 import zenoh
 
+from runtime.dataflow import recorder_flow
+from wire.keys import Keys
 from wire.scenario import Scenario
 
 from .bus_reader import WIRE_SCHEMA_PREFIX, frames_from_bus, wire_type_for_key
@@ -110,9 +112,11 @@ class BusRecorder:
         # a ring the main loop drains every POLL_S, not a callback per message: the swarm's ~100 messages a
         # tick cost the recorder one hand-over a poll instead of a GIL acquisition and a wake-up each; a ring,
         # not a FIFO, so that a stalled recorder drops its oldest input instead of blocking the bus
-        self._sub = session.declare_subscriber(f"corral/{run_id}/**", zenoh.handlers.RingChannel(RING))
+        flow = recorder_flow(Keys(run_id))  # the run's dataflow: everything of the run in, nothing out
+        (everything,) = flow.subs
+        self._sub = session.declare_subscriber(everything.key, zenoh.handlers.RingChannel(RING))
         # after the subscription: whoever waits for corral/<run>/alive/recorder knows nothing is missed
-        self._token = session.liveliness().declare_token(f"corral/{run_id}/alive/recorder")
+        self._token = session.liveliness().declare_token(flow.token)
 
     def _open(self) -> McapRecorder:
         """A recorder on this segment's next file (a capped stream: see :mod:`corral.record.segments`)."""

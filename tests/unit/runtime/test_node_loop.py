@@ -71,3 +71,78 @@ def test_the_last_realtime_loop_of_a_process_restores_its_policy_and_collector(m
     finally:
         gc.enable()
         gc.unfreeze()
+
+
+class _Recorder(NodeLoop):
+    """A loop whose ``handle`` records what it was given (and a ``stop`` control message raises Stop)."""
+
+    def __init__(self, node: Node) -> None:
+        super().__init__(node)
+        self.seen: list[str] = []
+
+    def handle(self, tag: str, key: str, data: bytes) -> None:
+        self.seen.append(data.decode())
+
+
+def _recorder() -> tuple[_Recorder, object]:
+    hub = MemoryHub()
+    loop = _Recorder(Node("agent-1", "r", hub.bus("agent-1")))
+    loop.node.inbound.subscribe("corral/r/x", "x")
+    return loop, hub.bus("other").publisher("corral/r/x")
+
+
+def test_wait_for_returns_at_once_when_done_and_handles_until_done() -> None:
+    import threading
+    import time
+
+    loop, put = _recorder()
+    assert loop.wait_for(lambda: True, 1.0, lambda: "never") == 0.0
+    timer = threading.Timer(0.05, lambda: [put(b"a"), put(b"b")])
+    timer.start()
+    waited = loop.wait_for(lambda: "b" in loop.seen, 5.0, lambda: "no b")
+    timer.join()
+    assert loop.seen == ["a", "b"] and 0.03 < waited < 2.0
+    t0 = time.monotonic()
+    put(b"c")
+    assert loop.wait_for(lambda: bool(loop.seen), 5.0, lambda: "x") == 0.0 and loop.seen == ["a", "b"]  # not drained
+    assert time.monotonic() - t0 < 0.5
+
+
+def test_wait_for_fails_after_its_bound_with_the_message_of_that_moment() -> None:
+    import time
+
+    import pytest
+
+    from runtime.node import Stop
+
+    loop, put = _recorder()
+    state = {"n": 0}
+
+    def done() -> bool:
+        state["n"] += 1
+        return False
+
+    t0 = time.monotonic()
+    with pytest.raises(Stop) as exc:
+        loop.wait_for(done, 0.15, lambda: f"still waiting after {state['n']} checks", slice_s=0.01)
+    elapsed = time.monotonic() - t0
+    assert exc.value.code == 1 and exc.value.reason.startswith("still waiting after ")
+    assert 0.15 <= elapsed < 1.0 and state["n"] >= 5  # bounded, and asked again after every slice
+    assert loop.node.inbound.want_quiet is False
+
+
+def test_wait_for_one_at_a_time_and_quiet_and_between() -> None:
+    loop, put = _recorder()
+    for b in (b"1", b"2", b"3"):
+        put(b)
+    loop.wait_for(lambda: bool(loop.seen), 1.0, lambda: "x", one_at_a_time=True)
+    assert loop.seen == ["1"]  # the others are still queued: what `done` allows comes first
+    flags, pings = [], []
+
+    def between() -> float:
+        flags.append(loop.node.inbound.want_quiet)
+        pings.append(1)
+        return 0.001
+
+    loop.wait_for(lambda: len(pings) >= 3 and len(loop.seen) == 3, 1.0, lambda: "x", quiet=True, between=between)
+    assert loop.seen == ["1", "2", "3"] and all(flags) and loop.node.inbound.want_quiet is False
