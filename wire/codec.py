@@ -48,12 +48,24 @@ def header(sender: str, incarnation: int, seq: int, t_send: float) -> Header:
     return Header(sender, incarnation, seq, t_send)
 
 
-def _flat_ok(values: list[float]) -> bool:
+def _flat_ok_ref(values: list[float]) -> bool:
+    """Every value finite, one by one (the reference :func:`_flat_ok` is checked against)."""
     return all(map(_isfinite, values))
 
 
-def _rows_ok(rows: list[list[float]]) -> bool:
+def _rows_ok_ref(rows: list[list[float]]) -> bool:
     return all(all(map(_isfinite, row)) for row in rows)
+
+
+def _flat_ok(values: list[float]) -> bool:
+    """Every value finite.  A sum of finite floats is never NaN and is infinite only by overflow, while a
+    NaN or an infinity makes the sum NaN or infinite: a finite sum proves every value finite in one C loop
+    (a tick's rows: 3x faster than a check per value); only a non-finite sum is looked at value by value."""
+    return _isfinite(sum(values)) or all(map(_isfinite, values))
+
+
+def _rows_ok(rows: list[list[float]]) -> bool:
+    return _isfinite(sum(map(sum, rows))) or all(all(map(_isfinite, row)) for row in rows)
 
 
 def _any_ok(x: Any) -> bool:

@@ -173,3 +173,30 @@ def test_on_reject_is_called_with_each_reason_and_decode_without_a_key_logs_it_u
         "rejected a message (malformed) on ?; further ones are only counted",
         "rejected a message (shape) on corral/r/agent/1/state; further ones are only counted",
         "rejected a message (kind) on ?; further ones are only counted"]
+
+
+_any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+#: near the overflow threshold a finite list's sum is infinite: the case the fast check must not reject
+_huge = st.sampled_from([1.7e308, -1.7e308, 1e308, 5e307, math.inf, -math.inf, math.nan, 0.0, -0.0, 5e-324])
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.lists(st.one_of(_any_float, _huge), max_size=4), max_size=6))
+def test_the_fast_finite_checks_agree_with_the_check_per_value(rows) -> None:
+    from wire.codec import _flat_ok, _flat_ok_ref, _rows_ok, _rows_ok_ref
+
+    assert _rows_ok(rows) == _rows_ok_ref(rows) == all(math.isfinite(x) for r in rows for x in r)
+    flat = [x for r in rows for x in r]
+    assert _flat_ok(flat) == _flat_ok_ref(flat)
+
+
+def test_a_finite_tick_whose_sum_overflows_is_accepted_and_one_nan_among_many_is_not() -> None:
+    big = [[1.7e308, 1.7e308]] * 3  # every value finite, their sum is not
+    tick = TickMsg(Header("world", 1, 0, 1.0), 0.0, big, big, [], [], [])
+    assert Codec().decode(encode(tick), TickMsg) is not None
+    rows = [[0.1, 0.2]] * 14
+    bad = [list(r) for r in rows]
+    bad[9][1] = math.nan
+    codec = Codec()
+    assert codec.decode(encode(TickMsg(Header("world", 1, 0, 1.0), 0.0, rows, bad, [], [], [])), TickMsg) is None
+    assert codec.rejected["nonfinite"] == 1
