@@ -266,6 +266,24 @@ def run(args: argparse.Namespace) -> dict:
     return {"outs": outs, "router_cpu_ms_per_tick": 1e3 * (c1 - c0) / ticks, "inproc_wall_s": inproc}
 
 
+def figures(scenario: str, duration_s: float, rate_hz: float, clock: str = "realtime", recorder: bool = True) -> dict:
+    """The floor of one configuration as the figures ``bench_zenoh.py`` puts beside corral's row:
+    CPU per tick of the mean follower and of the world (ms), the lockstep loop wall (s, else None),
+    the followers' periods missed (% of follower-ticks) and slot lateness p99 (ms)."""
+    args = argparse.Namespace(scenario=scenario, duration=duration_s, rate=rate_hz, clock=clock, recorder=recorder)
+    res = run(args)
+    outs = res["outs"]
+    fol = [o for o in outs if o["role"] == "follower"]
+    world = next(o for o in outs if o["role"] == "world")
+    late = np.concatenate([o["late_ms"] for o in fol]) if fol else np.zeros(1)
+    ticks = duration_s * rate_hz
+    return {"follower_cpu_ms": float(np.mean([o["cpu_ms_per_tick"] for o in fol])),
+            "world_cpu_ms": float(world["cpu_ms_per_tick"]), "router_cpu_ms": res["router_cpu_ms_per_tick"],
+            "wall_s": world.get("wall_s"), "inproc_wall_s": res["inproc_wall_s"],
+            "missed_pct": 100.0 * sum(o["missed"] for o in fol) / max(ticks * len(fol), 1),
+            "late_p99_ms": float(np.percentile(late, 99)) if clock != "lockstep" else 0.0}
+
+
 def table(res: dict, args: argparse.Namespace) -> Table:
     how = "lockstep" if args.clock == "lockstep" else f"at {args.rate:g} Hz"
     t = Table(title=f"The bus's floor: {args.scenario}'s messages {how}, {args.duration:g} s, no corral work")

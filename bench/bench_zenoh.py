@@ -45,6 +45,7 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench_bus_floor import figures as floor_figures  # noqa: E402
 from corral.generate_cli import write_generated  # noqa: E402
 from corral.inproc import run_inproc  # noqa: E402
 from corral.launcher import LaunchConf, launch  # noqa: E402
@@ -97,8 +98,8 @@ def _per_tick(stats: dict, key: str, ticks: int) -> float:
     return stats.get(key, 0.0) / max(ticks, 1)
 
 
-def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: dict) -> dict:
-    """One configuration: run it, return its row."""
+def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: dict, floor: bool = True) -> dict:
+    """One configuration: run it (after the bus's floor of the same configuration), return its row."""
     spec = row_spec(name)
     clock, period = spec.clock, spec.period_s
     if spec.followers:
@@ -112,8 +113,12 @@ def measure(name: str, path: Path, duration_s: float, out: Path, inproc_cache: d
             t0 = time.perf_counter()
             inproc_cache[key] = (run_inproc(sc).summary, time.perf_counter() - t0)
         ref, inproc_s = inproc_cache[key]
+    if floor:  # the bus's own floor for the same scenario, duration and rate, just before (an A/B pair)
+        row["load_floor"] = os.getloadavg()[0]  # the graph of ``path``, the rate and duration of this row
+        row["floor"] = floor_figures(str(path), duration_s, 1.0 / sc.run.control_period_s, clock)
     conf = LaunchConf(options=RunOptions(clock=clock, agent_phase=spec.phase, rt_priority=spec.rt_priority),
                       bus=spec.bus, secure=spec.secure, agents_per_process=spec.per_process)
+    row["load"] = os.getloadavg()[0]
     summary = launch(sc, conf, str(path), out / name, quiet=True)
     if summary is None:
         summary_path = out / name / "summary.json"  # a failed run still writes its summary
@@ -159,19 +164,35 @@ def fill_row(row: dict, summary: dict, clock: str, n: int, inproc_s: float, ref:
     return row
 
 
+def _ratio(a: float | None, b: float | None) -> str:
+    return f"{a / b:.2f}" if a and b else "-"
+
+
 def table(rows: list[dict], duration_s: float) -> Table:
-    t = Table(title=f"Zenoh transport, {duration_s:g} s simulated per row, one process per follower")
-    for col in ("row", "followers", "ratio loop (wall)", "world cpu/tick ms", "follower cpu/tick ms", "wake-ups/follower tick",
-                "misses %", "jitter p50 / p99 / max ms", "watchdog", "violations", "digest =="):
+    """One table: each corral row with the bus's floor of the same configuration beside it (same run)."""
+    t = Table(title=f"Zenoh transport, {duration_s:g} s simulated per row; 'floor': bench_bus_floor.py, the same "
+              "messages with no corral work, run just before each row")
+    for col in ("row", "followers", "load", "ratio loop (wall)", "lockstep wall s (floor)", "wall / floor",
+                "world cpu/tick ms (floor)", "follower cpu/tick ms (floor)", "follower / floor",
+                "wake-ups/follower tick", "misses % (floor)", "jitter p50 / p99 / max ms", "watchdog", "violations",
+                "digest =="):
         t.add_column(col, justify="right")
     for r in rows:
+        fl = r.get("floor") or {}
         if "world_cpu_ms" not in r:
-            t.add_row(r["row"], str(r.get("followers", "-")), f"failed: {r.get('failed', '?')}", *["-"] * 8)
+            t.add_row(r["row"], str(r.get("followers", "-")), f"{r.get('load', 0):.1f}",
+                      f"failed: {r.get('failed', '?')}", "-", "-", "-",
+                      f"- ({fl.get('follower_cpu_ms', 0):.3f})" if fl else "-", *["-"] * 7)
             continue
         lock = "ratio_loop" in r
-        t.add_row(r["row"], str(r["followers"]), f"{r['ratio_loop']:.2f} ({r['ratio_wall']:.2f})" if lock else "-",
-                  f"{r['world_cpu_ms']:.2f}", f"{r['agent_cpu_ms']:.3f}", f"{r['agent_wakeups']:.1f}",
-                  "-" if lock else f"{r['misses_pct']:.3f}",
+        wall = f"{r['zenoh_loop_s']:.1f} ({fl['wall_s']:.1f})" if lock and fl.get("wall_s") else "-"
+        t.add_row(r["row"], str(r["followers"]), f"{r.get('load_floor', 0):.1f}/{r.get('load', 0):.1f}",
+                  f"{r['ratio_loop']:.2f} ({r['ratio_wall']:.2f})" if lock else "-",
+                  wall, _ratio(r.get("zenoh_loop_s"), fl.get("wall_s")) if lock else "-",
+                  f"{r['world_cpu_ms']:.2f} ({fl['world_cpu_ms']:.2f})" if fl else f"{r['world_cpu_ms']:.2f}",
+                  f"{r['agent_cpu_ms']:.3f} ({fl['follower_cpu_ms']:.3f})" if fl else f"{r['agent_cpu_ms']:.3f}",
+                  _ratio(r["agent_cpu_ms"], fl.get("follower_cpu_ms")), f"{r['agent_wakeups']:.1f}",
+                  "-" if lock else f"{r['misses_pct']:.3f}" + (f" ({fl['missed_pct']:.3f})" if fl else ""),
                   "-" if lock else " / ".join(f"{x:.2f}" for x in r["jitter_ms"]), str(r["watchdog"]),
                   str(r["violations"]), str(r.get("digest_equal", "-")) + (" (failed)" if "failed" in r else ""))
     return t
@@ -186,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="directory for the run directories (default: a temp dir)")
     p.add_argument("--profile", default="", help="comma-separated process names to run under cProfile")
     p.add_argument("--json", default=None, help="write the rows here")
+    p.add_argument("--no-floor", action="store_true", help="do not run the bus's floor beside each row")
     args = p.parse_args(argv)
     names = [x for x in args.rows.split(",") if x]
     unknown = []
@@ -207,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     cache: dict = {}
     rows = []
     for name in names:
-        rows.append(measure(name, Path(args.scenario), args.duration, out, cache))
+        rows.append(measure(name, Path(args.scenario), args.duration, out, cache, floor=not args.no_floor))
         console.print(f"{name} done (load {os.getloadavg()[0]:.2f})")
     console.print(table(rows, args.duration))
     if args.profile:
