@@ -94,7 +94,11 @@ def lockstep_node(role: str, ident: int, args: argparse.Namespace, sc, bus, pre:
         for k in range(n):
             tick(_payload(size, k))
             while held.get(k, 0) < m:
-                s = q.get(timeout=30)
+                try:
+                    s = q.get(timeout=2.0)
+                except queue.Empty:  # a follower subscribed after the tick went out (a slow start): again
+                    tick(_payload(size, k))
+                    continue
                 held[s] = held.get(s, 0) + 1
         tick(_payload(size, n))  # the last: every follower ends
         return time.monotonic() - w0, time.process_time() - c0
@@ -104,7 +108,11 @@ def lockstep_node(role: str, ident: int, args: argparse.Namespace, sc, bus, pre:
         time.sleep(max(0.0, args.t0 - time.time()))
         pause_gc()
         w0, c0 = time.monotonic(), time.process_time()
+        done = -1
         while (k := q.get(timeout=30)) < n:
+            if k <= done:  # the world put this tick again (a slow start)
+                continue
+            done = k
             for p in pubs:
                 p(_payload(STATE_BYTES, k))
         return time.monotonic() - w0, time.process_time() - c0
@@ -124,6 +132,8 @@ def lockstep_node(role: str, ident: int, args: argparse.Namespace, sc, bus, pre:
         tag, s = q.get(timeout=30)
         if tag == "state":
             have[s] = have.get(s, 0) + 1
+            continue
+        if s <= k:  # the world put this tick again (a slow start): done already
             continue
         k = s
         if k >= n:
@@ -246,22 +256,28 @@ def run(args: argparse.Namespace) -> dict:
                                "--log-level", "WARNING"], stdout=subprocess.DEVNULL)
     time.sleep(1.0)
     env = dict(os.environ, ZENOH_RUNTIME=os.environ.get("ZENOH_RUNTIME", NODE_ZENOH_RUNTIME))
-    t0 = time.time() + START_DELAY_S + 0.15 * len(sc.follower_ids)
+    # every process subscribed before tick 0: Python's start-up of each takes seconds on a loaded host
+    t0 = time.time() + START_DELAY_S + (0.15 + 0.1 * os.getloadavg()[0]) * len(sc.follower_ids)
     base = [sys.executable, __file__, "--scenario", args.scenario, "--duration", str(args.duration),
             "--rate", str(args.rate), "--clock", args.clock, "--connect", endpoint, "--run", f"r{os.getpid()}", "--t0", repr(t0)]
     roles = [("world", 0), ("leaders", 0)] + [("follower", i) for i in sc.follower_ids]
     roles += [("recorder", 0)] if args.recorder else []
     kids = [subprocess.Popen(base + ["--role", r, "--id", str(i)], stdout=subprocess.PIPE, text=True, env=env)
             for r, i in roles]
-    time.sleep(max(0.0, t0 - time.time()))
-    c0 = _proc_cpu_s(router.pid)
-    outs = []
-    for k in kids:
-        out, _ = k.communicate(timeout=args.duration + 60 + START_DELAY_S)
-        outs.append(json.loads(out.strip().splitlines()[-1]))
-    c1 = _proc_cpu_s(router.pid)
-    router.terminate()
-    router.wait(timeout=20)
+    try:
+        time.sleep(max(0.0, t0 - time.time()))
+        c0 = _proc_cpu_s(router.pid)
+        outs = []
+        for k in kids:
+            out, _ = k.communicate(timeout=max(0.0, t0 - time.time()) + args.duration + 60 + START_DELAY_S)
+            outs.append(json.loads(out.strip().splitlines()[-1]))
+        c1 = _proc_cpu_s(router.pid)
+    finally:  # a swarm that hangs (a lost tick on a host too loaded to start it in time) is not left behind
+        for k in kids:
+            if k.poll() is None:
+                k.kill()
+        router.terminate()
+        router.wait(timeout=20)
     ticks = args.duration * args.rate
     return {"outs": outs, "router_cpu_ms_per_tick": 1e3 * (c1 - c0) / ticks, "inproc_wall_s": inproc}
 
@@ -271,7 +287,10 @@ def figures(scenario: str, duration_s: float, rate_hz: float, clock: str = "real
     CPU per tick of the mean follower and of the world (ms), the lockstep loop wall (s, else None),
     the followers' periods missed (% of follower-ticks) and slot lateness p99 (ms)."""
     args = argparse.Namespace(scenario=scenario, duration=duration_s, rate=rate_hz, clock=clock, recorder=recorder)
-    res = run(args)
+    try:
+        res = run(args)
+    except (subprocess.TimeoutExpired, ValueError, IndexError, StopIteration) as exc:
+        return {"failed": f"{type(exc).__name__}: {str(exc)[:80]}"}
     outs = res["outs"]
     fol = [o for o in outs if o["role"] == "follower"]
     world = next(o for o in outs if o["role"] == "world")

@@ -179,6 +179,7 @@ def table(rows: list[dict], duration_s: float) -> Table:
         t.add_column(col, justify="right")
     for r in rows:
         fl = r.get("floor") or {}
+        fl = {} if "failed" in fl else fl
         if "world_cpu_ms" not in r:
             t.add_row(r["row"], str(r.get("followers", "-")), f"{r.get('load', 0):.1f}",
                       f"failed: {r.get('failed', '?')}", "-", "-", "-",
