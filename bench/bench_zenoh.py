@@ -224,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.profile:  # read by the nodes' Settings at their start-up
         os.environ["CORRAL_PROFILE"] = args.profile
         os.environ["CORRAL_PROFILE_DIR"] = str(out)
-    console = Console()
+    console = Console(width=max(200, Console().width))  # one row per line when piped to a file
     console.print(f"cpus {os.cpu_count()}, load average {os.getloadavg()[0]:.2f} (other work on the machine skews "
                   f"every figure), runs in {out}")
     cache: dict = {}

@@ -142,7 +142,7 @@ class AgentLoop(NodeLoop):
         self.dt = sc.run.control_period_s
         #: ticks between checkpoints of what this incarnation detected (5 simulated seconds), each follower
         #: at its own offset in that interval: ten followers writing their files in the same tick delayed
-        #: the last slots of the period by up to 30 ms (docs/transport.md, session 14)
+        #: the last slots of the period by up to 30 ms (docs/transport.md)
         self._checkpoint_every = max(1, round(CHECKPOINT_S / self.dt))
         self._checkpoint_offset = self.index * self._checkpoint_every // len(sc.follower_ids)
         self._checkpointed: tuple[dict, list] | None = None  # what the last checkpoint wrote
