@@ -13,7 +13,6 @@ arrives, in realtime at ``t0 + k P`` by its own wall clock.
 from __future__ import annotations
 
 import logging
-import time
 
 import numpy as np
 
@@ -24,7 +23,7 @@ from runtime.dataflow import leaders_flow
 from runtime.histogram import TimingSamples
 from runtime.loop import NodeLoop, outcome
 from runtime.metrics import percentiles
-from runtime.node import Node, Stop
+from runtime.node import Node
 from runtime.process import node_bus
 from runtime.settings import Settings
 from wire.derived import n_ticks
