@@ -86,7 +86,10 @@ def _reference(sc, source: str, as_json: bool) -> int:
     t.add_column("value", justify="left")
     t.add_row("parameter box", cert.box_source)
     for i, tube in enumerate(cert.tubes[:1]):
-        t.add_row("tube radius rho", f"{cert.rho:.4g}")
+        if tube.ok:
+            t.add_row("tube radius rho", f"{cert.rho:.4g}")
+        else:
+            t.add_row("barrier inflation", f"{cert.rho:.4g} (safety.reference.fallback_margin: uncertified runs only)")
         for name in ("s_max", "dq_max", "tau_demand", "sampled_gain"):
             value = getattr(tube, name, None)
             if value is not None:
