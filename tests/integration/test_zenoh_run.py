@@ -308,3 +308,20 @@ def test_killed_agent_realtime_world_brakes_until_stopped(tmp_path, capfd) -> No
     assert "SIGKILL" in summary["failure"] and summary["safe_behaviour"]["brake_ticks"] >= 1
     assert all(p["rc"] == 0 for n, p in summary["processes"].items() if n != "agent-3"), summary["processes"]
     assert_no_orphans(summary)
+
+
+REFERENCE = ROOT / "tests" / "data" / "reference.toml"
+
+
+def test_the_reference_filter_over_zenoh_gives_the_in_process_digest(tmp_path: Path) -> None:
+    """The default filter (virtual targets, committed plans, the tracking law) as processes on
+    127.0.0.1 in lockstep: the same bits as in one process, and no violation on a certified scenario."""
+    sc = load_scenario(REFERENCE)
+    assert sc.safety.filter == "reference"
+    ref = run_inproc(sc)
+    summary = launch(sc, LaunchConf(options=RunOptions()), str(REFERENCE), tmp_path / "z", quiet=True)
+    assert summary is not None
+    assert summary["digest"] == ref.summary["digest"]
+    assert summary["violations"] == 0 and ref.summary["violations"] == 0
+    assert ref.summary["qp"]["modes"].get("plan", 0) > 0  # plans were committed along the way
+    assert_no_orphans(summary)
