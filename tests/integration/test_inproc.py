@@ -15,6 +15,7 @@ from corral.inproc import Swarm, run_inproc
 from wire.scenario import Scenario, load_scenario
 
 CROSSING = Path(__file__).resolve().parents[1] / "data" / "crossing.toml"
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def crossing(**safety: object) -> Scenario:
@@ -108,3 +109,18 @@ def test_nominal_cbf_violates_the_half_plane() -> None:
     """N-CBF trusts the nominal model; with the true inertia it crosses x <= 14 (cf. Fig. 5)."""
     summary = run_inproc(crossing(filter="n-cbf")).summary
     assert summary["violations"] >= 1
+
+
+def test_an_uncertified_scenario_stops_before_its_first_tick_unless_asked(tmp_path: Path) -> None:
+    """The paper's box does not certify: exit 2 with the reason on one line, no run; --uncertified runs."""
+    out = tmp_path / "refused"
+    cmd = [sys.executable, "-m", "corral.cli", "run", str(ROOT / "scenarios" / "paper.toml"), "--transport", "inproc",
+           "--duration", "0.2", "--quiet", "--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("corral:")]
+    assert len(lines) == 1 and "not certified (unknown)" in lines[0] and "--uncertified" in lines[0]
+    assert not (out / "summary.json").exists() and json.loads((out / "certificate.json").read_text())["verdict"] == "unknown"
+    r = subprocess.run(cmd + ["--uncertified"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "summary.json").read_text())["violations"] == 0
