@@ -170,7 +170,12 @@ def _build_parts(sc: Scenario) -> ReferenceParts:
     margin = rho + CLEARANCE
     plan = PlanParams(step_ticks=step_ticks, horizon=conf.planner.horizon, replan_ticks=replan_ticks,
                       v_max=limits.v_max, a_max=limits.a_max, margin=margin)
-    havens = build_haven_map(env, margin=margin)
+    # the haven map is built with the plan QP's own padding, (v_max + obstacle speed) h / 2 beyond the
+    # margin: a plan resting in a haven then meets every row of the next QP, so the committed plan,
+    # shifted, stays a feasible point and a follower never rests where no candidate can start
+    h = step_ticks * T
+    pad = (limits.v_max + float(env.speed.max(initial=0.0))) * h / 2.0
+    havens = build_haven_map(env, margin=margin + pad)
     return ReferenceParts(env, havens, plan, limits, tuple(boxes), tuple(centres), tuple(gains), tuple(tubes),
                           rho, _box_source(sc))
 
