@@ -21,6 +21,7 @@ from pathlib import Path
 
 #: (directory suffix, filter, barrier) in the order of the docs' table
 VARIANTS = [
+    ("reference", "reference", "ecbf"),
     ("ob-cbf", "ob-cbf", "ecbf"),
     ("ob-cbf-paper", "ob-cbf", "paper"),
     ("n-cbf", "n-cbf", "ecbf"),
@@ -33,7 +34,7 @@ VARIANTS = [
 
 def run_variant(scenario: str, out: Path, name: str, filt: str, barrier: str, duration: float | None) -> tuple[str, int, float]:
     """One ``corral run`` in a child process; returns (name, exit status, wall seconds)."""
-    cmd = [sys.executable, "-m", "corral.cli", "run", scenario, "--transport", "inproc", "--viewer", "none", "--quiet",
+    cmd = [sys.executable, "-m", "corral.cli", "run", scenario, "--transport", "inproc", "--viewer", "none", "--quiet", "--uncertified",
            "--filter", filt, "--barrier", barrier, "--out", str(out / f"paper-{name}")]
     if duration is not None:
         cmd += ["--duration", str(duration)]

@@ -310,7 +310,7 @@ def secure_commands(topo: Topology, scenario: Path, args: argparse.Namespace,
 def inproc_reference(scenario: Path, duration: float, seed: int, out: Path, timeout_s: float) -> dict:
     """The in-process run of the same scenario, duration and seed (its summary.json)."""
     cmd = [sys.executable, "-m", "corral.cli", "run", str(scenario), "--transport", "inproc", "--duration",
-           repr(duration), "--seed", str(seed), "--out", str(out), "--viewer", "none", "--quiet"]
+           repr(duration), "--seed", str(seed), "--out", str(out), "--viewer", "none", "--quiet", "--uncertified"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=ROOT)
     if r.returncode != 0:
         raise RuntimeError(f"in-process reference failed ({r.returncode}): {r.stderr.strip()[-500:]}")

@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = Path(args.out)
     corral = [str(Path(sys.executable).with_name("corral"))]
     subprocess.run(corral + ["run", str(ROOT / "scenarios" / "paper.toml"), "--transport", "inproc",
-                             "--duration", str(args.duration), "--viewer", "none", "--quiet", "--out", str(run_dir)],
+                             "--duration", str(args.duration), "--viewer", "none", "--quiet", "--uncertified", "--out", str(run_dir)],
                    check=True, timeout=600)
     subprocess.run(corral + ["report", str(run_dir)], check=True, timeout=600)
     IMG.mkdir(parents=True, exist_ok=True)
