@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import time
 
 import numpy as np
 import pytest
@@ -101,3 +100,135 @@ def thetas_of(box: np.ndarray, n_inner: int, seed: int) -> np.ndarray:
 def check(cert: TubeCertificate, e_max: float, tau_top: float) -> None:
     assert e_max <= cert.rho, (e_max, cert.rho)
     assert tau_top <= cert.tau_demand, (tau_top, cert.tau_demand)
+
+
+LIM1 = ReferenceLimits(1.0, 1.0)
+PM_GAINS = TrackingGains(8.75, 5.83)  # choose_gains_pd's pick for PM_BOX, T = 0.02, v = a = 1, tau_max = 60
+P2_GAINS = TrackingGains(41.3, 19.1)  # its pick for P2_BOX, T = 0.02, v = a = 1
+
+
+def test_pointmass_tube_holds() -> None:
+    cert = certify_tube_pd(PointMass(), PM_BOX, PM_BOX.mean(axis=1), PM_GAINS, LIM1, 0.02, 60.0)
+    assert cert.ok, cert.reasons
+    check(cert, *brute_force(PointMass(), PM_BOX, PM_GAINS, LIM1, 0.02, 150, thetas_of(PM_BOX, 6, 1), 2))
+
+
+def test_planar2_tube_holds() -> None:
+    cert = certify_tube_pd(Planar2(), P2_BOX, P2_BOX.mean(axis=1), P2_GAINS, LIM1, 0.02, 60.0)
+    assert cert.ok and cert.rho < 0.05, cert
+    check(cert, *brute_force(Planar2(), P2_BOX, P2_GAINS, LIM1, 0.02, 150, thetas_of(P2_BOX, 4, 3), 4))
+
+
+def test_planar2_wide_box_long_period() -> None:
+    """+-20 % box, T = 0.02 at v = a = 0.5, and the +-5 % box at T = 0.05 (the hold matters most)."""
+    for box, T, lim in ((P2_WIDE, 0.02, ReferenceLimits(0.5, 0.5)), (P2_BOX, 0.05, ReferenceLimits(0.5, 0.5))):
+        g = choose_gains_pd(Planar2(), box, T, lim, 60.0)
+        cert = certify_tube_pd(Planar2(), box, box.mean(axis=1), g, lim, T, 60.0)
+        assert cert.ok, cert
+        check(cert, *brute_force(Planar2(), box, g, lim, T, int(2.0 / T), thetas_of(box, 2, 5), 6))
+
+
+def test_dropping_the_disturbance_term_is_caught() -> None:
+    """theta_hat != theta on the pointmass box: without the theta~ part of D the tube shrinks to nothing."""
+    bad = certify_tube_pd(PointMass(), PM_BOX, PM_BOX.mean(axis=1), PM_GAINS, LIM1, 0.02, 60.0, drop=("disturbance",))
+    e_max, _ = brute_force(PointMass(), PM_BOX, PM_GAINS, LIM1, 0.02, 100, thetas_of(PM_BOX, 0, 1), 2)
+    assert bad.ok and e_max > bad.rho, (e_max, bad.rho)
+
+
+def test_dropping_the_zoh_term_is_caught() -> None:
+    """theta known (zero-width box): (a) the hold of the feedforward is the only error source, and a continuous-time
+    certificate says rho ~ 0; (b) with k_d T gamma_hi > 2 the continuous-time certificate still says ok, while the
+    held loop diverges (and the sound certificate refuses)."""
+    box = np.stack([TRUE_P2, TRUE_P2], axis=1)
+    gains, T = TrackingGains(20.0, 6.0), 0.05
+    good = certify_tube_pd(Planar2(), box, TRUE_P2, gains, LIM1, T, 60.0)
+    bad = certify_tube_pd(Planar2(), box, TRUE_P2, gains, LIM1, T, 60.0, drop=("zoh",))
+    e_max, tau_top = brute_force(Planar2(), box, gains, LIM1, T, 80, TRUE_P2[None, :].repeat(6, 0), 5)
+    assert good.ok and bad.ok
+    check(good, e_max, tau_top)
+    assert e_max > bad.rho, (e_max, bad.rho)
+    fast = TrackingGains(2.4 / (T * 1.0), 3.0)  # gamma_hi = 1 here: k_d T gamma_hi = 2.4
+    bad = certify_tube_pd(Planar2(), box, TRUE_P2, fast, LIM1, T, 1e9, drop=("zoh",))
+    assert bad.ok and not certify_tube_pd(Planar2(), box, TRUE_P2, fast, LIM1, T, 1e9).ok
+    e_max, _ = brute_force(Planar2(), box, fast, LIM1, T, 60, TRUE_P2[None, :].repeat(2, 0), 6)
+    assert not e_max <= bad.rho  # diverged (possibly to nan)
+
+
+def test_mode_rate_against_the_one_period_map() -> None:
+    """The certified decay c holds for the scalar one-period maps at dense (tau, g) samples, and it is nearly the
+    best: c a little larger already fails somewhere; k_d T g > 2 is refused (spectral radius > 1)."""
+    kd, kp, T, g_lo, g_hi = 15.0, 120.0, 0.02, 0.588, 3.336
+    eps = 0.5 * math.sqrt(kp * g_lo)
+    c = mode_rate(kd, kp, eps, T, g_lo, g_hi)
+    assert c > 0.0
+    worst = math.inf
+    for g in np.geomspace(g_lo, g_hi, 60):
+        P = np.array([[kp * g, eps], [eps, 1.0]])
+        for tau in np.linspace(T / 40, T, 40):
+            A = np.array([[1 - tau * tau / 2 * g * kp, tau - tau * tau / 2 * g * kd], [-tau * g * kp, 1 - tau * g * kd]])
+            gen = np.linalg.eigvals(np.linalg.solve(P, A.T @ P @ A)).real.max()  # A^T P A <= gen P
+            assert gen <= 1.0 - c * tau + 1e-12
+            worst = min(worst, (1.0 - gen) / tau)
+    assert worst < 1.25 * c  # the interval enclosure costs less than 25 % of the rate
+    kd_fast = 2.1 / (T * g_hi)
+    A = np.array([[1 - T * T / 2 * g_hi * kp, T - T * T / 2 * g_hi * kd_fast], [-T * g_hi * kp, 1 - T * g_hi * kd_fast]])
+    assert np.max(np.abs(np.linalg.eigvals(A))) > 1.0
+    assert mode_rate(kd_fast, kp, eps, T, g_lo, g_hi) == 0.0
+
+
+def test_pd_terms_against_dense_sampling() -> None:
+    """kappa_M, kappa_H, c_N and mu_s bound a dense random sample of (q2, theta, u); C(q, w) v = C(q, v) w."""
+    model, box = Planar2(), PAPER_BOX
+    tc = box.mean(axis=1)
+    pt = pd_terms(model, box, tc)
+    rng = np.random.default_rng(0)
+    A0 = np.array([[2.0, 1.0], [1.0, 0.0]])
+    for _ in range(300):
+        q = np.array([rng.uniform(-1, 1), rng.uniform(0, 2 * math.pi)])
+        pick = rng.random(3) if rng.random() < 0.5 else rng.integers(0, 2, 3).astype(float)  # half at vertices
+        th = box[:, 0] + pick * (box[:, 1] - box[:, 0])
+        M, H, s = model.M(q, th), model.M(q, tc), math.sin(q[1])
+        assert np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, -th[1] * s * A0)))) <= pt.kappa_m + 1e-12
+        assert np.max(np.abs(np.linalg.eigvals(np.linalg.solve(H, -tc[1] * s * A0)))) <= pt.kappa_h + 1e-12
+        w, V = np.linalg.eigh(M)
+        Mih = V @ np.diag(w ** -0.5) @ V.T
+        u, v = rng.normal(size=2), rng.normal(size=2)
+        assert np.linalg.norm(Mih @ model.C(q, u, th) @ Mih, 2) <= pt.c_n * np.linalg.norm(u) + 1e-12
+        assert abs(s) / w[0] <= pt.mu_s + 1e-12
+        np.testing.assert_allclose(model.C(q, u, th) @ v, model.C(q, v, th) @ u, atol=1e-12)
+        h = 1e-6  # kappa_M is about dM/dq2: finite differences of the model itself
+        dM = (model.M(q + [0, h], th) - model.M(q - [0, h], th)) / (2 * h)
+        np.testing.assert_allclose(dM, -th[1] * s * A0, atol=1e-8)
+
+
+def test_certificate_is_honest() -> None:
+    """A box with non-positive masses; a low tau_max; Section V's box at v = a = 1 (the bound does not converge)."""
+    loose = np.array([[-0.5, 1.5], [-0.5, 0.5], [-0.5, 0.5]])
+    c = certify_tube_pd(PointMass(), loose, loose.mean(axis=1), PM_GAINS, LIM1, 0.02, 60.0)
+    assert not c.ok and "positive definite" in c.reasons[0]
+    c = certify_tube_pd(PointMass(), PM_BOX, PM_BOX.mean(axis=1), PM_GAINS, LIM1, 0.02, 20.0)
+    assert not c.ok and "torque demand" in c.reasons[0]
+    g = choose_gains_pd(Planar2(), PAPER_BOX, 0.02, LIM1, 60.0)
+    c = certify_tube_pd(Planar2(), PAPER_BOX, PAPER_BOX.mean(axis=1), g, LIM1, 0.02, 60.0)
+    assert not c.ok and "fixed point" in c.reasons[0]
+
+
+def test_choose_gains_pd_certifies_and_is_a_grid_optimum() -> None:
+    g = choose_gains_pd(Planar2(), P2_BOX, 0.02, LIM1, 60.0)
+    c = certify_tube_pd(Planar2(), P2_BOX, P2_BOX.mean(axis=1), g, LIM1, 0.02, 60.0)
+    assert c.ok and c.tau_demand <= 60.0
+    for k in (0.7 * g.k, 1.3 * g.k):  # a neighbour is not better
+        other = certify_tube_pd(Planar2(), P2_BOX, P2_BOX.mean(axis=1), TrackingGains(k, g.lam), LIM1, 0.02, 60.0)
+        assert not other.ok or other.rho >= 0.97 * c.rho
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("T", [0.01, 0.02, 0.05])
+def test_tube_pd_sweep(T: float) -> None:
+    for model, box in ((Planar2(), P2_BOX), (Planar2(), P2_WIDE), (PointMass(), PM_BOX)):
+        for lim in (ReferenceLimits(0.5, 0.5), ReferenceLimits(1.0, 1.0), ReferenceLimits(1.0, 2.0)):
+            g = choose_gains_pd(model, box, T, lim, 60.0)
+            cert = certify_tube_pd(model, box, box.mean(axis=1), g, lim, T, 60.0)
+            if not cert.ok:
+                continue
+            check(cert, *brute_force(model, box, g, lim, T, int(5.0 / T), thetas_of(box, 16, 7), 8, substeps=8))
