@@ -11,10 +11,13 @@ over q, theta, theta_hat in the box, theta~ = theta_hat - theta in [-w, w].
 
 1. Error dynamics.  With ``Y theta = M x + C y + G`` and ``dq = r' + e'``, over a period
    ``M e'' + C e' = -H_k u_k + D(t)``, ``D = ff_k(theta_hat) - ff(t; theta)``,
-   ``ff(t; theta) = M(q, theta) r'' + C(q, dq, theta) r' + G(theta)``, so
-   ``|D| <= D_max = |M(theta~)| a + w_2 n_N |dq| v + |G(theta~)| + T sup |d ff / dt|`` with
-   ``|d ff/dt| <= L_M |dq| a + a_2 n_N (|dq|^2 v + |dq| a) + a_2 n_N v |sin q2| |q''|`` and
-   ``a_2 |sin q2| |q''| <= a_2 mu_s (|tau| + a_2 n_N |dq|^2 + |G|)``, mu_s = sup |sin q2| / lambda_min M.
+   ``ff(t; theta) = M(q, theta) r'' + C(q, dq, theta) r' + G(theta)``.  At the tick D is the estimate's
+   error ``M(theta~) r'' + C(q_k, dq_k, theta~) r'_k + G(theta~)``; over the period the hold adds
+   ``ff(t) - ff_k`` = ``(M - M_k) r'' + a_2 (sin q2 - sin q2_k) N(dq) r' + C(q_k, r')(r' - r'_k)
+   + C(q_k, dq_k)(r' - r'_k) + C(q_k, r')(e' - e'_k)`` (C(q, w) v = C(q, v) w for planar2).  So
+   ``|D| <= D_0 + |C(q_k, r')(e' - e'_k)|``, ``D_0 = |M(theta~)| a + w_2 n_N |dq| v + |G(theta~)| + L_M Dq a
+   + a_2 n_N (Dq |dq| v + T a v + T a |dq|)`` (Dq = T dq_max bounds |q2 - q2_k|), and the last term, kept in
+   the M metric, is ``<= c_N v T sup |e''|_{M_k}`` (sup |e''| solved jointly with it, see the code).
 2. Lyapunov function ``V = 1/2 e'^T M e' + 1/2 k_p e^T H e + eps e^T M e'`` (M = M(q, theta)).  With
    ``H >= gamma_lo M`` and ``sigma = eps / sqrt(k_p gamma_lo) < 1``: ``|e'|_M <= B_v = sqrt(2V/(1-sigma^2))``,
    ``|e|_H <= B_a = sqrt(2V/(k_p (1-sigma^2)))``, ``|e| <= B_a / sqrt(h_lo)``.  By ``M' = C + C^T``
@@ -30,25 +33,26 @@ over q, theta, theta_hat in the box, theta~ = theta_hat - theta in [-w, w].
    a rigorous interval enclosure on a subdivision) and returns the largest such c (bisection).  So along
    the frozen path ``W_k(x_f(tau)) <= (1 - c tau) V_k``: the sampled loop's stability and decay.
 4. The true path deviates from the frozen one by ``eps_acc = e'' - e''_f`` with
-   ``|eps_acc|_{M_k} <= E = zeta_M (D_max / sqrt(m_lo) + c_N |dq| B_v) + delta_M gamma_hi |u_k|_{M_k}``,
+   ``|eps_acc|_{M_k} <= E = zeta_M (|D|_{M^-1} + c_N |dq| B_v) + delta_M gamma_hi |u_k|_{M_k}``,
    ``zeta_M = exp(kappa_M Dq / 2)``, ``delta_M = exp(kappa_M Dq) - 1``, ``Dq = T dq_max`` (|q2 - q2_k| <= Dq,
    ``kappa_M = sup |eig(M^-1 dM/dq2)|`` so ``M(q) / M_k`` lies in ``exp(+-kappa_M Dq)``), ``c_N = sup
    ||M^-1/2 C(q, u) M^-1/2|| / |u|``.  Phi_k is quadratic, so with ``|De'|_{M_k} <= s E``, ``|De|_{M_k} <= s^2 E/2``
    ``int_0^tau (Phi_k(x) - Phi_k(x_f)) <= tau^2/2 E G1 + tau^3/6 E G2 + eps tau^3/3 E^2``,
    ``G1 = gamma_hi (k_d B_v + k_p T Bf) + 2 eps Bf``, ``Bf = zeta_M B_v + T E``, ``G2 = gamma_hi (eps |u|_M + k_p zeta_M B_v)``.
-5. The other terms of V' per unit time: ``P_D = D_max (B_v / sqrt(m_lo) + eps B_a / sqrt(h_lo))``,
+5. The other terms of V' per unit time: ``P_D = min(B_v |D|_{M^-1} + eps B_a |D|_{H^-1}, sqrt(2V) |D|_{M^-1})``
+   (in z = M^1/2 e, ``V = 1/2 |z' + eps z|^2 + 1/2 z^T (k_p S - eps^2) z``, so ``|z' + eps z| <= sqrt(2V)``),
    ``P_C = eps c_N |dq| B_v B_a / sqrt(gamma_lo)``, ``P_H = 1/2 k_p kappa_H |dq| B_a^2``,
    ``P_var = k_p delta_H zeta_H zeta_M sqrt(gamma_hi) B_a B_v + eps delta_M zeta_M^2 B_v^2``.
 6. One period: ``V(t_k + tau) <= (1 - c tau) V_k + tau Q``, ``Q = P_D + P_C + P_H + P_var + Dev(T)/T``
    (Dev(tau)/tau grows with tau), so with ``Vbar = Q / c`` (c T < 1): ``V_k <= Vbar`` at every tick by
    induction, and ``V(t) <= (1 - c tau) Vbar + tau Q = Vbar`` between ticks.
 7. First exit.  Every bound above holds while V <= Vbar on the period (the sups B_v, B_a, |dq| <= v + B_v /
-   sqrt(m_lo), |u|_M <= k_d B_v + k_p B_a / sqrt(gamma_lo), |tau| <= tau_demand, |q''|).  Q(Vbar)/c grows with
+   sqrt(m_lo), |u_k|_{M_k} <= k_d B_v + k_p B_a / sqrt(gamma_lo), sup |e''|_{M_k}).  Q(Vbar)/c grows with
    Vbar; if ``F(V') = Q(V')/c < V'`` at some V', no trajectory from V(0) = 0 reaches V': at the first time
    V = V', the induction of 6 gives V <= F(V') < V'.  Hence ``|q - r| <= rho = B_a(V') / sqrt(h_lo)``.
 8. Sups.  M is affine in theta and (planar2) in c = cos q2, so lambda_min / lambda_max and the pencil
    eigenvalues are extreme at the box vertices and c = +-1 (:func:`agent.safety.tube.box_terms`).  kappa_M,
-   kappa_H, c_N, mu_s depend on sin q2 too: over each of ``n_q`` subintervals of q2 in [0, pi] (M is even in
+   kappa_H, c_N depend on sin q2 too: over each of ``n_q`` subintervals of q2 in [0, pi] (M is even in
    q2) the factor |sin q2| is bounded by its sup there and the generalised eigenvalues of (A0, M(c)) by
    their values at the interval's two c ends (1 / affine is convex) and the vertices (linear-fractional).
 9. Torque demand ``|tau| <= m_hi a + a2 n_N |dq| v + g_hi + min(h_hi |u|, sqrt(h_hi) |u|_H) <= tau_max``.
@@ -80,7 +84,6 @@ class PDTerms:
     kappa_m: float  # sup |eig(M^-1 dM/dq2)|
     kappa_h: float  # sup |eig(H^-1 dH/dq2)|
     c_n: float  # sup ||M^-1/2 C(q, u) M^-1/2|| over unit u
-    mu_s: float  # sup |sin q2| / lambda_min M
     l_m: float  # sup ||dM/dq2||
 
 
@@ -106,7 +109,7 @@ def _pd_terms_cached(name: str, box_key: tuple[float, ...], tc_key: tuple[float,
     raw = box_terms(model, box, tc)
     bt = BoxTerms(*(float(x) for x in dataclasses.astuple(raw)))  # Python floats: the fixed point's hot loop
     if name != "planar2":  # pointmass: M, H constant, no Coriolis
-        return PDTerms(bt, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return PDTerms(bt, 0.0, 0.0, 0.0, 0.0)
     al = np.linspace(0.0, math.pi, n_q + 1)
     c_end = np.cos(al)  # the c = cos q2 ends of every subinterval
     s_sup = np.maximum(np.sin(al[:-1]), np.sin(al[1:]))
@@ -126,7 +129,7 @@ def _pd_terms_cached(name: str, box_key: tuple[float, ...], tc_key: tuple[float,
     cn = _coriolis_norm(np.abs(a2) + 0.0 * c_end, m11, m12, m22)  # (vertices, ends)
     cn_i = np.maximum(cn[:, :-1], cn[:, 1:]).max(axis=0)
     return PDTerms(bt, float(np.max(s_sup * gm_i)), float(np.max(s_sup * gh_i)), float(np.max(s_sup * cn_i)),
-                   float(np.max(s_sup / lo_i)), _SQ2P1 * bt.a2_hi)
+                   _SQ2P1 * bt.a2_hi)
 
 
 def _coriolis_norm(a2: np.ndarray, m11: np.ndarray, m12: np.ndarray, m22: np.ndarray, n_u: int = 96) -> np.ndarray:
@@ -246,7 +249,7 @@ def mode_rate(kd: float, kp: float, eps: float, T: float, gamma_lo: float, gamma
     for _ in range(16):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return lo
+    return 0.999 * lo  # a margin for the rounding of the polynomial coefficients
 
 
 def certify_tube_pd(model: ELModel, box: np.ndarray, theta_c: np.ndarray, gains: TrackingGains,
@@ -340,7 +343,8 @@ def _q_rate(pt: PDTerms, kd: float, kp: float, eps: float, v: float, a: float, T
     g1 = g_hi * (kd * b_v + kp * zoh * T * bf) + 2.0 * eps * bf
     g2 = g_hi * (eps * u_m + kp * zeta_m * b_v)
     dev = tz / 2.0 * e_acc * g1 + tz * tz / 6.0 * e_acc * g2 + eps * tz * tz / 3.0 * e_acc * e_acc
-    terms = {"disturbance": b_v * d_m + eps * b_a * d_h,
+    # |z' + eps z| <= sqrt(2V) in z = M^1/2 e (V = 1/2 |z' + eps z|^2 + 1/2 z^T (k_p S - eps^2) z), or split
+    terms = {"disturbance": min(b_v * d_m + eps * b_a * d_h, math.sqrt(2.0 * vb) * d_m),
              "coriolis": eps * pt.c_n * dq * b_v * b_a / math.sqrt(g_lo),
              "dH": 0.5 * kp * pt.kappa_h * dq * b_a * b_a,
              "metric": kp * delta_h * zeta_h * zeta_m * math.sqrt(g_hi) * b_a * b_v

@@ -103,8 +103,8 @@ def check(cert: TubeCertificate, e_max: float, tau_top: float) -> None:
 
 
 LIM1 = ReferenceLimits(1.0, 1.0)
-PM_GAINS = TrackingGains(8.75, 5.83)  # choose_gains_pd's pick for PM_BOX, T = 0.02, v = a = 1, tau_max = 60
-P2_GAINS = TrackingGains(41.3, 19.1)  # its pick for P2_BOX, T = 0.02, v = a = 1
+PM_GAINS = TrackingGains(8.75, 5.83)  # certified for PM_BOX, T = 0.02, v = a = 1, tau_max = 60
+P2_GAINS = TrackingGains(41.3, 19.1)  # certified for P2_BOX, T = 0.02, v = a = 1
 
 
 def test_pointmass_tube_holds() -> None:
@@ -177,7 +177,7 @@ def test_mode_rate_against_the_one_period_map() -> None:
 
 
 def test_pd_terms_against_dense_sampling() -> None:
-    """kappa_M, kappa_H, c_N and mu_s bound a dense random sample of (q2, theta, u); C(q, w) v = C(q, v) w."""
+    """kappa_M, kappa_H and c_N bound a dense random sample of (q2, theta, u); C(q, w) v = C(q, v) w."""
     model, box = Planar2(), PAPER_BOX
     tc = box.mean(axis=1)
     pt = pd_terms(model, box, tc)
@@ -194,7 +194,6 @@ def test_pd_terms_against_dense_sampling() -> None:
         Mih = V @ np.diag(w ** -0.5) @ V.T
         u, v = rng.normal(size=2), rng.normal(size=2)
         assert np.linalg.norm(Mih @ model.C(q, u, th) @ Mih, 2) <= pt.c_n * np.linalg.norm(u) + 1e-12
-        assert abs(s) / w[0] <= pt.mu_s + 1e-12
         np.testing.assert_allclose(model.C(q, u, th) @ v, model.C(q, v, th) @ u, atol=1e-12)
         h = 1e-6  # kappa_M is about dM/dq2: finite differences of the model itself
         dM = (model.M(q + [0, h], th) - model.M(q - [0, h], th)) / (2 * h)
