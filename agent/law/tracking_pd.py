@@ -58,8 +58,9 @@ def tracking_step(model: ELModel, q: np.ndarray, dq: np.ndarray, r: np.ndarray, 
 
 
 def tracking_step2(model: ELModel, q: list[float], dq: list[float], r: list[float], dr: list[float],
-                   ddr: list[float], theta_hat: list[float], mh: tuple[float, ...], box: tuple[list[float], list[float]],
-                   gains: TrackingGains, dt: float) -> tuple[float, float, float, float, list[float]]:
+                   ddr: list[float], theta_hat: list[float], mh: tuple[float, ...],
+                   box: tuple[list[float], list[float]], gains: TrackingGains,
+                   dt: float) -> tuple[float, float, float, float, list[float]]:
     """:func:`tracking_step` for d = 2 and three parameters in Python floats (same operations).
 
     ``mh`` is :func:`agent.law.tracking.mhat2`'s packing of H, ``box`` the pair (lo, hi) as lists.

@@ -12,44 +12,50 @@ over q, theta, theta_hat in the box, theta~ = theta_hat - theta in [-w, w].
 1. Error dynamics.  With ``Y theta = M x + C y + G`` and ``dq = r' + e'``, over a period
    ``M e'' + C e' = -H_k u_k + D(t)``, ``D = ff_k(theta_hat) - ff(t; theta)``,
    ``ff(t; theta) = M(q, theta) r'' + C(q, dq, theta) r' + G(theta)``.  At the tick D is the estimate's
-   error ``M(theta~) r'' + C(q_k, dq_k, theta~) r'_k + G(theta~)``; over the period the hold adds
-   ``ff(t) - ff_k`` = ``(M - M_k) r'' + a_2 (sin q2 - sin q2_k) N(dq) r' + C(q_k, r')(r' - r'_k)
-   + C(q_k, dq_k)(r' - r'_k) + C(q_k, r')(e' - e'_k)`` (C(q, w) v = C(q, v) w for planar2).  So
-   ``|D| <= D_0 + |C(q_k, r')(e' - e'_k)|``, ``D_0 = |M(theta~)| a + w_2 n_N |dq| v + |G(theta~)| + L_M Dq a
-   + a_2 n_N (Dq |dq| v + T a v + T a |dq|)`` (Dq = T dq_max bounds |q2 - q2_k|), and the last term, kept in
-   the M metric, is ``<= c_N v T sup |e''|_{M_k}`` (sup |e''| solved jointly with it, see the code).
+   error ``D_k = M(theta~) r'' + C(q_k, dq_k, theta~) r'_k + G(theta~)``, ``|D_k| <= |M(theta~)| a + w_2 n_N |dq| v
+   + |G(theta~)|``; over the period the hold adds ``D_k - D = ff(t) - ff_k = (M - M_k) r''
+   + a_2 (sin q2 - sin q2_k) N(dq) r' + C(q_k, r')(r' - r'_k) + C(q_k, dq_k)(r' - r'_k) + C(q_k, r')(e' - e'_k)``
+   (C(q, w) v = C(q, v) w for planar2), so ``|D - D_k| <= h_0 + |C(q_k, r')(e' - e'_k)|`` with
+   ``h_0 = L_M Dq a + a_2 n_N (Dq |dq| v + T a v + T a |dq|)`` (Dq = T dq_max bounds |q2 - q2_k|); the last
+   term, kept in the M metric, is ``<= c_N v T sup |e''|_{M_k}`` (sup |e''| solved jointly with it).
 2. Lyapunov function ``V = 1/2 e'^T M e' + 1/2 k_p e^T H e + eps e^T M e'`` (M = M(q, theta)).  With
    ``H >= gamma_lo M`` and ``sigma = eps / sqrt(k_p gamma_lo) < 1``: ``|e'|_M <= B_v = sqrt(2V/(1-sigma^2))``,
    ``|e|_H <= B_a = sqrt(2V/(k_p (1-sigma^2)))``, ``|e| <= B_a / sqrt(h_lo)``.  By ``M' = C + C^T``
    (skew symmetry) the Coriolis force on e' does no work on V:
-   ``V' = Phi_k(x) + (e' + eps e)^T D + eps (C e)^T e' + 1/2 k_p e^T H' e + k_p e^T (H - H_k) e'
-   + eps e'^T (M - M_k) e'``, where ``Phi_k(x) = -(e' + eps e)^T H_k u_k + k_p e^T H_k e' + eps e'^T M_k e'``
-   is the derivative of the frozen ``W_k`` (V with M_k, H_k) along the frozen loop ``M_k e'' = -H_k u_k``.
-3. The frozen sampled loop, exactly.  In ``z = M_k^{1/2} e`` the frozen loop is ``z'' = -S (k_d z'_k + k_p z_k)``,
-   ``S = M_k^{-1/2} H_k M_k^{-1/2}`` with spectrum in [gamma_lo, gamma_hi] (the pencil (H, M)), and W_k splits
-   into modes ``1/2 b^2 + 1/2 k_p g a^2 + eps a b``: each mode's one-period map ``A(tau)`` is a polynomial
-   in (tau, g).  :func:`mode_rate` checks ``A(tau)^T P A(tau) <= (1 - c tau) P`` for all tau in [0, T] and
-   g in [gamma_lo, gamma_hi] (the matrix divided by tau, a polynomial with monotone monomials on boxes:
-   a rigorous interval enclosure on a subdivision) and returns the largest such c (bisection).  So along
-   the frozen path ``W_k(x_f(tau)) <= (1 - c tau) V_k``: the sampled loop's stability and decay.
+   ``V' = Phi_k(x) + (e' + eps e)^T (D - D_k) + eps (C e)^T e' + 1/2 k_p e^T H' e + k_p e^T (H - H_k) e'
+   + eps e'^T (M - M_k) e'``, where ``Phi_k(x) = (e' + eps e)^T (D_k - H_k u_k) + k_p e^T H_k e' + eps e'^T M_k e'``
+   is the derivative of the frozen ``W_k`` (V with M_k, H_k) along the frozen loop ``M_k e'' = D_k - H_k u_k``.
+3. The frozen sampled loop, exactly.  In ``z = M_k^{1/2} e`` the frozen loop is ``z'' = -S (k_d z'_k + k_p z_k) + f``,
+   ``S = M_k^{-1/2} H_k M_k^{-1/2}`` with spectrum in [gamma_lo, gamma_hi] (the pencil (H, M)), ``f = M_k^{-1/2} D_k``,
+   ``|f| <= phi = |D_k| / sqrt(m_lo)``.  W_k splits into modes ``1/2 b^2 + 1/2 k_p g a^2 + eps a b`` and each
+   mode's one-period map is ``x(tau) = A(tau) x_k + B(tau) f_i``, ``B = (tau^2/2, tau)``, polynomial in (tau, g).
+   :func:`mode_rate` checks ``A(tau)^T P A(tau) <= (1 - c tau) P`` for all tau in [0, T] and g in
+   [gamma_lo, gamma_hi] (the matrix divided by tau, a polynomial with monotone monomials on boxes: a rigorous
+   interval enclosure on a subdivision) and returns the largest such c (bisection): the sampled loop's
+   stability and decay.  By Minkowski in the P norm ``sqrt(W_k(x_f(tau))) <= sqrt((1 - c tau) V_k) + beta(tau) phi``,
+   ``beta(tau)^2 = sup_g B^T P B = 1/2 (k_p gamma_hi tau^4 / 4 + eps tau^3 + tau^2)``.
 4. The true path deviates from the frozen one by ``eps_acc = e'' - e''_f`` with
-   ``|eps_acc|_{M_k} <= E = zeta_M (|D|_{M^-1} + c_N |dq| B_v) + delta_M gamma_hi |u_k|_{M_k}``,
-   ``zeta_M = exp(kappa_M Dq / 2)``, ``delta_M = exp(kappa_M Dq) - 1``, ``Dq = T dq_max`` (|q2 - q2_k| <= Dq,
-   ``kappa_M = sup |eig(M^-1 dM/dq2)|`` so ``M(q) / M_k`` lies in ``exp(+-kappa_M Dq)``), ``c_N = sup
-   ||M^-1/2 C(q, u) M^-1/2|| / |u|``.  Phi_k is quadratic, so with ``|De'|_{M_k} <= s E``, ``|De|_{M_k} <= s^2 E/2``
-   ``int_0^tau (Phi_k(x) - Phi_k(x_f)) <= tau^2/2 E G1 + tau^3/6 E G2 + eps tau^3/3 E^2``,
-   ``G1 = gamma_hi (k_d B_v + k_p T Bf) + 2 eps Bf``, ``Bf = zeta_M B_v + T E``, ``G2 = gamma_hi (eps |u|_M + k_p zeta_M B_v)``.
-5. The other terms of V' per unit time: ``P_D = min(B_v |D|_{M^-1} + eps B_a |D|_{H^-1}, sqrt(2V) |D|_{M^-1})``
-   (in z = M^1/2 e, ``V = 1/2 |z' + eps z|^2 + 1/2 z^T (k_p S - eps^2) z``, so ``|z' + eps z| <= sqrt(2V)``),
-   ``P_C = eps c_N |dq| B_v B_a / sqrt(gamma_lo)``, ``P_H = 1/2 k_p kappa_H |dq| B_a^2``,
-   ``P_var = k_p delta_H zeta_H zeta_M sqrt(gamma_hi) B_a B_v + eps delta_M zeta_M^2 B_v^2``.
-6. One period: ``V(t_k + tau) <= (1 - c tau) V_k + tau Q``, ``Q = P_D + P_C + P_H + P_var + Dev(T)/T``
-   (Dev(tau)/tau grows with tau), so with ``Vbar = Q / c`` (c T < 1): ``V_k <= Vbar`` at every tick by
-   induction, and ``V(t) <= (1 - c tau) Vbar + tau Q = Vbar`` between ticks.
+   ``|eps_acc|_{M_k} <= E = zeta_M (|D - D_k|_{M^-1} + c_N |dq| B_v) + delta_M (gamma_hi |u_k|_{M_k} + phi)``,
+   ``zeta_M = exp(kappa_M Dq / 2)``, ``delta_M = exp(kappa_M Dq) - 1`` (``kappa_M = sup |eig(M^-1 dM/dq2)|``,
+   so ``M(q) / M_k`` lies in ``exp(+-kappa_M Dq)``), ``c_N = sup ||M^-1/2 C(q, u) M^-1/2|| / |u|``.  Phi_k is
+   quadratic, so with ``|De'|_{M_k} <= s E``, ``|De|_{M_k} <= s^2 E/2``
+   ``Dev(tau) = int_0^tau (Phi_k(x) - Phi_k(x_f)) <= tau^2/2 E G1 + tau^3/6 E G2 + eps tau^3/3 E^2``,
+   ``G1 = gamma_hi (k_d B_v + k_p T Bf) + phi + 2 eps Bf``, ``Bf = zeta_M B_v + T E``,
+   ``G2 = gamma_hi (eps |u|_M + k_p zeta_M B_v) + eps phi``.
+5. The other terms of V' per unit time: ``P_hold = min(B_v |D - D_k|_{M^-1} + eps B_a |D - D_k|_{H^-1},
+   sqrt(2V) |D - D_k|_{M^-1})`` (in z = M^1/2 e, ``V = 1/2 |z' + eps z|^2 + 1/2 z^T (k_p S - eps^2) z``, so
+   ``|z' + eps z| <= sqrt(2V)``), ``P_C = eps c_N |dq| B_v B_a / sqrt(gamma_lo)``,
+   ``P_H = 1/2 k_p kappa_H |dq| B_a^2``, ``P_var = k_p delta_H zeta_H zeta_M sqrt(gamma_hi) B_a B_v
+   + eps delta_M zeta_M^2 B_v^2``.
+6. One period: ``V(t_k + tau) <= (sqrt((1 - c tau) V_k) + beta(tau) phi)^2 + tau Q``,
+   ``Q = P_hold + P_C + P_H + P_var + Dev(T)/T`` (Dev(tau)/tau grows with tau).  Ticks: with s the positive root
+   of ``c T s^2 - 2 sqrt(1 - c T) beta(T) phi s - (beta(T)^2 phi^2 + T Q) = 0`` (c T < 1), V_k <= s^2 by
+   induction from V_0 = 0.  Between ticks ``V <= max_j (sqrt(1 - c tau_j) s + beta(tau_j+1) phi)^2 + tau_j+1 Q``
+   over a grid of [0, T] (each factor is monotone on a piece).  F(Vbar) is the larger of the two.
 7. First exit.  Every bound above holds while V <= Vbar on the period (the sups B_v, B_a, |dq| <= v + B_v /
-   sqrt(m_lo), |u_k|_{M_k} <= k_d B_v + k_p B_a / sqrt(gamma_lo), sup |e''|_{M_k}).  Q(Vbar)/c grows with
-   Vbar; if ``F(V') = Q(V')/c < V'`` at some V', no trajectory from V(0) = 0 reaches V': at the first time
-   V = V', the induction of 6 gives V <= F(V') < V'.  Hence ``|q - r| <= rho = B_a(V') / sqrt(h_lo)``.
+   sqrt(m_lo), |u_k|_{M_k} <= k_d B_v + k_p B_a / sqrt(gamma_lo), sup |e''|_{M_k}), and F grows with Vbar.
+   If ``F(V') < V'`` at some V' (F of 6 with the sups at V'), no trajectory from V(0) = 0 reaches V': at
+   the first time V = V', the induction of 6 gives V <= F(V') < V'.  Hence ``|q - r| <= rho = B_a(V') / sqrt(h_lo)``.
 8. Sups.  M is affine in theta and (planar2) in c = cos q2, so lambda_min / lambda_max and the pencil
    eigenvalues are extreme at the box vertices and c = +-1 (:func:`agent.safety.tube.box_terms`).  kappa_M,
    kappa_H, c_N depend on sin q2 too: over each of ``n_q`` subintervals of q2 in [0, pi] (M is even in
@@ -278,7 +284,8 @@ def certify_tube_pd(model: ELModel, box: np.ndarray, theta_c: np.ndarray, gains:
     -------
     TubeCertificate
         ``s_max`` is the bound on ``|e'|``, ``sampled_gain = k_d T gamma_hi``, ``terms`` the per-unit-time
-        contributions to Q at the fixed point and the proof's constants (c, eps, sigma).
+        contributions at the fixed point (disturbance: the estimate's error D_k; hold, coriolis, dH,
+        metric, zoh_deviation: the parts of Q) and the proof's constants (c, eps, sigma).
     """
     box = np.asarray(box, dtype=float)
     theta_c = np.asarray(theta_c, dtype=float)
@@ -308,9 +315,9 @@ def certify_tube_pd(model: ELModel, box: np.ndarray, theta_c: np.ndarray, gains:
     return best
 
 
-def _q_rate(pt: PDTerms, kd: float, kp: float, eps: float, v: float, a: float, T: float, vb: float, zoh: float,
-            dist: float) -> tuple[float, dict[str, float], dict[str, float]]:
-    """Q(Vbar) of the module docstring (6) and the tube's sups at Vbar."""
+def _tube_map(pt: PDTerms, kd: float, kp: float, eps: float, c: float, v: float, a: float, T: float, vb: float,
+              zoh: float, dist: float) -> tuple[float, dict[str, float], dict[str, float]]:
+    """F(Vbar) of the module docstring (6-7): the bound on V implied by the tube's sups at Vbar."""
     bt = pt.bt
     g_lo, g_hi = bt.gamma_lo, bt.gamma_hm
     sig2 = eps * eps / (kp * g_lo)
@@ -322,44 +329,61 @@ def _q_rate(pt: PDTerms, kd: float, kp: float, eps: float, v: float, a: float, T
     n_c = bt.a2_hi * bt.n_n
     hu = min(bt.h_hi * (kd * ep + kp * e_max), math.sqrt(bt.h_hi) * (kd * math.sqrt(g_hi) * b_v + kp * b_a))
     tau_d = bt.m_hi * a + n_c * dq * v + bt.g_hi + hu
-    dlt = zoh * T * dq
+    tz = zoh * T
+    dlt = tz * dq
     if max(pt.kappa_m, pt.kappa_h) * dlt > 30.0:  # far outside any useful tube
         return math.inf, {}, {}
     zeta_m, zeta_h = math.exp(pt.kappa_m * dlt / 2.0), math.exp(pt.kappa_h * dlt / 2.0)
     delta_m, delta_h = math.expm1(pt.kappa_m * dlt), math.expm1(pt.kappa_h * dlt)
-    # D = D_0 + C(q_k, r') (e' - e'_k): the hold's feedforward change, the e' part kept in the M metric
-    tz = zoh * T
-    d_0 = (dist * (bt.n_mt * a + bt.a2_w * bt.n_n * dq * v + bt.g_w)
-           + pt.l_m * dlt * a + n_c * (dlt * dq * v + tz * a * v + tz * a * dq))
+    # D = D_k (the estimate's error at the tick, in the frozen loop) + the hold's change over the period
+    d_k = dist * (bt.n_mt * a + bt.a2_w * bt.n_n * dq * v + bt.g_w)
+    phi = d_k / math.sqrt(bt.m_lo)  # sup |M_k^-1/2 D_k|
+    h_0 = pt.l_m * dlt * a + n_c * (dlt * dq * v + tz * a * v + tz * a * dq)
     den = 1.0 - zeta_m * zeta_m * pt.c_n * v * tz
     if den <= 0.0:
         return math.inf, {}, {}
-    e_tot = zeta_m * (zeta_m * g_hi * u_m + d_0 / math.sqrt(bt.m_lo) + pt.c_n * dq * b_v) / den  # sup |e''|_{M_k}
+    e_tot = zeta_m * (zeta_m * g_hi * u_m + (d_k + h_0) / math.sqrt(bt.m_lo) + pt.c_n * dq * b_v) / den
     d_fb = zeta_m * pt.c_n * v * tz * e_tot  # sup |M^-1/2 C(q_k, r') (e' - e'_k)|
-    d_m = d_0 / math.sqrt(bt.m_lo) + d_fb  # sup |M^-1/2 D|
-    d_h = d_0 / math.sqrt(bt.h_lo) + d_fb / math.sqrt(g_lo)  # sup |H^-1/2 D|
-    e_acc = zeta_m * (d_m + pt.c_n * dq * b_v) + delta_m * g_hi * u_m
-    bf = zeta_m * b_v + zoh * T * e_acc
-    g1 = g_hi * (kd * b_v + kp * zoh * T * bf) + 2.0 * eps * bf
-    g2 = g_hi * (eps * u_m + kp * zeta_m * b_v)
+    h_m = h_0 / math.sqrt(bt.m_lo) + d_fb  # sup |M^-1/2 (D - D_k)|
+    h_h = h_0 / math.sqrt(bt.h_lo) + d_fb / math.sqrt(g_lo)  # sup |H^-1/2 (D - D_k)|
+    e_acc = zeta_m * (h_m + pt.c_n * dq * b_v) + delta_m * (g_hi * u_m + phi)
+    bf = zeta_m * b_v + tz * e_acc
+    g1 = g_hi * (kd * b_v + kp * tz * bf) + phi + 2.0 * eps * bf
+    g2 = g_hi * (eps * u_m + kp * zeta_m * b_v) + eps * phi
     dev = tz / 2.0 * e_acc * g1 + tz * tz / 6.0 * e_acc * g2 + eps * tz * tz / 3.0 * e_acc * e_acc
     # |z' + eps z| <= sqrt(2V) in z = M^1/2 e (V = 1/2 |z' + eps z|^2 + 1/2 z^T (k_p S - eps^2) z), or split
-    terms = {"disturbance": min(b_v * d_m + eps * b_a * d_h, math.sqrt(2.0 * vb) * d_m),
+    terms = {"hold": min(b_v * h_m + eps * b_a * h_h, math.sqrt(2.0 * vb) * h_m),
              "coriolis": eps * pt.c_n * dq * b_v * b_a / math.sqrt(g_lo),
              "dH": 0.5 * kp * pt.kappa_h * dq * b_a * b_a,
              "metric": kp * delta_h * zeta_h * zeta_m * math.sqrt(g_hi) * b_a * b_v
              + eps * delta_m * zeta_m * zeta_m * b_v * b_v,
              "zoh_deviation": dev}
-    sups = {"rho": e_max, "s_max": ep, "dq_max": dq, "tau_demand": tau_d, "D_max": d_0 + math.sqrt(bt.m_hi) * d_fb}
-    return sum(terms.values()), terms, sups
+    q = sum(terms.values())
+
+    def beta(tau: float) -> float:  # sup over the modes of |B(tau)|_P, B = (tau^2 / 2, tau)
+        return math.sqrt(0.5 * (kp * g_hi * tau ** 4 / 4.0 + eps * tau ** 3 + tau * tau))
+
+    # ticks: sqrt(V_k+1) <= rho sqrt(V_k) + beta(T) phi (+ T Q): the fixed point s of s^2 = (rho s + bp)^2 + T Q
+    rho2, bp = 1.0 - c * T, beta(T) * phi
+    if not 0.0 < c * T < 1.0:
+        return math.inf, terms, {}
+    r1 = math.sqrt(rho2)
+    s_t = (r1 * bp + math.sqrt(r1 * r1 * bp * bp + (1.0 - rho2) * (bp * bp + T * q))) / (1.0 - rho2)
+    v_tick = s_t * s_t
+    taus = np.linspace(0.0, T, 17)  # between ticks, monotone pieces on a grid
+    v_int = max((math.sqrt(1.0 - c * t0) * s_t + beta(t1) * phi) ** 2 + t1 * q for t0, t1 in zip(taus[:-1], taus[1:]))
+    terms["disturbance"] = 2.0 * s_t * bp / T + bp * bp / T  # per unit time, at the tick fixed point
+    sups = {"rho": e_max, "s_max": ep, "dq_max": dq, "tau_demand": tau_d,
+            "D_max": d_k + h_0 + math.sqrt(bt.m_hi) * d_fb}
+    return max(v_tick, v_int), terms, sups
 
 
 def _fixed_point(pt: PDTerms, kd: float, kp: float, eps: float, c: float, v: float, a: float, T: float,
                  tau_max: float, zoh: float, dist: float, sampled_gain: float) -> TubeCertificate:
-    """The smallest certified Vbar with Q(Vbar)/c < Vbar (module docstring, 7), as a certificate."""
+    """The smallest certified Vbar with F(Vbar) < Vbar (module docstring, 7), as a certificate."""
 
     def f(vb: float) -> float:
-        return _q_rate(pt, kd, kp, eps, v, a, T, vb, zoh, dist)[0] / c
+        return _tube_map(pt, kd, kp, eps, c, v, a, T, vb, zoh, dist)[0]
 
     start = None
     for vb in np.geomspace(1e-12, 1e6, 19):
@@ -380,7 +404,7 @@ def _fixed_point(pt: PDTerms, kd: float, kp: float, eps: float, c: float, v: flo
     step = 1e-3
     while not f(vbar) < vbar:  # rounding at the fixed point: step up towards the known-good start
         vbar, step = min(vbar * (1.0 + step), start), 2.0 * step
-    _, terms, sups = _q_rate(pt, kd, kp, eps, v, a, T, vbar, zoh, dist)
+    _, terms, sups = _tube_map(pt, kd, kp, eps, c, v, a, T, vbar, zoh, dist)
     reasons = []
     if sups["tau_demand"] > tau_max:
         reasons.append(f"torque demand {sups['tau_demand']:.4g} > tau_max {tau_max:.4g}")

@@ -30,7 +30,8 @@ def test_fast_path_is_the_reference(v: list[float], u: list[float], k: float, la
     tc, g, dt = box.mean(axis=1), TrackingGains(k, lam, Xi), 0.02
     tau, s, th = tracking_step(model, q, dq, r, dr, ddr, theta, tc, box, g, dt)
     t1, t2, s1, s2, th2 = tracking_step2(model, q.tolist(), dq.tolist(), r.tolist(), dr.tolist(), ddr.tolist(),
-                                         theta.tolist(), mhat2(model, tc), (box[:, 0].tolist(), box[:, 1].tolist()), g, dt)
+                                         theta.tolist(), mhat2(model, tc), (box[:, 0].tolist(), box[:, 1].tolist()),
+                                         g, dt)
     scale = 1.0 + float(np.max(np.abs(tau)))
     np.testing.assert_allclose([t1, t2], tau, rtol=TOL, atol=TOL * scale)
     np.testing.assert_allclose([s1, s2], s, rtol=TOL, atol=TOL * (1.0 + float(np.max(np.abs(s)))))

@@ -154,25 +154,36 @@ def test_dropping_the_zoh_term_is_caught() -> None:
     assert not e_max <= bad.rho  # diverged (possibly to nan)
 
 
+def _one_period(tau: float, g: float, kd: float, kp: float) -> tuple[np.ndarray, np.ndarray]:
+    """The held loop of one mode b' = -g (kd b_0 + kp a_0) + f over tau: (A, B) with x(tau) = A x_0 + B f."""
+    A = np.array([[1 - tau * tau / 2 * g * kp, tau - tau * tau / 2 * g * kd], [-tau * g * kp, 1 - tau * g * kd]])
+    return A, np.array([tau * tau / 2, tau])
+
+
 def test_mode_rate_against_the_one_period_map() -> None:
     """The certified decay c holds for the scalar one-period maps at dense (tau, g) samples, and it is nearly the
-    best: c a little larger already fails somewhere; k_d T g > 2 is refused (spectral radius > 1)."""
+    best: the enclosure costs < 25 % of the rate; k_d T g > 2 is refused (spectral radius > 1); the input's
+    share obeys the Minkowski bound sqrt(W(A x + B f)) <= sqrt((1 - c tau) W(x)) + beta(tau) |f|."""
     kd, kp, T, g_lo, g_hi = 15.0, 120.0, 0.02, 0.588, 3.336
     eps = 0.5 * math.sqrt(kp * g_lo)
     c = mode_rate(kd, kp, eps, T, g_lo, g_hi)
     assert c > 0.0
     worst = math.inf
+    rng = np.random.default_rng(4)
     for g in np.geomspace(g_lo, g_hi, 60):
-        P = np.array([[kp * g, eps], [eps, 1.0]])
+        P = 0.5 * np.array([[kp * g, eps], [eps, 1.0]])
         for tau in np.linspace(T / 40, T, 40):
-            A = np.array([[1 - tau * tau / 2 * g * kp, tau - tau * tau / 2 * g * kd], [-tau * g * kp, 1 - tau * g * kd]])
+            A, B = _one_period(tau, g, kd, kp)
             gen = np.linalg.eigvals(np.linalg.solve(P, A.T @ P @ A)).real.max()  # A^T P A <= gen P
             assert gen <= 1.0 - c * tau + 1e-12
             worst = min(worst, (1.0 - gen) / tau)
-    assert worst < 1.25 * c  # the interval enclosure costs less than 25 % of the rate
+            x, f = rng.normal(size=2), rng.normal()
+            beta = math.sqrt(0.5 * (kp * g_hi * tau ** 4 / 4 + eps * tau ** 3 + tau * tau))
+            y = A @ x + B * f
+            assert math.sqrt(y @ P @ y) <= math.sqrt((1 - c * tau) * (x @ P @ x)) + beta * abs(f) + 1e-12
+    assert worst < 1.25 * c
     kd_fast = 2.1 / (T * g_hi)
-    A = np.array([[1 - T * T / 2 * g_hi * kp, T - T * T / 2 * g_hi * kd_fast], [-T * g_hi * kp, 1 - T * g_hi * kd_fast]])
-    assert np.max(np.abs(np.linalg.eigvals(A))) > 1.0
+    assert np.max(np.abs(np.linalg.eigvals(_one_period(T, g_hi, kd_fast, kp)[0]))) > 1.0
     assert mode_rate(kd_fast, kp, eps, T, g_lo, g_hi) == 0.0
 
 
