@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.law.controller import HISTORY, FollowerController, StepOutput
-from agent.law.tracking import mhat2, tracking_step, tracking_step2
+from agent.law.tracking import mhat2
+from agent.law.tracking_pd import tracking_step, tracking_step2
 from agent.safety.tube import TrackingGains
 from agent.safety.committed import CommittedPlanner
 from agent.spec import FollowerSpec, NeighborState, ObstacleState

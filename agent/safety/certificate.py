@@ -32,7 +32,9 @@ from agent.safety.environment import Environment
 from agent.safety.havens import HavenMap, build_haven_map
 from agent.safety.plan import PlanParams, verify
 from agent.safety.reach import reachable_closure
-from agent.safety.tube import ReferenceLimits, TubeCertificate, certify_tube, choose_gains
+from agent.safety.tube import ReferenceLimits, TubeCertificate
+from agent.safety.tube_pd import certify_tube_pd as certify_tube
+from agent.safety.tube_pd import choose_gains_pd as choose_gains
 from agent.safety.tube import TrackingGains
 from plant.models import ELModel, make_model
 from plant.motion import obstacle_motion

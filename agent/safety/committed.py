@@ -24,6 +24,7 @@ Everything is a pure function of the arguments: no clock, no randomness, fixed s
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -34,6 +35,9 @@ from .havens import HavenMap
 from .plan import OCT, Plan, PlanParams, PlanQP, rest_plan, verify
 
 __all__ = ["CommittedPlanner"]
+
+#: the longer horizon a first plan may take, in plan horizons
+LONG_START = 4
 
 #: the terminal cell's box is shrunk by this (solver tolerance) so the terminal point is inside it
 _CELL_SHRINK = 1e-6
@@ -91,21 +95,14 @@ class CommittedPlanner:
         if ok:
             self._commit(rest)
         else:
-            prev = np.tile(q0, (p.horizon, 1))
-            t_end = t0 + p.horizon * self.h
-            cell = self.havens.nearest_haven(q0, t_end, radius=p.v_max * p.horizon * self.h)
-            if cell is not None:
-                lo, hi = self.havens.cell_box(*cell, shrink=_CELL_SHRINK)
-                goals = np.tile(self.havens.centre(*cell), (p.horizon, 1))
-                sol = self.qp.solve(q0, np.zeros(2), t0, goals, prev, lo, hi)
-                if sol.plan is not None:
-                    ok, _, reason = verify(sol.plan, self.env, self.havens, p)
-                    if ok:
-                        self._commit(sol.plan)
-                else:
-                    reason = f"qp {sol.status}"
-            else:
-                reason = "no haven within reach"
+            # the plan's own horizon first, then a longer one (a start that a mover sweeps later in the
+            # run needs a haven farther away than one horizon reaches); the replans later are short again
+            for horizon in (p.horizon, LONG_START * p.horizon):
+                pl = dataclasses.replace(p, horizon=horizon)
+                ok, reason, plan = self._plan_to_haven(q0, t0, pl)
+                if ok and plan is not None:
+                    self._commit(plan)
+                    break
         if not ok:
             # not certified: the follower rests at q0 (the lead's check refuses the run)
             self.plan = rest
@@ -113,6 +110,23 @@ class CommittedPlanner:
         self.reason = "" if ok else reason
         self.last_replan_tick = int(round(t0 / self.env.period_s))
         return ok, self.reason
+
+    def _plan_to_haven(self, q0: np.ndarray, t0: float, pl: PlanParams) -> tuple[bool, str, Plan | None]:
+        """A verified plan from rest at ``q0`` to the nearest haven it can reach and stop in."""
+        span = pl.horizon * self.h
+        # half the horizon accelerating, half braking
+        reach = 0.9 * min(OCT * pl.v_max * span, 0.25 * OCT * pl.a_max * span * span)
+        cell = self.havens.nearest_haven(q0, t0 + span, radius=reach)
+        if cell is None:
+            return False, "no haven within reach", None
+        qp = self.qp if pl.horizon == self.params.horizon else PlanQP(self.env, pl)
+        lo, hi = self.havens.cell_box(*cell, shrink=_CELL_SHRINK)
+        goals = np.tile(self.havens.centre(*cell), (pl.horizon, 1))
+        sol = qp.solve(q0, np.zeros(2), t0, goals, np.tile(q0, (pl.horizon, 1)), lo, hi)
+        if sol.plan is None:
+            return False, f"qp {sol.status}", None
+        ok, _, reason = verify(sol.plan, self.env, self.havens, pl)
+        return ok, reason, sol.plan
 
     # -- every tick ----------------------------------------------------------------------
     def step(self, t: float, target: np.ndarray, target_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
