@@ -167,3 +167,28 @@ def test_the_state_vector_holds_the_virtual_state(tick: int) -> None:
     v = ctrls[0].state_vector()
     assert np.all(np.isfinite(v)) and v.size >= 2 + 3 + 4
     np.testing.assert_array_equal(v[5:7], ctrls[0].x)
+
+
+def test_a_certified_swarm_stays_in_its_tube_and_clear() -> None:
+    """Closed loop on a scenario `corral check` calls valid: at every tick every follower is within the
+    certified rho of its reference, and every true clearance (at ticks and substeps) stays positive."""
+    from pathlib import Path
+
+    from agent.safety.certificate import certify_scenario
+    from corral.inproc import Swarm
+    from wire.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[3] / "data" / "reference.toml")
+    cert = certify_scenario(sc)
+    assert cert.verdict == "valid", cert.reason
+    swarm = Swarm(sc, record_every=10**9)
+    worst = 0.0
+    for k in range(int(round(sc.run.duration_s / sc.run.control_period_s))):
+        swarm.step()
+        t = swarm.k * sc.run.control_period_s
+        for i, c in enumerate(swarm.controllers):
+            r, _, _ = c.planner.plan.sample(t)
+            worst = max(worst, float(np.linalg.norm(swarm.world.q[i] - r)))
+    assert worst <= cert.rho
+    summary = swarm.metrics.summary()
+    assert summary["violations"] == 0 and summary["min_s"]["overall"] > 0
