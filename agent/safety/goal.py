@@ -127,6 +127,16 @@ def _seg_clear(p: np.ndarray, q: np.ndarray, cen: np.ndarray, rad: np.ndarray) -
     return np.all((close * close).sum(axis=2) >= (rad * rad)[None, :], axis=1)
 
 
+def _visible_radius(r0: np.ndarray, goal: np.ndarray, cen: np.ndarray, rad: np.ndarray) -> np.ndarray:
+    """The discs' radii for visibility: a hair inside the inflated radius, and inside the start's
+    and the goal's own distances (a point on the margin must still see out of its disc)."""
+    d0 = np.linalg.norm(cen - r0[None, :], axis=1)
+    dg = np.linalg.norm(cen - goal[None, :], axis=1)
+    # 0.97: a segment that leaves a point of the circle toward a polygon vertex dips below the
+    # point's own distance; the plan QP, not the route, keeps the clearance
+    return np.minimum(rad * 0.999, np.minimum(d0, dg) * 0.97)
+
+
 class GoalPlanner:
     """Goal sequences for the plan QP (module docstring).
 
@@ -196,7 +206,9 @@ class GoalPlanner:
         nodes = np.vstack([r0[None, :], goal[None, :], verts[ok]])
         n = nodes.shape[0]
         ii, jj = np.triu_indices(n, 1)
-        vis = _seg_clear(nodes[ii], nodes[jj], cen, rad * 0.999)
+        # a reference resting at the plan's margin lies inside the goal's (wider) inflation: shrink each
+        # disc to the start's and the goal's distance, else no segment leaves the start and no route exists
+        vis = _seg_clear(nodes[ii], nodes[jj], cen, _visible_radius(r0, goal, cen, rad))
         w = np.linalg.norm(nodes[ii] - nodes[jj], axis=1)
         graph = np.zeros((n, n))
         graph[ii[vis], jj[vis]] = w[vis]
@@ -249,7 +261,7 @@ class GoalPlanner:
         wp = self._waypoints
         # skip the waypoints already passed: start from the last one visible from r0
         if wp.shape[0]:
-            vis = _seg_clear(np.repeat(r0[None, :], wp.shape[0], axis=0), wp, cen, rad * 0.999)
+            vis = _seg_clear(np.repeat(r0[None, :], wp.shape[0], axis=0), wp, cen, _visible_radius(r0, gN, cen, rad))
             first = int(np.flatnonzero(vis)[-1]) if vis.any() else 0
             wp = wp[first:]
         poly = np.vstack([r0[None, :], wp, gN[None, :]])
