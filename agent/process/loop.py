@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.law.controller import FollowerController
 from agent.law.make import make_controller
 from agent.process.inbox import NeighbourInbox
 from agent.setup import follower_specs

@@ -16,7 +16,6 @@ import pytest
 from agent.law.controller import FollowerController
 from agent.safety.uncertainty import GPResidual, input_sensitivity, parameter_grid, robust_rows, worst_case_bound
 from agent.setup import follower_specs
-from agent.spec import NeighborState
 from plant.barriers import robust_term
 from plant.models import make_model
 from wire.scenario import load_scenario
