@@ -334,7 +334,7 @@ def test_secure_lockstep_run_has_the_plain_run_digest(tmp_path: Path) -> None:
     for mode in ("plain", "secure"):
         out = tmp_path / mode
         r = subprocess.run([sys.executable, "-m", "corral.cli", "run", str(PAPER), "--duration", "2", "--out", str(out),
-                            "--quiet"] + (["--secure"] if mode == "secure" else []),
+                            "--quiet", "--uncertified"] + (["--secure"] if mode == "secure" else []),
                            cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-2000:]
         digests[mode] = json.loads((out / "summary.json").read_text())["digest"]

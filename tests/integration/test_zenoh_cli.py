@@ -50,7 +50,7 @@ def _run_procs(marker: str) -> list[psutil.Process]:
 def test_ctrl_c_stops_every_child_and_exits_nonzero(tmp_path: Path) -> None:
     out = tmp_path / "run"
     launcher = subprocess.Popen(CLI + ["run", str(PAPER), "--transport", "zenoh", "--duration", "120", "--out", str(out),
-                                       "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                       "--quiet", "--uncertified"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 start_new_session=True, preexec_fn=sigint_as_in_a_terminal)
     world_log = out / "logs" / "world.log"
     _wait_for(lambda: world_log.exists() and "start:" in world_log.read_text(), 60, "the world's start")

@@ -156,7 +156,7 @@ def test_open_sink_writes_rrd_and_mcap(sc, tmp_path: Path) -> None:
 def test_corral_run_saves_run_rrd(tmp_path: Path) -> None:
     out = tmp_path / "run"
     subprocess.run([sys.executable, "-m", "corral.cli", "run", str(SCENARIO), "--duration", "2", "--out", str(out),
-                    "--transport", "inproc", "--quiet"], check=True, cwd=ROOT, timeout=120)
+                    "--transport", "inproc", "--quiet", "--uncertified"], check=True, cwd=ROOT, timeout=120)
     reader, chunks = read_rrd(out / "run.rrd")
     assert reader.recordings()[0].recording_id == recording_id_for(out)
     steps = json.loads((out / "summary.json").read_text())["steps"]

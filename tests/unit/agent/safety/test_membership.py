@@ -166,7 +166,7 @@ def test_coast_scenario_is_safe_with_set_membership_and_needs_the_slack_qp_less(
     on the solver build (the closed loop is chaotic in the solver's last bits): with numpy 2.4.6 /
     piqp 0.7.0 both runs are safe, with the same min s 0.3546, so the test does not assert a violation
     for the control.  What set-membership does for this file on both builds: 78 -> 43 infeasible steps here."""
-    sc = load_scenario("scenarios/coast.toml")
+    sc = with_overrides(load_scenario("scenarios/coast.toml"), filter="ob-cbf")
     assert sc.safety.obcbf.set_membership  # the default
     obcbf = msgspec.structs.replace(sc.safety.obcbf, set_membership=False)
     off = run_inproc(msgspec.structs.replace(sc, safety=msgspec.structs.replace(sc.safety, obcbf=obcbf))).summary
