@@ -233,6 +233,10 @@ def test_router_process_counts_what_its_acl_denied(sc, pki, tmp_path: Path) -> N
         heard: list[bytes] = []
         world = _client(ep, pki.dir, "world")
         world.declare_subscriber(f"corral/{RUN}/agent/5/cmd", lambda s: heard.append(bytes(s.payload)))
+        # the world also listens on follower 3's key, as in a run: the forgeries then have a subscriber, so
+        # Zenoh sends every one of them to the router (none is filtered at the publisher) and none may arrive
+        forged: list[bytes] = []
+        world.declare_subscriber(f"corral/{RUN}/agent/3/cmd", lambda s: forged.append(bytes(s.payload)))
         block = zenoh.CongestionControl.BLOCK  # the attacker's puts must all leave, not be dropped at its queue
         own = attacker.declare_publisher(f"corral/{RUN}/agent/5/cmd", congestion_control=block)
         while not heard:  # routing settled
@@ -248,6 +252,7 @@ def test_router_process_counts_what_its_acl_denied(sc, pki, tmp_path: Path) -> N
             time.sleep(0.01)
         attacker.close()
         world.close()
+        assert not forged  # the router's access control dropped every forgery
     finally:
         router.terminate()
         out, _ = router.communicate(timeout=WAIT_S)
