@@ -17,9 +17,10 @@ One step context flows through three parts, each with its own parameters, state 
    bounded speed and acceleration that follows a committed plan; a plan is committed only if it
    solves and a fine clearance check of the continuous plan passes, and every plan ends at rest in
    a haven, so r_i is always on a verified safe plan (induction; no slack, no brake).
-3. **tracker** (:mod:`agent.law.tracking`): the paper's law (11)-(12) with zeta taken from r_i and an
-   inertia-weighted feedback gain; the tube certificate (:mod:`agent.safety.tube`) bounds
-   |q_i - r_i| <= rho over the whole parameter box, and every barrier is inflated by rho.
+3. **tracker** (:mod:`agent.law.tracking_pd`): the adaptive law (11)-(12) feeding forward the
+   reference's own motion, with an inertia-weighted PD on the tracking error; the tube certificate
+   (:mod:`agent.safety.tube_pd`) bounds |q_i - r_i| <= rho over the whole parameter box, and every
+   barrier is inflated by rho.
 
 The published state is the virtual one, ``(x_i, x_i', v_hat_i)``: the neighbours' law reads it.
 """
@@ -48,7 +49,7 @@ class ReferenceParams:
     ``planner`` is a factory: each controller builds its own planner (its state is its own)."""
 
     gains: TrackingGains
-    rho: float  # the certified tube radius every barrier is inflated by (agent.safety.tube)
+    rho: float  # the certified tube radius every barrier is inflated by (agent.safety.tube_pd)
     planner: object  # callable () -> CommittedPlanner
     theta_c: np.ndarray  # the box centre: the model of the inertia-weighted gain Mhat = M(q, theta_c)
 
@@ -69,7 +70,7 @@ class ReferenceController(FollowerController):
         self.xd = np.zeros(self.d)
         self._started = False
         self._rejoin: tuple[np.ndarray, np.ndarray] | None = None
-        # the law in Python floats for d = 2 models with three parameters (agent.law.tracking.tracking_step2)
+        # the law in Python floats for d = 2 models with three parameters (agent.law.tracking_pd.tracking_step2)
         fast = self.d == 2 and self.lo.size == 3 and hasattr(spec.model, "regress2")
         self._mh = mhat2(spec.model, params.theta_c) if fast else None
         self._box2 = (self.lo.tolist(), self.hi.tolist())

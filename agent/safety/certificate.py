@@ -31,15 +31,13 @@ from agent.safety.committed import CommittedPlanner
 from agent.safety.environment import Environment
 from agent.safety.havens import HavenMap, build_haven_map
 from agent.safety.plan import PlanParams, verify
-from agent.safety.reach import reachable_closure
-from agent.safety.tube import ReferenceLimits, TubeCertificate
+from agent.safety.reach import closure_reason, start_in_danger
+from agent.safety.tube import ReferenceLimits, TrackingGains, TubeCertificate, box_terms
 from agent.safety.tube_pd import certify_tube_pd as certify_tube
 from agent.safety.tube_pd import choose_gains_pd as choose_gains
-from agent.safety.tube import TrackingGains
 from plant.models import ELModel, make_model
 from plant.motion import obstacle_motion
 from plant.params import nominal_parameters, parameter_box
-from wire.expr import Expr
 from wire.scenario import Scenario
 
 __all__ = ["FollowerStart", "ReferenceParts", "ScenarioCertificate", "reference_parts", "certify_scenario",
@@ -102,16 +100,13 @@ class ScenarioCertificate:
 
 
 def inverse_inertia_max(model: ELModel, box: np.ndarray) -> float:
-    """sup lambda_max(M(q, theta)^-1) over the box and every configuration, exactly.
-
-    M is affine in theta and (planar2) in c = cos q2, and lambda_min is concave on affine matrix
-    families, so its minimum over the box x [-1, 1] is at a vertex."""
-    worst = math.inf
-    for corner in np.array(np.meshgrid(*box, indexing="ij")).reshape(box.shape[0], -1).T:
-        for q2 in (0.0, math.pi):
-            lam = float(np.linalg.eigvalsh(model.M(np.array([0.0, q2]), corner))[0])
-            worst = min(worst, lam)
-    return math.inf if worst <= 0.0 else 1.0 / worst
+    """sup lambda_max(M(q, theta)^-1) over the box and every configuration, exactly: 1 / the tube's
+    inf lambda_min(M) (:func:`agent.safety.tube.box_terms`, extreme at the vertices and cos q2 = +-1);
+    inf when the box holds an inertia that is not positive definite."""
+    try:
+        return 1.0 / box_terms(model, box, box.mean(axis=1)).m_lo
+    except ValueError:
+        return math.inf
 
 
 def _box_source(sc: Scenario) -> str:
@@ -184,18 +179,9 @@ def _build_parts(sc: Scenario) -> ReferenceParts:
 
 def _impossible(sc: Scenario, minv_max: float) -> str | None:
     """A reason no controller can keep ``sc`` safe, from bounds that hold for every controller."""
-    ts0 = np.zeros(1)
-    for fo in sc.follower:
-        q0 = np.asarray(fo.q0, float)
-        for ob in sc.obstacle:
-            p0 = np.array([Expr(e).jet_array(ts0)[0][0] for e in ob.position])
-            if float(np.linalg.norm(q0 - p0)) <= ob.radius:
-                return f"follower {fo.id} starts inside {ob.name or f'ob{ob.id}'}"
-        for j, con in enumerate(sc.constraint):
-            if float(np.dot(con.a, q0)) >= con.b:
-                return f"follower {fo.id} starts outside {con.name or f'c{j + 1}'}"
-    if sc.dof != 2 or not sc.obstacle or not math.isfinite(minv_max):
-        return None
+    why = start_in_danger(sc)
+    if why is not None or not math.isfinite(minv_max):
+        return why
     # |dq| <= F minv_max t from rest whatever the controller (agent.safety.reach), F = sqrt(d) tau_max + G0
     g0 = 0.0
     if sc.model.kind == "pointmass" and sc.model.param_bounds is not None:
@@ -203,19 +189,7 @@ def _impossible(sc: Scenario, minv_max: float) -> str | None:
     elif sc.model.kind == "pointmass":
         return None  # the constant force is unbounded without a box: no speed bound, no claim
     accel_bound = (math.sqrt(2.0) * sc.control.tau_max + g0) * minv_max
-    ts = np.arange(0.0, sc.run.duration_s + 1e-9, REACH_STEP_S)
-    paths = np.stack([np.stack([Expr(e).jet_array(ts)[0] for e in ob.position], axis=1) for ob in sc.obstacle])
-    radii = np.array([ob.radius for ob in sc.obstacle])
-    speed = obstacle_motion(sc).speed
-    con_a = np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, 2)
-    con_b = np.array([c.b for c in sc.constraint], dtype=float)
-    for fo in sc.follower:
-        hit = reachable_closure(np.asarray(fo.q0, float), paths, ts, radii, speed, con_a, con_b, accel_bound)
-        if hit is not None:
-            t, (x, y) = hit
-            return (f"follower {fo.id} cannot stay outside the danger sets after t = {t:.1f} s: its reachable "
-                    f"free space (|dq| <= {accel_bound:.3g} t from rest) closes near ({x:.1f}, {y:.1f})")
-    return None
+    return closure_reason(sc, accel_bound, obstacle_motion(sc).speed, REACH_STEP_S)
 
 
 def certify_scenario(sc: Scenario) -> ScenarioCertificate:

@@ -14,11 +14,10 @@ import math
 import numpy as np
 
 from agent.safety.margins import Passage, ScenarioCheck, model_bounds, row_margins, standoff
-from agent.safety.reach import reachable_closure
+from agent.safety.reach import closure_reason, obstacle_paths, start_in_danger
 from plant.models import make_model
 from plant.motion import delay_bound, obstacle_motion
 from plant.params import nominal_parameters, parameter_box
-from wire.expr import Expr
 from wire.scenario import Scenario
 
 #: time step of the reachability over-approximation (agent.safety.reach)
@@ -66,12 +65,6 @@ def reference_margins(sc: Scenario) -> tuple[dict[str, float], np.ndarray, dict]
     return margins, so, {"mb": mb, "mo": mo, "rows": rm, "box": box}
 
 
-def _obstacle_paths(sc: Scenario, ts: np.ndarray) -> np.ndarray:
-    """(no, len(ts), d) centres."""
-    return np.stack([np.stack([Expr(e).jet_array(ts)[0] for e in ob.position], axis=1) for ob in sc.obstacle]) \
-        if sc.obstacle else np.zeros((0, ts.size, sc.dof))
-
-
 def _fmt_con(sc: Scenario, j: int) -> str:
     con = sc.constraint[j]
     return con.name or f"c{j + 1}"
@@ -81,7 +74,7 @@ def check_scenario(sc: Scenario) -> ScenarioCheck:
     margins, standoff, raw = reference_margins(sc)
     no, nc = len(sc.obstacle), len(sc.constraint)
     ts = np.linspace(0.0, sc.run.duration_s, max(3, min(9001, int(sc.run.duration_s / 0.1) + 1)))
-    paths = _obstacle_paths(sc, ts)
+    paths = obstacle_paths(sc, ts)
     names = [ob.name or f"ob{ob.id}" for ob in sc.obstacle] + [_fmt_con(sc, j) for j in range(nc)]
     passages: list[Passage] = []
     notes: list[str] = []
@@ -128,15 +121,9 @@ def _feasibility(sc: Scenario, margins: dict[str, float], raw: dict, standoff: n
     mo = raw["mo"]
     no = len(sc.obstacle)
     # 1. a follower that starts in a danger set
-    p0 = _obstacle_paths(sc, np.zeros(1))[:, 0, :] if no else np.zeros((0, sc.dof))
-    for fo in sc.follower:
-        q0 = np.asarray(fo.q0, float)
-        for i, ob in enumerate(sc.obstacle):
-            if np.linalg.norm(q0 - p0[i]) <= ob.radius:
-                return True, f"follower {fo.id} starts inside {ob.name or f'ob{ob.id}'}"
-        for j, con in enumerate(sc.constraint):
-            if float(np.dot(con.a, q0)) >= con.b:
-                return True, f"follower {fo.id} starts outside {con.name or f'c{j + 1}'}"
+    why = start_in_danger(sc)
+    if why is not None:
+        return True, why
     # 2. an obstacle that accelerates faster than any follower can (worst model of the box)
     a_f = margins["accel_authority_min_units_per_s2"]
     if no and float(mo.accel.max()) >= a_f:
@@ -144,21 +131,11 @@ def _feasibility(sc: Scenario, margins: dict[str, float], raw: dict, standoff: n
         return True, (f"{sc.obstacle[i].name or f'ob{sc.obstacle[i].id}'} accelerates at {mo.accel[i]:.3g} "
                       f">= the smallest follower authority {a_f:.3g} (tau_max / largest inertia of the box)")
     # 3. a follower whose reachable free space closes (agent.safety.reach: a bound on its speed from rest)
-    if sc.dof == 2 and no:
-        mb = raw["mb"]
-        accel_bound = (math.sqrt(2.0) * sc.control.tau_max + mb.G0) * mb.minv_max
-        ts = np.arange(0.0, sc.run.duration_s + 1e-9, REACH_STEP_S)
-        paths = _obstacle_paths(sc, ts)
-        radii = np.array([ob.radius for ob in sc.obstacle])
-        con_a = np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, 2)
-        con_b = np.array([c.b for c in sc.constraint], dtype=float)
-        for fo in sc.follower:
-            hit = reachable_closure(np.asarray(fo.q0, float), paths, ts, radii, mo.speed, con_a, con_b, accel_bound)
-            if hit is not None:
-                t, (x, y) = hit
-                return True, (f"follower {fo.id} cannot stay outside the danger sets after t = {t:.1f} s: "
-                              f"its reachable free space (|dq| <= {accel_bound:.3g} t from rest) closes "
-                              f"near ({x:.1f}, {y:.1f})")
+    mb = raw["mb"]
+    why = closure_reason(sc, (math.sqrt(2.0) * sc.control.tau_max + mb.G0) * mb.minv_max, mo.speed, REACH_STEP_S)
+    if why is not None:
+        return True, why
+    p0 = obstacle_paths(sc, np.zeros(1))[:, 0, :]
     # 4. a start inside the inflated set is allowed but noted
     for fo in sc.follower:
         q0 = np.asarray(fo.q0, float)

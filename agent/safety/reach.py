@@ -19,7 +19,7 @@ danger set, on a grid, over the run:
 
 If R becomes empty, no controller can keep that follower safe: the scenario is
 impossible, with the time and the place where its free space closed.  If R reaches the
-grid's border the follower is taken to be able to escape (no claim).  Pure, numpy only.
+grid's border the follower is taken to be able to escape (no claim).  Pure.
 """
 
 from __future__ import annotations
@@ -30,7 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import binary_dilation
 
-__all__ = ["Closure", "reachable_closure"]
+from wire.expr import Expr
+from wire.scenario import Scenario
+
+__all__ = ["Closure", "reachable_closure", "obstacle_paths", "start_in_danger", "closure_reason"]
 
 
 @dataclass(frozen=True)
@@ -84,4 +87,44 @@ def reachable_closure(q0: np.ndarray, paths: np.ndarray, ts: np.ndarray, radii: 
             return None  # may leave the grid
         ii, jj = np.nonzero(R)
         last = (float(xs[ii].mean()), float(ys[jj].mean()))
+    return None
+
+
+# -- the scenario-level claims both pre-run checks make (agent.safety.checks, agent.safety.certificate) --
+def obstacle_paths(sc: Scenario, ts: np.ndarray) -> np.ndarray:
+    """(no, len(ts), d) the obstacles' centres at the times ``ts``."""
+    return np.stack([np.stack([Expr(e).jet_array(ts)[0] for e in ob.position], axis=1) for ob in sc.obstacle]) \
+        if sc.obstacle else np.zeros((0, ts.size, sc.dof))
+
+
+def start_in_danger(sc: Scenario) -> str | None:
+    """The first follower that starts inside a danger set (no controller can help it), or None."""
+    p0 = obstacle_paths(sc, np.zeros(1))[:, 0, :]
+    for fo in sc.follower:
+        q0 = np.asarray(fo.q0, float)
+        for i, ob in enumerate(sc.obstacle):
+            if np.linalg.norm(q0 - p0[i]) <= ob.radius:
+                return f"follower {fo.id} starts inside {ob.name or f'ob{ob.id}'}"
+        for j, con in enumerate(sc.constraint):
+            if float(np.dot(con.a, q0)) >= con.b:
+                return f"follower {fo.id} starts outside {con.name or f'c{j + 1}'}"
+    return None
+
+
+def closure_reason(sc: Scenario, accel_bound: float, speed: np.ndarray, step_s: float = 1.0) -> str | None:
+    """The first follower whose reachable free space closes (:func:`reachable_closure`, every ``step_s``),
+    with ``accel_bound`` the speed growth from rest every plant of the box obeys, or None (no claim)."""
+    if sc.dof != 2 or not sc.obstacle:
+        return None
+    ts = np.arange(0.0, sc.run.duration_s + 1e-9, step_s)
+    paths = obstacle_paths(sc, ts)
+    radii = np.array([ob.radius for ob in sc.obstacle])
+    con_a = np.array([c.a for c in sc.constraint], dtype=float).reshape(-1, 2)
+    con_b = np.array([c.b for c in sc.constraint], dtype=float)
+    for fo in sc.follower:
+        hit = reachable_closure(np.asarray(fo.q0, float), paths, ts, radii, speed, con_a, con_b, accel_bound)
+        if hit is not None:
+            t, (x, y) = hit
+            return (f"follower {fo.id} cannot stay outside the danger sets after t = {t:.1f} s: its reachable "
+                    f"free space (|dq| <= {accel_bound:.3g} t from rest) closes near ({x:.1f}, {y:.1f})")
     return None
